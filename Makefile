@@ -1,0 +1,51 @@
+# hybrid_lmc_jax: `make train` runs the main job, `make test` passes the tests.
+# Both create the virtual environment they need (.venv) on first use.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+WHEELS ?= wheelhouse
+ARGS   ?=
+
+.PHONY: install test test-fast train lint wheelhouse reproduce bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q tests $(ARGS)
+
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow" tests $(ARGS)
+
+train: $(STAMP)
+	$(VENV)/bin/hlmc train --method hybrid_lmc --task velocity --out runs/default $(ARGS)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check hybrid_lmc_jax tests experiments
+
+# Wheels of every runtime dependency a CUDA image with jax/flax/optax lacks, for
+# CPython 3.12 manylinux x86_64, into $(WHEELS)/ (ignored by git), for offline GPU hosts.
+wheelhouse:
+	mkdir -p $(WHEELS)
+	$(PYTHON) -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
+	  --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
+	  --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
+	  --platform manylinux1_x86_64 --platform any -d $(WHEELS) -r requirements/gpu-extra.txt
+	$(PYTHON) -m pip wheel -q --no-deps --no-build-isolation -w $(WHEELS) . || \
+	  $(PYTHON) -m pip wheel -q --no-deps -w $(WHEELS) .
+	@ls $(WHEELS)
+
+reproduce: $(STAMP)
+	$(PY) experiments/reproduce.py $(ARGS)
+
+bench: $(STAMP)
+	$(VENV)/bin/hlmc bench $(ARGS)
+
+clean:
+	rm -rf $(VENV) build dist *.egg-info .pytest_cache

@@ -1,0 +1,303 @@
+"""The one module that talks to MuJoCo and MJX.
+
+:class:`Satyrr` compiles the MJCF of :mod:`hybrid_lmc_jax.robot.satyrr`, puts it on the
+device as an ``mjx.Model``, and offers pure functions over it:
+
+* :meth:`Satyrr.apply_params` - one physical parameter set written into the model
+  (mass, gear, friction, CoM); pure, so it runs under ``jit`` and ``vmap`` and inside an
+  env step, which is how every env instance carries its own robot without recompiling;
+* :meth:`Satyrr.batch_model` - a batch of parameter sets as one batched ``mjx.Model``
+  plus its ``vmap`` in_axes (only the changed fields are batched);
+* :meth:`Satyrr.init_data`, :meth:`Satyrr.step`, :meth:`Satyrr.measure` - initial state,
+  one physics step, and the robot's measurements (what its encoders and IMU report).
+
+Measurement conventions (DESIGN.md): pitch ``theta`` is positive when the torso leans
+forward (rotation about the world +y axis takes +z towards +x); ``x_w`` is the traversed
+distance as a robot computes it from its encoders and IMU,
+``x_w = r * (mean wheel joint angle + theta)``, the wheels' absolute roll times the
+radius; yaw is the heading about +z, counter-clockwise positive.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import warnings
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from hybrid_lmc_jax.robot import params as P
+from hybrid_lmc_jax.robot import satyrr
+
+
+def _import_mjx():
+    # mujoco-mjx logs that the optional Warp backend is missing; we use the JAX backend.
+    logging.getLogger("mujoco").setLevel(logging.ERROR)
+    import contextlib
+    import io
+
+    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")
+        from mujoco import mjx
+    return mjx
+
+
+mjx = _import_mjx()
+
+
+class Measurement(NamedTuple):
+    """What the robot measures, in SI units (see the module docstring for signs)."""
+
+    x: jax.Array  # traversed position x_w (m)
+    theta: jax.Array  # pitch (rad), forward lean positive
+    xdot: jax.Array  # m/s
+    thetadot: jax.Array  # rad/s
+    yaw: jax.Array  # rad, CCW positive
+    yawdot: jax.Array  # rad/s
+    height: jax.Array  # torso slide displacement from nominal (m)
+    heightdot: jax.Array  # m/s
+
+    @property
+    def q(self) -> jax.Array:
+        """The WIP state q = [x_w, theta, xdot_w, thetadot]."""
+        return jnp.stack([self.x, self.theta, self.xdot, self.thetadot], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Indices:
+    """Static addresses into qpos / qvel / ctrl / model arrays."""
+
+    qpos_quat: int
+    qpos_height: int
+    qpos_wheel_l: int
+    qpos_wheel_r: int
+    qvel_ang: int
+    qvel_height: int
+    qvel_wheel_l: int
+    qvel_wheel_r: int
+    body_legs: int
+    body_torso: int
+    act_wheel_l: int
+    act_wheel_r: int
+    act_height: int
+    pairs: tuple[int, ...]
+    geom_torso: int
+
+
+def _indices(m: mujoco.MjModel) -> Indices:
+    def jid(name):
+        return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+    def aid(name):
+        return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
+
+    def bid(name):
+        return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+
+    root = jid("root")
+    return Indices(
+        qpos_quat=int(m.jnt_qposadr[root]) + 3,
+        qpos_height=int(m.jnt_qposadr[jid("height")]),
+        qpos_wheel_l=int(m.jnt_qposadr[jid("wheel_left")]),
+        qpos_wheel_r=int(m.jnt_qposadr[jid("wheel_right")]),
+        qvel_ang=int(m.jnt_dofadr[root]) + 3,
+        qvel_height=int(m.jnt_dofadr[jid("height")]),
+        qvel_wheel_l=int(m.jnt_dofadr[jid("wheel_left")]),
+        qvel_wheel_r=int(m.jnt_dofadr[jid("wheel_right")]),
+        body_legs=bid("legs"),
+        body_torso=bid("torso"),
+        act_wheel_l=aid("wheel_left"),
+        act_wheel_r=aid("wheel_right"),
+        act_height=aid("height"),
+        pairs=tuple(range(m.npair)),
+        geom_torso=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "torso"),
+    )
+
+
+def quat_to_rpy(quat: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Roll, pitch, yaw (ZYX Euler, R = Rz(yaw) Ry(pitch) Rx(roll)) of a (w, x, y, z) quaternion."""
+    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
+    roll = jnp.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = jnp.arcsin(jnp.clip(2.0 * (w * y - x * z), -1.0, 1.0))
+    yaw = jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def rpy_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+class Satyrr:
+    """SATYRR compiled for MuJoCo (``mj_model``) and MJX (``mjx_model``)."""
+
+    def __init__(self, opts: satyrr.SimOptions = satyrr.SimOptions()):
+        self.opts = opts
+        self.xml = satyrr.satyrr_mjcf(opts)
+        self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self.idx = _indices(self.mj_model)
+        m, i = self.mj_model, self.idx
+        self._torso_inertia0 = np.array(m.body_inertia[i.body_torso])
+        self._torso_ipos0 = np.array(m.body_ipos[i.body_torso])
+        self._pair_friction0 = np.array(m.pair_friction)
+        self._gear0 = np.array(m.actuator_gear[:, 0])
+        self._subtreemass0 = np.array(m.body_subtreemass)
+
+    # ----------------------------------------------------------------- parameters
+    def _param_fields(self, mass, gear, friction, com) -> dict[str, jax.Array]:
+        """The model fields that one parameter set changes (a pure function)."""
+        mx, i = self.mjx_model, self.idx
+        dm = mass - P.TORSO_MASS_NOMINAL
+        body_mass = jnp.asarray(mx.body_mass).at[i.body_torso].set(mass)
+        inertia = jnp.asarray(mx.body_inertia).at[i.body_torso].set(
+            jnp.asarray(self._torso_inertia0) * (mass / P.TORSO_MASS_NOMINAL)
+        )
+        ipos = jnp.asarray(mx.body_ipos).at[i.body_torso, 2].set(self._torso_ipos0[2] + com)
+        # subtree masses of the torso and of every body above it (legs, world)
+        sub = jnp.asarray(self._subtreemass0)
+        sub = sub.at[jnp.array([0, i.body_legs, i.body_torso])].add(dm)
+        gears = jnp.asarray(mx.actuator_gear)
+        wheels = jnp.array([i.act_wheel_l, i.act_wheel_r])
+        gears = gears.at[wheels, 0].set(jnp.asarray(self._gear0)[wheels] * gear)
+        fric = jnp.asarray(self._pair_friction0)
+        fric = fric.at[:, 0:2].set(fric[:, 0:2] * friction)
+        return {
+            "body_mass": body_mass,
+            "body_inertia": inertia,
+            "body_ipos": ipos,
+            "body_subtreemass": sub,
+            "actuator_gear": gears,
+            "pair_friction": fric,
+        }
+
+    def apply_params(self, mass, gear, friction, com, model=None):
+        """The model with one physical parameter set written in (pure; jit/vmap-able)."""
+        model = self.mjx_model if model is None else model
+        return model.replace(**self._param_fields(mass, gear, friction, com))
+
+    def batch_model(self, batch: P.ParamBatch):
+        """A batched ``mjx.Model`` for a batch of parameter sets, and its vmap in_axes.
+
+        Only the fields that the parameters change carry the batch axis; the rest of the
+        model is shared. ``jax.vmap(f, in_axes=(in_axes, 0))(model, data)`` then runs
+        robot i with parameter set i.
+        """
+        fields = jax.vmap(self._param_fields)(*[jnp.asarray(a) for a in batch])
+        model = self.mjx_model.replace(**fields)
+        in_axes = jax.tree_util.tree_map(lambda _: None, self.mjx_model)
+        in_axes = in_axes.replace(**{k: 0 for k in fields})
+        return model, in_axes
+
+    def params_of(self, model) -> P.ParamBatch:
+        """Read the physical parameters back out of a (batched) model; the inverse of
+        :meth:`apply_params`, used to check that instance i carries parameter set i."""
+        i = self.idx
+        mass = model.body_mass[..., i.body_torso]
+        gear = model.actuator_gear[..., i.act_wheel_l, 0] / self._gear0[i.act_wheel_l]
+        friction = model.pair_friction[..., 0, 0] / self._pair_friction0[0, 0]
+        com = model.body_ipos[..., i.body_torso, 2] - self._torso_ipos0[2]
+        return P.ParamBatch(mass, gear, friction, com)
+
+    # ----------------------------------------------------------------- state
+    def init_qpos(self, pitch=0.0, x=0.0, yaw=0.0) -> jax.Array:
+        """Standing configuration: axle at height r, leaning ``pitch`` about the axle,
+        wheel encoders zeroed so that x_w starts at ``x``."""
+        i = self.idx
+        qpos = jnp.asarray(self.mj_model.qpos0, dtype=jnp.float32)
+        cy, sy = jnp.cos(yaw), jnp.sin(yaw)
+        qpos = qpos.at[0:3].set(jnp.stack([x * cy, x * sy, jnp.asarray(P.R_WHEEL, jnp.float32)]))
+        half_p, half_y = pitch / 2.0, yaw / 2.0
+        quat = jnp.stack(
+            [
+                jnp.cos(half_p) * jnp.cos(half_y),
+                -jnp.sin(half_p) * jnp.sin(half_y),
+                jnp.sin(half_p) * jnp.cos(half_y),
+                jnp.cos(half_p) * jnp.sin(half_y),
+            ]
+        )
+        qpos = qpos.at[i.qpos_quat : i.qpos_quat + 4].set(quat)
+        wheel = x / P.R_WHEEL - pitch
+        qpos = qpos.at[i.qpos_wheel_l].set(wheel).at[i.qpos_wheel_r].set(wheel)
+        return qpos
+
+    def init_data(self, model=None, pitch=0.0, x=0.0, yaw=0.0, qvel=None):
+        """MJX data at rest (or with ``qvel``) in the standing configuration."""
+        model = self.mjx_model if model is None else model
+        data = mjx.make_data(model)
+        data = data.replace(qpos=self.init_qpos(pitch, x, yaw))
+        if qvel is not None:
+            data = data.replace(qvel=qvel)
+        return mjx.forward(model, data)
+
+    def step(self, model, data, ctrl: jax.Array):
+        """One physics step with actuator controls ``ctrl`` = [tau_left, tau_right, f_height]."""
+        return mjx.step(model, data.replace(ctrl=ctrl))
+
+    def forward(self, model, data):
+        return mjx.forward(model, data)
+
+    def measure(self, data) -> Measurement:
+        """Encoder and IMU readings from MJX (or MuJoCo) data; see the module docstring."""
+        i = self.idx
+        qpos, qvel = data.qpos, data.qvel
+        roll, pitch, yaw = quat_to_rpy(qpos[..., i.qpos_quat : i.qpos_quat + 4])
+        wx, wy, wz = (qvel[..., i.qvel_ang + k] for k in range(3))  # body-frame rates
+        pitchdot = wy * jnp.cos(roll) - wz * jnp.sin(roll)
+        yawdot = (wy * jnp.sin(roll) + wz * jnp.cos(roll)) / jnp.cos(pitch)
+        wheel = 0.5 * (qpos[..., i.qpos_wheel_l] + qpos[..., i.qpos_wheel_r])
+        wheeldot = 0.5 * (qvel[..., i.qvel_wheel_l] + qvel[..., i.qvel_wheel_r])
+        return Measurement(
+            x=P.R_WHEEL * (wheel + pitch),
+            theta=pitch,
+            xdot=P.R_WHEEL * (wheeldot + pitchdot),
+            thetadot=pitchdot,
+            yaw=yaw,
+            yawdot=yawdot,
+            height=qpos[..., i.qpos_height],
+            heightdot=qvel[..., i.qvel_height],
+        )
+
+    def wheel_velocity(self, data) -> jax.Array:
+        """Mean wheel joint speed (rad/s), what the wheel encoders report."""
+        i = self.idx
+        return 0.5 * (data.qvel[..., i.qvel_wheel_l] + data.qvel[..., i.qvel_wheel_r])
+
+    def torso_top_z(self, data) -> jax.Array:
+        """Height above the floor of the torso geom's top centre (for fall detection)."""
+        i = self.idx
+        xmat = data.geom_xmat[..., i.geom_torso, :, :]
+        centre = data.geom_xpos[..., i.geom_torso, :]
+        half = self.mj_model.geom_size[i.geom_torso, 2]
+        return centre[..., 2] + half * xmat[..., 2, 2]
+
+    def ctrl(self, tau_left, tau_right, f_height) -> jax.Array:
+        i = self.idx
+        c = jnp.zeros(self.mj_model.nu, dtype=jnp.float32)
+        return c.at[i.act_wheel_l].set(tau_left).at[i.act_wheel_r].set(tau_right).at[
+            i.act_height
+        ].set(f_height)
+
+
+_DEFAULT: Satyrr | None = None
+
+
+def default_robot() -> Satyrr:
+    """A shared :class:`Satyrr` with default options (compiled once per process)."""
+    global _DEFAULT
+    if _DEFAULT is None:
+        _DEFAULT = Satyrr()
+    return _DEFAULT
