@@ -14,8 +14,8 @@ import pytest
 from hybrid_lmc_jax.control import controller, default_gains, desired
 from hybrid_lmc_jax.envs.dynamics import control_step
 from hybrid_lmc_jax.robot import CASES, PhysicalParams, default_robot, mjx, stack_params
-from hybrid_lmc_jax.robot import satyrr as S
 from hybrid_lmc_jax.robot import params as P
+from hybrid_lmc_jax.robot import satyrr as S
 
 ROBOT = default_robot()
 

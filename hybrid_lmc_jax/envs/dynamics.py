@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import jax
 
-from hybrid_lmc_jax.control import Desired, Gains, height_force
+from hybrid_lmc_jax.control import Desired, Gains, height_pd
 from hybrid_lmc_jax.robot import Satyrr
 
 
@@ -14,7 +14,8 @@ def control_step(robot: Satyrr, model, data, wheel_left, wheel_right, des: Desir
     """Advance ``data`` by one control period (``n_substeps`` physics steps)."""
 
     def substep(d, _):
-        f = height_force(robot.measure(d), des, gains)
+        h, hdot = robot.height_state(d)
+        f = height_pd(h, hdot, des.height, gains.kp_height, gains.kd_height)
         return robot.step(model, d, robot.ctrl(wheel_left, wheel_right, f)), None
 
     data, _ = jax.lax.scan(substep, data, None, length=n_substeps)

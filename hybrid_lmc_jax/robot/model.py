@@ -21,32 +21,16 @@ radius; yaw is the heading about +z, counter-clockwise positive.
 from __future__ import annotations
 
 import dataclasses
-import logging
-import warnings
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from mujoco import mjx  # noqa: E402  (imported quietly by hybrid_lmc_jax/__init__)
 
 from hybrid_lmc_jax.robot import params as P
 from hybrid_lmc_jax.robot import satyrr
-
-
-def _import_mjx():
-    # mujoco-mjx logs that the optional Warp backend is missing; we use the JAX backend.
-    logging.getLogger("mujoco").setLevel(logging.ERROR)
-    import contextlib
-    import io
-
-    with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
-        warnings.simplefilter("ignore")
-        from mujoco import mjx
-    return mjx
-
-
-mjx = _import_mjx()
 
 
 class Measurement(NamedTuple):
@@ -125,20 +109,6 @@ def quat_to_rpy(quat: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     pitch = jnp.arcsin(jnp.clip(2.0 * (w * y - x * z), -1.0, 1.0))
     yaw = jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return roll, pitch, yaw
-
-
-def rpy_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
 
 
 class Satyrr:
@@ -270,6 +240,10 @@ class Satyrr:
             height=qpos[..., i.qpos_height],
             heightdot=qvel[..., i.qvel_height],
         )
+
+    def height_state(self, data) -> tuple[jax.Array, jax.Array]:
+        """Torso slide displacement and rate (what the height servo reads each physics step)."""
+        return data.qpos[..., self.idx.qpos_height], data.qvel[..., self.idx.qvel_height]
 
     def wheel_velocity(self, data) -> jax.Array:
         """Mean wheel joint speed (rad/s), what the wheel encoders report."""

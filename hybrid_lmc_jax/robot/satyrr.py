@@ -134,5 +134,3 @@ def satyrr_mjcf(opts: SimOptions = SimOptions()) -> str:
 """
 
 
-# The torso geom's top, in the torso frame, for the "body touches the floor" check.
-TORSO_GEOM_TOP = 0.28

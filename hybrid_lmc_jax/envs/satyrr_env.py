@@ -1,0 +1,253 @@
+"""The SATYRR environment, on brax's environment API, stepping MJX directly.
+
+``SatyrrEnv.reset(key) -> State`` and ``SatyrrEnv.step(State, action) -> State`` follow
+``brax.envs.base.Env`` (fields obs / reward / done / metrics / info, ``pipeline_state``
+is the ``mjx.Data``), and the env is registered as ``"satyrr"``, so brax's own trainers
+run on it unchanged.
+
+Timing: physics at ``sim.timestep`` (2 ms), control at ``control_dt`` (10 ms, 100 Hz):
+the wheel torque of a tick is held over ``control_dt / timestep`` physics steps, while the
+height PD servoes the torso at every physics step; the yaw PD runs at the control rate.
+
+Action: one number in [-1, 1], a normalized total wheel torque; the env executes
+``tau_phi = action_scale * a`` (N m), plus the LQR's torque when ``lqr_in_loop``
+(residual methods, eq. (2)): ``tau_c = tau_LQR + tau_phi``. The LQR torque for the
+current state, which fusion methods need before they act, is ``state.info["tau_lqr"]``.
+
+Termination (a fall: learners must not bootstrap through it): |pitch| > ``fall_pitch``, or
+the torso's top below ``fall_height`` (body on the floor), or the position error above
+``max_position_error`` (runaway). Truncation (time limit: learners bootstrap through it):
+``episode_time`` reached without a fall; it is ``info["truncation"]``, and ``done`` stays
+0 for it, as brax's ``EpisodeWrapper`` expects.
+
+Domain randomization: every instance carries its own physical parameters in
+``info["phys"]``, drawn at every reset from ``randomize`` ranges (or fixed to ``params``),
+and written into the MJX model inside ``step`` (no recompilation, any batch size), as are
+the LQR gains ``info["K"]`` (so Table IV's gain study is a batch, not a recompile).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import Env, State
+
+from hybrid_lmc_jax.control import Desired, controller, default_gains
+from hybrid_lmc_jax.control.lqr import PAPER_K
+from hybrid_lmc_jax.envs.dynamics import control_step
+from hybrid_lmc_jax.envs.observation import full_observation, mask_indices, push
+from hybrid_lmc_jax.envs.references import make_task
+from hybrid_lmc_jax.envs.reward import REWARD_K, reward_eq6
+from hybrid_lmc_jax.robot import ParamBatch, PhysicalParams, Satyrr, SimOptions
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamRanges:
+    """Uniform domain-randomization ranges (lo, hi) of the four physical parameters.
+    The defaults span Table II's three cases with some margin."""
+
+    mass: tuple[float, float] = (3.0, 15.0)
+    gear: tuple[float, float] = (0.8, 1.4)
+    friction: tuple[float, float] = (0.6, 1.5)
+    com: tuple[float, float] = (-0.15, 0.15)
+
+    def __post_init__(self):
+        for name in ("mass", "gear", "friction", "com"):
+            lo, hi = getattr(self, name)
+            if not lo <= hi:
+                raise ValueError(f"{name} range ({lo}, {hi}) must have lo <= hi")
+            PhysicalParams(**{name: lo})  # validates both ends against RANGES
+            PhysicalParams(**{name: hi})
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Settings of the SATYRR env (RL hyperparameters live in the trainer's presets)."""
+
+    task: str = "velocity"
+    episode_time: float = 10.0  # s
+    control_dt: float = 0.01  # s (100 Hz)
+    sim: SimOptions = SimOptions()
+    action_scale: float = 1.0  # N m of total wheel torque per unit action (tanh bound)
+    lqr_in_loop: bool = True  # residual: execute tau_LQR + tau_phi
+    lqr_gains: tuple[float, float, float, float] = PAPER_K
+    obs_mask: str = "full"  # full | no_history | no_torques | no_both (Table III)
+    params: PhysicalParams = PhysicalParams()  # used when randomize is None
+    randomize: ParamRanges | None = None
+    init_pitch: float = 0.05  # rad, initial lean drawn from U(-init_pitch, init_pitch)
+    fall_pitch: float = 0.6  # rad
+    fall_height: float = 0.15  # m, torso top above the floor
+    max_position_error: float = 3.0  # m
+    reward_k: tuple[float, float] = REWARD_K
+
+    @property
+    def n_substeps(self) -> int:
+        n = round(self.control_dt / self.sim.timestep)
+        if n < 1 or abs(n * self.sim.timestep - self.control_dt) > 1e-9:
+            raise ValueError(f"control_dt={self.control_dt} must be a multiple of the physics "
+                             f"timestep {self.sim.timestep}")
+        return n
+
+    @property
+    def episode_steps(self) -> int:
+        return int(round(self.episode_time / self.control_dt))
+
+
+def _config_from_kwargs(config: EnvConfig | None, kwargs: dict[str, Any]) -> EnvConfig:
+    config = EnvConfig() if config is None else config
+    names = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(kwargs) - names)
+    if unknown:
+        raise ValueError(f"unknown env option(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+    return dataclasses.replace(config, **kwargs)
+
+
+class SatyrrEnv(Env):
+    """SATYRR on MJX with the model-based controller in the loop (brax Env API)."""
+
+    def __init__(self, config: EnvConfig | None = None, **kwargs):
+        self.config = cfg = _config_from_kwargs(config, kwargs)
+        self.robot = Satyrr(cfg.sim)
+        self.task = make_task(cfg.task, cfg.episode_time)
+        self.obs_index = mask_indices(cfg.obs_mask)
+        self.n_substeps = cfg.n_substeps
+        self.episode_steps = cfg.episode_steps
+        base = default_gains(cfg.lqr_gains)
+        self._pd_gains = base._replace(K=None)
+        fixed = cfg.params.as_tuple()
+        rng = cfg.randomize
+        lo = fixed if rng is None else (rng.mass[0], rng.gear[0], rng.friction[0], rng.com[0])
+        hi = fixed if rng is None else (rng.mass[1], rng.gear[1], rng.friction[1], rng.com[1])
+        self._phys_lo = np.asarray(lo, np.float32)
+        self._phys_hi = np.asarray(hi, np.float32)
+
+    # ------------------------------------------------------------------ brax API
+    @property
+    def observation_size(self) -> int:
+        return int(self.obs_index.shape[0])
+
+    @property
+    def action_size(self) -> int:
+        return 1
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        return self.config.control_dt
+
+    @property
+    def unwrapped(self) -> SatyrrEnv:
+        return self
+
+    def reset(self, rng: jax.Array) -> State:
+        k_phys, k_rest = jax.random.split(rng)
+        u = jax.random.uniform(k_phys, (4,))
+        phys = ParamBatch(*(self._phys_lo + (self._phys_hi - self._phys_lo) * u))
+        return self.reset_with(k_rest, phys)
+
+    def reset_with(self, rng: jax.Array, phys: ParamBatch, ref_params=None, gains=None) -> State:
+        """Reset with given physical parameters (scalars), and optionally given reference
+        parameters and LQR gains K (4,); what is not given is drawn / the configured one."""
+        k_ref, k_pitch = jax.random.split(rng)
+        ref = self.task.sample(k_ref) if ref_params is None else ref_params
+        K = jnp.asarray(self.config.lqr_gains if gains is None else gains, jnp.float32)
+        pitch0 = self.config.init_pitch * jax.random.uniform(k_pitch, (), minval=-1.0, maxval=1.0)
+        model = self.robot.apply_params(*phys)
+        data = self.robot.init_data(model, pitch=pitch0)
+        meas = self.robot.measure(data)
+        des = self._desired(ref, jnp.zeros((), jnp.float32))
+        tau_lqr = controller(meas, des, self._gains(K)).tau_lqr
+        ex = des.q[0] - meas.x
+        info = {
+            "phys": ParamBatch(*(jnp.asarray(p, jnp.float32) for p in phys)),
+            "ref": ref,
+            "K": K,
+            "t": jnp.zeros((), jnp.int32),
+            "prev_tau": jnp.zeros(3, jnp.float32),
+            "x_err_hist": jnp.full(3, ex, jnp.float32),
+            "xdot_hist": jnp.full(3, meas.xdot, jnp.float32),
+            "tau_lqr": tau_lqr,
+            "truncation": jnp.zeros((), jnp.float32),
+            "fell": jnp.zeros((), jnp.float32),
+        }
+        obs = self._observe(meas, des, info)
+        zero = jnp.zeros((), jnp.float32)
+        return State(data, obs, zero, zero, self._metrics(meas, des, zero, zero), info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg, info = self.config, state.info
+        model = self.robot.apply_params(*info["phys"])
+        gains = self._gains(info["K"])
+        meas = self.robot.measure(state.pipeline_state)
+        des = self._desired(info["ref"], info["t"] * cfg.control_dt)
+        tau_phi = cfg.action_scale * jnp.clip(jnp.reshape(action, (-1,))[0], -1.0, 1.0)
+        w = controller(meas, des, gains, tau_extra=tau_phi, use_lqr=cfg.lqr_in_loop)
+        data = control_step(self.robot, model, state.pipeline_state, w.left, w.right, des,
+                            gains, self.n_substeps)
+        t = info["t"] + 1
+        new = self.robot.measure(data)
+        des_new = self._desired(info["ref"], t * cfg.control_dt)
+        # eq. (6): err' compares the previous tick's state (meas) with the new target
+        reward = reward_eq6(des_new.q[0], new.x, new.theta, meas.x, meas.theta, cfg.reward_k)
+        fell = self._fell(data, new, des_new)
+        trunc = jnp.where((t >= self.episode_steps) & (fell == 0), 1.0, 0.0)
+        ex = des_new.q[0] - new.x
+        info = {
+            **info,
+            "t": t,
+            "prev_tau": jnp.stack([w.tau_lqr, tau_phi, w.tau_c]).astype(jnp.float32),
+            "x_err_hist": push(info["x_err_hist"], ex),
+            "xdot_hist": push(info["xdot_hist"], new.xdot),
+            "tau_lqr": controller(new, des_new, gains).tau_lqr,
+            "truncation": trunc.astype(jnp.float32),
+            "fell": fell,
+        }
+        obs = self._observe(new, des_new, info)
+        metrics = self._metrics(new, des_new, w.tau_c, reward)
+        return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
+                             done=fell, metrics=metrics, info=info)
+
+    # ------------------------------------------------------------------ pieces
+    def _gains(self, K):
+        return self._pd_gains._replace(K=K)
+
+    def _desired(self, ref_params, t) -> Desired:
+        r = self.task(ref_params, jnp.asarray(t, jnp.float32))
+        z = jnp.zeros((), jnp.float32)
+        q = jnp.stack([r.x, z, r.xdot, z]).astype(jnp.float32)
+        return Desired(q, r.yaw, r.yawdot, z)
+
+    def _observe(self, meas, des: Desired, info) -> jax.Array:
+        s = full_observation(meas.q, info["prev_tau"], des.q[0], info["x_err_hist"],
+                             info["xdot_hist"])
+        return s[self.obs_index]
+
+    def _fell(self, data, meas, des: Desired) -> jax.Array:
+        cfg = self.config
+        low = self.robot.torso_top_z(data) < cfg.fall_height
+        fell = (jnp.abs(meas.theta) > cfg.fall_pitch) | low
+        fell = fell | (jnp.abs(des.q[0] - meas.x) > cfg.max_position_error)
+        fell = fell | ~jnp.all(jnp.isfinite(data.qpos))
+        return fell.astype(jnp.float32)
+
+    @staticmethod
+    def _metrics(meas, des: Desired, tau_c, reward) -> dict[str, jax.Array]:
+        f = jnp.float32
+        return {
+            "x": meas.x.astype(f), "x_des": des.q[0], "xdot": meas.xdot.astype(f),
+            "xdot_des": des.q[2], "theta": meas.theta.astype(f), "yaw": meas.yaw.astype(f),
+            "yaw_des": jnp.asarray(des.yaw, f), "tau_c": jnp.asarray(tau_c, f),
+            "reward": jnp.asarray(reward, f),
+        }
+
+    def phys_batch(self, params: list[PhysicalParams]) -> ParamBatch:
+        """Validated physical parameter sets as a ParamBatch for ``vmap(reset_with)``."""
+        cols = np.array([p.as_tuple() for p in params], np.float32)
+        return ParamBatch(*(jnp.asarray(cols[:, i]) for i in range(4)))
