@@ -1,0 +1,153 @@
+"""Host-side logs: JSON lines, TensorBoard, non-TTY progress summaries, learning-curve PNG."""
+
+import io
+import json
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hybrid_lmc_jax.training import (
+    JsonlLogger,
+    Progress,
+    TensorBoardLogger,
+    plot_learning_curve,
+    read_jsonl,
+)
+from hybrid_lmc_jax.training import checkpoint as ckpt_mod
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def test_jsonl_appends_and_converts(tmp_path):
+    path = tmp_path / "logs" / "metrics.jsonl"
+    with JsonlLogger(path) as log:
+        rec = log.log(
+            {
+                "env_steps": np.int64(4096),
+                "ret": jnp.float32(1.5),
+                "rmse": np.float32(0.25),
+                "nan": float("nan"),
+                "inf": np.float64("inf"),
+                "vec": jnp.arange(3),
+                "ok": True,
+            }
+        )
+    assert rec["nan"] is None and rec["inf"] is None and rec["vec"] == [0, 1, 2]
+    with JsonlLogger(path) as log:  # a resumed run appends
+        log.log({"env_steps": 8192, "ret": jnp.float32(2.0)})
+    lines = path.read_text().splitlines()
+    assert len(lines) == 2
+    first = json.loads(lines[0])  # strict JSON: would fail on a bare NaN token
+    assert first == {
+        "env_steps": 4096,
+        "ret": 1.5,
+        "rmse": 0.25,
+        "nan": None,
+        "inf": None,
+        "vec": [0, 1, 2],
+        "ok": True,
+    }
+    assert type(first["env_steps"]) is int and json.loads(lines[1])["env_steps"] == 8192
+
+
+def test_jsonl_resumes_after_partial_line(tmp_path):
+    path = tmp_path / "m.jsonl"
+    path.write_text('{"a": 1}\n{"a": 2, "b')  # the previous run died mid-line
+    with JsonlLogger(path) as log:
+        log.log({"a": 3})
+    assert [r["a"] for r in read_jsonl(path)] == [1, 3]
+
+
+def test_tensorboard_writes_events(tmp_path):
+    with TensorBoardLogger(tmp_path / "tb") as tb:
+        assert tb.enabled
+        tb.log(10, {"ret": np.float32(1.0), "name": "skip me", "alpha": jnp.float32(0.2)})
+    assert any(f.startswith("events.out.tfevents") for f in os.listdir(tmp_path / "tb"))
+
+
+def test_progress_non_tty_prints_throttled_summaries(monkeypatch):
+    monkeypatch.delenv("CI", raising=False)
+    out = io.StringIO()  # not a TTY: no bar
+    p = Progress(1_000_000, desc="train", interval=3600.0, file=out)
+    assert p.disable
+    p.update(250_000, ret=np.float32(12.345678), rmse=0.0412, devices="1xcpu")
+    p.update(250_000, ret=20.0)  # within the interval: no new line
+    p.update(250_000)
+    p.close()
+    p.close()  # idempotent
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2  # first update, and close
+    assert lines[0].startswith("train: 250k/1M steps (25%)") and "steps/s" in lines[0]
+    assert "ret=12.35" in lines[0] and "rmse=0.0412" in lines[0] and "devices=1xcpu" in lines[0]
+    assert lines[1].startswith("train: 750k/1M steps (75%)") and "ret=20" in lines[1]
+
+
+def test_progress_interval_zero_and_ci(monkeypatch):
+    monkeypatch.setenv("CI", "true")
+
+    class FakeTTY(io.StringIO):
+        def isatty(self):
+            return True
+
+    out = FakeTTY()
+    with Progress(10, interval=0.0, file=out) as p:  # CI=true wins over a TTY
+        for _ in range(3):
+            p.update(2, loss=1.0)
+    assert p.disable and len(out.getvalue().splitlines()) == 4
+
+
+def test_progress_bar_on_tty(monkeypatch):
+    monkeypatch.delenv("CI", raising=False)
+
+    class FakeTTY(io.StringIO):
+        def isatty(self):
+            return True
+
+    out = FakeTTY()
+    with Progress(100, desc="bar", file=out) as p:
+        p.update(50, alpha=0.2)
+    assert not p.disable and "bar" in out.getvalue() and "alpha=0.2" in out.getvalue()
+
+
+def records():
+    recs = []
+    for seed in range(3):
+        for step in range(0, 50_000, 10_000):
+            recs.append(
+                {
+                    "seed": seed,
+                    "env_steps": step,
+                    "eval_return": step / 1e3 + seed,
+                    "rmse": float("nan") if step == 0 else 1.0 / (1 + step),
+                }
+            )
+    return recs
+
+
+def test_plot_writes_png_atomically(tmp_path, monkeypatch):
+    jl = tmp_path / "m.jsonl"
+    with JsonlLogger(jl) as log:
+        for r in records():
+            log.log(r)
+    out = plot_learning_curve(jl, tmp_path / "curve.png", ys=("eval_return", "rmse"))
+    data = (tmp_path / "curve.png").read_bytes()
+    assert (
+        out == str(tmp_path / "curve.png") and data.startswith(PNG_SIGNATURE) and len(data) > 1000
+    )
+
+    # written through the atomic helper: a crash before the rename leaves the old file
+    def boom(src, dst):
+        raise OSError("crash")
+
+    monkeypatch.setattr(ckpt_mod.os, "replace", boom)
+    with pytest.raises(OSError):
+        plot_learning_curve(records(), tmp_path / "curve.png", ys="eval_return", group="seed")
+    assert (tmp_path / "curve.png").read_bytes() == data
+    assert sorted(os.listdir(tmp_path)) == ["curve.png", "m.jsonl"]
+
+
+def test_plot_rejects_missing_series(tmp_path):
+    with pytest.raises(ValueError, match="eval_return"):
+        plot_learning_curve([{"env_steps": 1}], tmp_path / "x.png")
