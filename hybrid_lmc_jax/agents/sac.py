@@ -1,0 +1,248 @@
+"""Soft Actor-Critic with automatic temperature (Haarnoja et al. 2018, arXiv:1812.05905).
+
+One SAC agent is one single RL policy pi_m of the ensemble (Section II-B); Algorithm 1,
+line "Compute targets and Update Q-function, policy, and target networks based on SAC".
+The losses follow brax ``agents/sac/losses.py``: a factory returns three pure functions.
+
+Hyperparameters follow "Training Details": Adam with learning rate 1e-3 for all three
+optimizers, discount 0.99, polyak rho = 0.995 (target <- rho target + (1 - rho) online),
+automatic temperature. Choices the paper leaves open:
+
+- target entropy: -act_dim (Haarnoja et al. 2018 v2, section 5 and the softlearning
+  defaults; brax uses -act_dim / 2). ``SACConfig.target_entropy=None`` means -act_dim.
+- initial temperature: alpha = 1.0, i.e. log_alpha = 0 (softlearning and brax defaults).
+- critic loss: 0.5 * mean over the batch of the sum over the twin critics of the squared
+  TD error (SpinningUp's loss_q1 + loss_q2, halved).
+- update order per step: critic (with the current alpha), actor (against the updated
+  critic), temperature (on the actor's pre-update samples), then the polyak target update.
+
+Terminations vs truncations: ``Transition.discount`` is 0 at a fall and 1 otherwise, so a
+time-limit truncation still bootstraps from Q(s', a').
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from hybrid_lmc_jax.agents.networks import (
+    Critic,
+    GaussianActor,
+    sample_tanh_gaussian,
+)
+
+
+class Transition(NamedTuple):
+    """A batch of transitions (shared by SAC and DDPG).
+
+    obs (B, obs_dim), action (B, act_dim) in normalized units [-1, 1] (the executed
+    policy part), reward (B,), next_obs (B, obs_dim), discount (B,): 0 where s' is a
+    termination (fall), 1 otherwise (including time-limit truncation).
+    """
+
+    obs: jax.Array
+    action: jax.Array
+    reward: jax.Array
+    next_obs: jax.Array
+    discount: jax.Array
+
+
+def check_transition(batch: Transition) -> None:
+    """Shape check at the update boundary: a (B, 1) reward would broadcast silently."""
+    lead = batch.obs.shape[:-1]
+    assert batch.obs.ndim >= 2, f"obs must be (B, obs_dim), got {batch.obs.shape}"
+    assert batch.next_obs.shape == batch.obs.shape, (batch.next_obs.shape, batch.obs.shape)
+    assert batch.action.shape[:-1] == lead, f"action {batch.action.shape} vs obs {lead}"
+    assert batch.reward.shape == lead, f"reward must be {lead}, got {batch.reward.shape}"
+    assert batch.discount.shape == lead, f"discount must be {lead}, got {batch.discount.shape}"
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """SAC hyperparameters (frozen, hashable: may be a static jit argument)."""
+
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden widths of the actor and of each critic (paper: 3-layer MLP)."""
+    lr: float = 1e-3
+    """Adam learning rate of the actor, the critics and the temperature (paper: 1e-3)."""
+    gamma: float = 0.99
+    """Discount factor (paper: 0.99)."""
+    polyak: float = 0.995
+    """rho of target <- rho * target + (1 - rho) * online (paper: 0.995)."""
+    target_entropy: float | None = None
+    """Target entropy of the temperature loss; None means -act_dim (Haarnoja et al.)."""
+    init_alpha: float = 1.0
+    """Initial temperature alpha (log_alpha = 0, as softlearning and brax)."""
+    reward_scale: float = 1.0
+    """Multiplies the reward in the critic target."""
+    n_critics: int = 2
+    """Number of critics whose minimum forms the target (twin critics: 2)."""
+
+
+class SACNetworks(NamedTuple):
+    actor: GaussianActor
+    critic: Critic
+
+
+@flax.struct.dataclass
+class SACState:
+    """The whole training state of one SAC agent; an ensemble stacks it on axis 0."""
+
+    actor_params: dict
+    critic_params: dict
+    target_critic_params: dict
+    log_alpha: jax.Array
+    actor_opt_state: optax.OptState
+    critic_opt_state: optax.OptState
+    alpha_opt_state: optax.OptState
+    step: jax.Array
+
+
+def make_sac_networks(cfg: SACConfig, act_dim: int) -> SACNetworks:
+    return SACNetworks(GaussianActor(act_dim, cfg.hidden), Critic(cfg.hidden, cfg.n_critics))
+
+
+def target_entropy_of(cfg: SACConfig, act_dim: int) -> float:
+    """cfg.target_entropy, or -act_dim when it is None."""
+    return -float(act_dim) if cfg.target_entropy is None else float(cfg.target_entropy)
+
+
+def make_sac_losses(actor: GaussianActor, critic: Critic, gamma: float, target_entropy: float,
+                    reward_scale: float = 1.0):
+    """Returns (critic_loss, actor_loss, alpha_loss), pure functions returning (loss, aux).
+
+    critic_loss(critic_params, actor_params, target_critic_params, alpha, batch, key):
+        y = reward_scale r + gamma d (min_i Q'_i(s', a') - alpha log pi(a'|s')),
+        a' ~ pi(.|s'); loss = 0.5 mean_B sum_i (Q_i(s, a) - y)^2; aux = mean Q(s, a).
+    actor_loss(actor_params, critic_params, alpha, batch, key):
+        mean(alpha log pi(a|s) - min_i Q_i(s, a)), a ~ pi(.|s); aux = mean log pi.
+    alpha_loss(log_alpha, actor_params, batch, key):
+        mean(alpha * stopgrad(-log pi(a|s) - target_entropy))  (Haarnoja v2, eq. (18));
+        aux = mean log pi.
+    """
+
+    def critic_loss(critic_params, actor_params, target_critic_params, alpha, batch, key):
+        mu, log_std = actor.apply(actor_params, batch.next_obs)
+        next_a, next_logp = sample_tanh_gaussian(mu, log_std, key)
+        next_q = critic.apply(target_critic_params, batch.next_obs, next_a)
+        next_v = jnp.min(next_q, axis=-1) - alpha * next_logp
+        y = batch.reward * reward_scale + gamma * batch.discount * next_v
+        q = critic.apply(critic_params, batch.obs, batch.action)
+        err = q - jax.lax.stop_gradient(y)[..., None]
+        return 0.5 * jnp.mean(jnp.sum(err * err, axis=-1)), jnp.mean(q)
+
+    def actor_loss(actor_params, critic_params, alpha, batch, key):
+        mu, log_std = actor.apply(actor_params, batch.obs)
+        a, logp = sample_tanh_gaussian(mu, log_std, key)
+        min_q = jnp.min(critic.apply(critic_params, batch.obs, a), axis=-1)
+        return jnp.mean(alpha * logp - min_q), jnp.mean(logp)
+
+    def alpha_loss(log_alpha, actor_params, batch, key):
+        mu, log_std = actor.apply(actor_params, batch.obs)
+        _, logp = sample_tanh_gaussian(mu, log_std, key)
+        gap = jax.lax.stop_gradient(-logp - target_entropy)
+        return jnp.mean(jnp.exp(log_alpha) * gap), jnp.mean(logp)
+
+    return critic_loss, actor_loss, alpha_loss
+
+
+def sac_init(cfg: SACConfig, key: jax.Array, obs_dim: int, act_dim: int) -> SACState:
+    """A fresh SAC agent; targets start equal to the online critics."""
+    nets = make_sac_networks(cfg, act_dim)
+    k_actor, k_critic = jax.random.split(key)
+    obs, act = jnp.zeros((obs_dim,), jnp.float32), jnp.zeros((act_dim,), jnp.float32)
+    actor_params = nets.actor.init(k_actor, obs)
+    critic_params = nets.critic.init(k_critic, obs, act)
+    log_alpha = jnp.asarray(jnp.log(cfg.init_alpha), jnp.float32)
+    opt = optax.adam(cfg.lr)
+    return SACState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=critic_params,
+        log_alpha=log_alpha,
+        actor_opt_state=opt.init(actor_params),
+        critic_opt_state=opt.init(critic_params),
+        alpha_opt_state=opt.init(log_alpha),
+        step=jnp.zeros((), jnp.int32),
+    )
+
+
+def polyak_update(target, online, polyak: float):
+    """target <- polyak * target + (1 - polyak) * online, leaf by leaf."""
+    return jax.tree.map(lambda t, o: polyak * t + (1.0 - polyak) * o, target, online)
+
+
+def gradient_step(opt, loss_fn, params, opt_state, *args):
+    """One optax step on ``loss_fn(params, *args) -> (loss, aux)``.
+
+    Returns (new_params, new_opt_state, loss, aux).
+    """
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+    updates, opt_state = opt.update(grads, opt_state, params)
+    return optax.apply_updates(params, updates), opt_state, loss, aux
+
+
+def sac_update(cfg: SACConfig, state: SACState, batch: Transition,
+               key: jax.Array) -> tuple[SACState, dict]:
+    """One gradient step of critic, actor and temperature, then the target update.
+
+    batch: a Transition with leading axis B. Returns the new state and scalar metrics
+    critic_loss, actor_loss, alpha_loss, alpha (after the step), entropy (-mean log pi
+    of the pre-update actor's samples) and q_mean (mean Q(s, a) over critics and batch).
+    Pure: jit it with ``functools.partial(sac_update, cfg)``; vmap it for an ensemble.
+    """
+    check_transition(batch)
+    act_dim = batch.action.shape[-1]
+    nets = make_sac_networks(cfg, act_dim)
+    critic_loss, actor_loss, alpha_loss = make_sac_losses(
+        nets.actor, nets.critic, cfg.gamma, target_entropy_of(cfg, act_dim), cfg.reward_scale)
+    opt = optax.adam(cfg.lr)
+    k_critic, k_actor, k_alpha = jax.random.split(key, 3)
+    alpha = jnp.exp(state.log_alpha)
+
+    critic_params, critic_opt, c_loss, q_mean = gradient_step(
+        opt, critic_loss, state.critic_params, state.critic_opt_state,
+        state.actor_params, state.target_critic_params, alpha, batch, k_critic)
+    actor_params, actor_opt, a_loss, _ = gradient_step(
+        opt, actor_loss, state.actor_params, state.actor_opt_state,
+        critic_params, alpha, batch, k_actor)
+    log_alpha, alpha_opt, al_loss, logp = gradient_step(
+        opt, alpha_loss, state.log_alpha, state.alpha_opt_state,
+        state.actor_params, batch, k_alpha)
+
+    new_state = SACState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=polyak_update(state.target_critic_params, critic_params,
+                                           cfg.polyak),
+        log_alpha=log_alpha,
+        actor_opt_state=actor_opt,
+        critic_opt_state=critic_opt,
+        alpha_opt_state=alpha_opt,
+        step=state.step + 1,
+    )
+    metrics = dict(critic_loss=c_loss, actor_loss=a_loss, alpha_loss=al_loss,
+                   alpha=jnp.exp(log_alpha), entropy=-logp, q_mean=q_mean)
+    return new_state, metrics
+
+
+def actor_act_dim(cfg: SACConfig, actor_params) -> int:
+    """act_dim of a GaussianActor's parameters (its last layer has 2 * act_dim outputs)."""
+    return actor_params["params"][f"Dense_{len(cfg.hidden)}"]["bias"].shape[-1] // 2
+
+
+def sac_act(cfg: SACConfig, actor_params, obs: jax.Array, key: jax.Array,
+            deterministic=False) -> jax.Array:
+    """Action of one SAC policy in [-1, 1]: tanh(mu) if deterministic, else a tanh sample.
+
+    obs (..., obs_dim) -> (..., act_dim). ``deterministic`` may be a traced bool.
+    """
+    actor = GaussianActor(actor_act_dim(cfg, actor_params), cfg.hidden)
+    mu, log_std = actor.apply(actor_params, obs)
+    a, _ = sample_tanh_gaussian(mu, log_std, key)
+    return jnp.where(deterministic, jnp.tanh(mu), a)
