@@ -179,7 +179,7 @@ class SatyrrEnv(Env):
         }
         obs = self._observe(meas, des, info)
         zero = jnp.zeros((), jnp.float32)
-        return State(data, obs, zero, zero, self._metrics(meas, des, zero, zero), info)
+        return State(data, obs, zero, zero, self._metrics(meas, des, zero, zero, zero, zero), info)
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg, info = self.config, state.info
@@ -210,7 +210,7 @@ class SatyrrEnv(Env):
             "fell": fell,
         }
         obs = self._observe(new, des_new, info)
-        metrics = self._metrics(new, des_new, w.tau_c, reward)
+        metrics = self._metrics(new, des_new, w.tau_c, reward, w.left, w.right)
         return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
                              done=fell, metrics=metrics, info=info)
 
@@ -238,13 +238,14 @@ class SatyrrEnv(Env):
         return fell.astype(jnp.float32)
 
     @staticmethod
-    def _metrics(meas, des: Desired, tau_c, reward) -> dict[str, jax.Array]:
+    def _metrics(meas, des: Desired, tau_c, reward, left, right) -> dict[str, jax.Array]:
         f = jnp.float32
         return {
             "x": meas.x.astype(f), "x_des": des.q[0], "xdot": meas.xdot.astype(f),
             "xdot_des": des.q[2], "theta": meas.theta.astype(f), "yaw": meas.yaw.astype(f),
             "yaw_des": jnp.asarray(des.yaw, f), "tau_c": jnp.asarray(tau_c, f),
-            "reward": jnp.asarray(reward, f),
+            "reward": jnp.asarray(reward, f), "tau_left": jnp.asarray(left, f),
+            "tau_right": jnp.asarray(right, f),
         }
 
     def phys_batch(self, params: list[PhysicalParams]) -> ParamBatch:

@@ -16,25 +16,17 @@ the caller is expected to start updates only after a warm-up fill.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from hybrid_lmc_jax.agents.sac import Transition  # noqa: E402,F401  (the stored pytree)
+
 DEFAULT_CAPACITY = 1_000_000
 _MAX_CAPACITY = 2**31 - 1
-
-
-class Transition(NamedTuple):
-    """One environment transition; the fused (executed) action is what is stored."""
-
-    obs: jax.Array  # (obs_dim,)
-    action: jax.Array  # (act_dim,)
-    reward: jax.Array  # ()
-    next_obs: jax.Array  # (obs_dim,)
-    discount: jax.Array  # (), 1 - terminal (time-limit truncation keeps 1)
 
 
 @struct.dataclass

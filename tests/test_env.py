@@ -1,0 +1,195 @@
+"""The SATYRR env (issue: environment): shapes and NaNs for every task x case, the 15
+observation entries by hand, the masks, eq. (6) by hand, no retracing on resets with new
+physical parameters and references, and brax's own SAC training on the env."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hybrid_lmc_jax.control.lqr import PAPER_K
+from hybrid_lmc_jax.envs import MASKS, OBS_NAMES, EnvConfig, ParamRanges, SatyrrEnv, reward_eq6
+from hybrid_lmc_jax.robot import CASES, PhysicalParams
+from hybrid_lmc_jax.robot import params as P
+
+TASKS = ("balance", "velocity", "position", "human")
+
+
+def _rollout_fn(env, n_steps):
+    def run(keys, phys):
+        st = jax.vmap(env.reset_with)(keys, phys)
+
+        def body(s, k):
+            a = jax.random.uniform(k, (keys.shape[0], 1), minval=-1, maxval=1)
+            s = jax.vmap(env.step)(s, a)
+            return s, (s.obs, s.reward, s.done)
+
+        ks = jax.random.split(keys[0], n_steps)
+        return jax.lax.scan(body, st, ks)[1]
+
+    return jax.jit(run)
+
+
+@pytest.fixture(scope="module")
+def csv_task(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cmds") / "cmds.csv"
+    t = np.arange(0, 3.0, 0.1)
+    rows = ["t,x_des,xdot_des,yaw_des"] + [f"{a:.2f},{0.2*a:.4f},0.2,{0.1*a:.4f}" for a in t]
+    path.write_text("\n".join(rows) + "\n")
+    return f"file:{path}"
+
+
+@pytest.mark.parametrize("task", TASKS + ("csv",))
+def test_every_task_and_case_reset_and_200_steps(task, csv_task):
+    name = csv_task if task == "csv" else task
+    env = SatyrrEnv(task=name, episode_time=2.0)
+    cases = [CASES[c] for c in ("case1", "case2", "case3")]
+    phys = env.phys_batch(cases)
+    keys = jax.random.split(jax.random.PRNGKey(1), 3)
+    obs, rew, done = _rollout_fn(env, 200)(keys, phys)
+    assert obs.shape == (200, 3, 15) and rew.shape == (200, 3) and done.shape == (200, 3)
+    assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
+
+
+def test_observation_entries_by_hand_over_3_scripted_steps():
+    env = SatyrrEnv(task="velocity", params=CASES["case2"], init_pitch=0.04)
+    reset = jax.jit(env.reset)
+    step = jax.jit(env.step)
+    st = reset(jax.random.PRNGKey(3))
+    ref = st.info["ref"]
+    K = np.array(PAPER_K)
+    actions = [0.3, -0.2, 0.5]
+    qs, x_des = [], []
+
+    def record(s, t):
+        m = env.robot.measure(s.pipeline_state)
+        qs.append(np.array([m.x, m.theta, m.xdot, m.thetadot], np.float64))
+        d = env.task(ref, t * env.dt)
+        x_des.append((float(d.x), float(d.xdot)))
+
+    record(st, 0)
+    for k, a in enumerate(actions):
+        prev_q, (xd_prev, xdotd_prev) = qs[-1], x_des[-1]
+        st = step(st, jnp.array([a]))
+        record(st, k + 1)
+        q, (xd, _) = qs[-1], x_des[-1]
+        tau_lqr = -P.R_WHEEL * K @ (prev_q - np.array([xd_prev, 0.0, xdotd_prev, 0.0]))
+        tau_phi = 1.0 * a
+        hist = [max(0, k + 1 - 2), max(0, k), k + 1]  # ticks k-1, k, k+1 (clamped at reset)
+        expected = np.concatenate([
+            q, [tau_lqr, tau_phi, tau_lqr + tau_phi], [xd, 0.0],
+            [x_des[i][0] - qs[i][0] for i in hist], [qs[i][2] for i in hist]])
+        np.testing.assert_allclose(np.asarray(st.obs), expected, rtol=1e-4, atol=1e-5,
+                                   err_msg=f"tick {k + 1}: {OBS_NAMES}")
+    # the LQR torque offered to the agent for the next action is that of the new state
+    q, (xd, xdotd) = qs[-1], x_des[-1]
+    assert float(st.info["tau_lqr"]) == pytest.approx(
+        -P.R_WHEEL * K @ (q - np.array([xd, 0, xdotd, 0])), rel=1e-4, abs=1e-6)
+
+
+@pytest.mark.parametrize("mask,dropped", [
+    ("full", ()),
+    ("no_history", ("x_err_tm2", "x_err_tm1", "x_err_t", "xdot_tm2", "xdot_tm1", "xdot_t")),
+    ("no_torques", ("tau_lqr_prev", "tau_phi_prev", "tau_c_prev")),
+    ("no_both", ("x_err_tm2", "x_err_tm1", "x_err_t", "xdot_tm2", "xdot_tm1", "xdot_t",
+                 "tau_lqr_prev", "tau_phi_prev", "tau_c_prev")),
+])
+def test_ablation_masks_remove_exactly_their_entries(mask, dropped):
+    kept = [OBS_NAMES[i] for i in MASKS[mask]]
+    assert kept == [n for n in OBS_NAMES if n not in dropped]
+    assert len(kept) == {"full": 15, "no_history": 9, "no_torques": 12, "no_both": 6}[mask]
+    full = SatyrrEnv(task="balance")
+    env = SatyrrEnv(task="balance", obs_mask=mask)
+    key = jax.random.PRNGKey(0)
+    s_full, s = full.reset(key), env.reset(key)
+    assert env.observation_size == len(kept)
+    np.testing.assert_array_equal(np.asarray(s.obs), np.asarray(s_full.obs)[list(MASKS[mask])])
+
+
+def test_unknown_mask_and_option_rejected():
+    with pytest.raises(ValueError, match="unknown observation mask"):
+        SatyrrEnv(obs_mask="no_legs")
+    with pytest.raises(ValueError, match="unknown env option"):
+        SatyrrEnv(episode_len=3)
+
+
+def test_reward_eq6_by_hand():
+    # e_x = 1.0 - 0.8 = 0.2, e_th = -0.1; -sqrt(0.02^2 + 0.01^2) = -0.0223607;
+    # in band (|0.2| < 1, |0.1| < 0.35): +1; improving (0.2 < 0.3, 0.1 < 0.2): +1
+    assert float(reward_eq6(1.0, 0.8, 0.1, 0.7, 0.2)) == pytest.approx(2 - 0.0223607, abs=1e-6)
+    # e_x = -1.5 out of band: 0; |e_x| 1.5 > |e'_x| 1.2, not improving: 0; -0.15
+    assert float(reward_eq6(0.0, 1.5, 0.0, 1.2, 0.0)) == pytest.approx(-0.15, abs=1e-6)
+    # position improves (0.1 < 0.2) but pitch does not (0.3 > 0.2): -sqrt(0.01^2+0.03^2)+1
+    assert float(reward_eq6(0.5, 0.4, 0.3, 0.3, 0.2)) == pytest.approx(1 - 0.0316228, abs=1e-6)
+    # pitch outside 0.35 band: only the tracking term, improving needs both
+    assert float(reward_eq6(0.0, 0.0, 0.5, 0.0, 0.6)) == pytest.approx(-0.05, abs=1e-6)
+
+
+def test_new_params_and_references_do_not_retrace():
+    env = SatyrrEnv(task="velocity", randomize=ParamRanges())
+    traces = {"n": 0}
+
+    def episode(key, phys):
+        traces["n"] += 1
+        s = jax.vmap(env.reset_with)(jax.random.split(key, 2), phys)
+        s = jax.vmap(env.step)(s, jnp.zeros((2, 1)))
+        return s.obs, s.info["phys"], s.info["ref"]
+
+    f = jax.jit(episode)
+    draws = []
+    for i, (m1, m2) in enumerate([(4.05, 8.0), (14.0, 3.0), (6.0, 6.5)]):
+        phys = env.phys_batch([PhysicalParams(mass=m1, gear=1.0 + 0.1 * i),
+                               PhysicalParams(mass=m2, friction=0.7)])
+        obs, ph, ref = f(jax.random.PRNGKey(i), phys)
+        np.testing.assert_allclose(np.asarray(ph.mass), [m1, m2], rtol=1e-6)
+        draws.append(np.asarray(ref[0]))
+    assert traces["n"] == 1
+    assert not np.allclose(draws[0], draws[1])  # new references every reset
+    # randomized resets draw new physics every time, also without retracing
+    r = jax.jit(jax.vmap(env.reset))
+    a = r(jax.random.split(jax.random.PRNGKey(0), 64)).info["phys"]
+    b = r(jax.random.split(jax.random.PRNGKey(1), 64)).info["phys"]
+    assert np.all((np.asarray(a.mass) >= 3.0) & (np.asarray(a.mass) <= 15.0))
+    assert np.std(np.asarray(a.mass)) > 1.0 and not np.allclose(a.mass, b.mass)
+    assert r._cache_size() == 1
+
+
+def test_fall_terminates_and_time_limit_truncates():
+    env = SatyrrEnv(task="balance", episode_time=0.05, lqr_in_loop=False, init_pitch=0.0)
+    st = env.reset(jax.random.PRNGKey(0))
+    step = jax.jit(env.step)
+    for _ in range(5):
+        st = step(st, jnp.zeros(1))
+    assert float(st.info["truncation"]) == 1.0 and float(st.done) == 0.0
+    fall = SatyrrEnv(task="balance", lqr_in_loop=False, init_pitch=0.3)
+    st = fall.reset(jax.random.PRNGKey(2))
+    fstep = jax.jit(fall.step)
+    for _ in range(100):
+        st = fstep(st, jnp.zeros(1))
+        if float(st.done):
+            break
+    assert float(st.done) == 1.0 and float(st.info["truncation"]) == 0.0
+    assert abs(float(st.metrics["theta"])) > fall.config.fall_pitch
+
+
+def test_brax_sac_trains_on_the_env():
+    from hybrid_lmc_jax.brax_compat import ensure_brax_trainers_run
+
+    ensure_brax_trainers_run()
+    from brax import envs
+    from brax.training.agents.sac import networks as sac_networks
+    from brax.training.agents.sac import train as sac
+
+    env = envs.get_environment("satyrr", task="balance", episode_time=0.5)
+    assert isinstance(env, SatyrrEnv) and isinstance(env.config, EnvConfig)
+    seen = []
+    _, params, metrics = sac.train(
+        environment=env, num_timesteps=400, episode_length=50, num_envs=4, num_eval_envs=2,
+        batch_size=16, num_evals=2, min_replay_size=32, max_replay_size=2000,
+        network_factory=functools.partial(sac_networks.make_sac_networks,
+                                          hidden_layer_sizes=(16, 16)),
+        progress_fn=lambda s, m: seen.append((s, float(m["eval/episode_reward"]))))
+    assert len(seen) == 2 and all(np.isfinite(r) for _, r in seen)
+    assert seen[-1][0] >= 400
