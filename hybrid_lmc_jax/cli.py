@@ -52,8 +52,64 @@ def cmd_lqr(a: LqrArgs) -> int:
     return 0
 
 
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(t.strip() for t in text.split(",") if t.strip())
+
+
+@dataclasses.dataclass
+class TrainArgs:
+    """Train a controller (any of the seven methods) on the SATYRR env.
+
+    Several cases (--case case1,case2) or a grid (--mass 4,8 --gear 1,1.3: the product of
+    the lists) and several seeds (--seeds S) train batched in one program, one output
+    folder per run. Writes DIR/config.json, DIR/metrics.jsonl, DIR/checkpoints/,
+    DIR/policy.npz (or DIR/RUN/policy.npz) and DIR/learning_curve.png."""
+
+    method: str = opt("hybrid_lmc", "lqr, ddpg, sac, ddpg_lqr, sac_lqr, bcf or hybrid_lmc")
+    task: str = opt("velocity", "balance, velocity, position, human or file:PATH.csv")
+    case: tuple[str, ...] | None = opt(None, "physical case(s) of Table II: case1, case2, "
+                                       "case3 (comma-separated for several runs)",
+                                       parse=_names, metavar="CASES")
+    mass: tuple[float, ...] | None = opt(None, "torso mass(es) in kg (a list makes a grid)",
+                                         parse=parse_floats(None, "--mass"), metavar="KG")
+    gear: tuple[float, ...] | None = opt(None, "wheel gear scale(s)",
+                                         parse=parse_floats(None, "--gear"), metavar="G")
+    friction: tuple[float, ...] | None = opt(None, "wheel-floor friction scale(s)",
+                                             parse=parse_floats(None, "--friction"), metavar="MU")
+    com: tuple[float, ...] | None = opt(None, "torso CoM shift(s) in m along its vertical axis",
+                                        parse=parse_floats(None, "--com"), metavar="M")
+    randomize: bool = opt(False, "domain randomization: new physical parameters at every reset")
+    preset: str = opt("fast", "fast (many envs, large batches) or paper (the paper's schedule)")
+    envs: int | None = opt(None, "parallel envs (preset default)")
+    steps: int | None = opt(None, "env steps per run (preset default)")
+    seeds: int = opt(1, "seeds trained together in one program (vmapped)")
+    members: int | None = opt(None, "ensemble size M for bcf / hybrid_lmc (default 10)")
+    batch: int | None = opt(None, "minibatch per member (preset default)")
+    grad_steps: int | None = opt(None, "gradient steps per iteration (preset default)")
+    buffer: int | None = opt(None, "replay buffer size (transitions)")
+    obs_mask: str = opt("full", "observation: full, no_history, no_torques, no_both (Table III)")
+    lqr_gains: tuple[float, ...] | None = opt(None, "LQR gain K1,K2,K3,K4 (default: the paper's)",
+                                              parse=parse_floats(4, "--lqr-gains"),
+                                              metavar="K1,K2,K3,K4")
+    agent_selection: str = opt("all", "all (every member updates) or random_one (Algorithm 1, "
+                               "one random member per iteration)")
+    episode_time: float = opt(10.0, "episode length in s")
+    seed: int = opt(0, "first seed")
+    checkpoint_buffer: bool = opt(True, "include the replay buffer in checkpoints (exact resume)")
+    out: str = opt("runs/train", "output directory")
+    resume: str | None = opt(None, "resume the run in this directory (its config.json)")
+    progress: bool | None = opt(None, "progress bar (default: on a terminal)")
+
+
+def cmd_train(a: TrainArgs) -> int:
+    from hybrid_lmc_jax.run_train import train_command
+
+    return train_command(a)
+
+
 COMMANDS = {
     "lqr": (LqrArgs, cmd_lqr),
+    "train": (TrainArgs, cmd_train),
 }
 
 

@@ -1,0 +1,133 @@
+"""``hlmc train``: build the TrainConfig from the options, train, export, plot."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+from hybrid_lmc_jax.choices import check_method, check_task, physical_cases
+from hybrid_lmc_jax.cliutil import UserError
+
+
+def _config(a):
+    from hybrid_lmc_jax.envs import EnvConfig, ParamRanges, mask_indices
+    from hybrid_lmc_jax.training.presets import preset
+
+    check_method(a.method)
+    check_task(a.task, a.episode_time)
+    try:
+        mask_indices(a.obs_mask)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    cases = physical_cases(a.case, a.mass, a.gear, a.friction, a.com)
+    if a.randomize and cases:
+        raise UserError("give either --randomize or physical cases, not both")
+    env_kw = dict(task=a.task, episode_time=a.episode_time, obs_mask=a.obs_mask)
+    if a.lqr_gains is not None:
+        env_kw["lqr_gains"] = tuple(a.lqr_gains)
+    if a.randomize:
+        env_kw["randomize"] = ParamRanges()
+    if len(cases) == 1:
+        env_kw["params"] = cases[0][1]
+    over = {k: v for k, v in dict(num_envs=a.envs, total_steps=a.steps, members=a.members,
+                                  batch_size=a.batch, grad_steps=a.grad_steps,
+                                  buffer_size=a.buffer).items() if v is not None}
+    try:
+        cfg = preset(a.preset, method=a.method, env=EnvConfig(**env_kw), seed=a.seed,
+                     agent_selection=a.agent_selection,
+                     checkpoint_buffer=a.checkpoint_buffer, **over)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    return cfg, (cases if len(cases) > 1 else None)
+
+
+def _resume_config(out: str):
+    from hybrid_lmc_jax.training.configio import train_config_from_dict
+    from hybrid_lmc_jax.training.loop import Run
+
+    path = os.path.join(out, "config.json")
+    try:
+        with open(path) as f:
+            doc = json.load(f)
+        cfg = train_config_from_dict(doc["train_config"])
+        runs = [Run(r["name"], int(r["seed"]), tuple(r["phys_lo"]), tuple(r["phys_hi"]))
+                for r in doc["runs"]]
+    except FileNotFoundError:
+        raise UserError(f"--resume {out}: no config.json there") from None
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise UserError(f"--resume {out}: unreadable config.json ({e})") from None
+    return cfg, runs
+
+
+def _check_writable(out: str) -> None:
+    try:
+        os.makedirs(out, exist_ok=True)
+        probe = os.path.join(out, ".write_test")
+        with open(probe, "w") as f:
+            f.write("")
+        os.unlink(probe)
+    except OSError as e:
+        raise UserError(f"cannot write to {out}: {e.strerror or e}") from None
+
+
+def finish_outputs(result, out: str) -> list[str]:
+    """Export each run's policy and draw the learning curve; returns the written paths."""
+    from hybrid_lmc_jax.export import export_policy
+    from hybrid_lmc_jax.training.configio import to_dict
+    from hybrid_lmc_jax.training.logs import plot_learning_curve
+    from hybrid_lmc_jax.training.loop import run_state
+
+    prog, paths = result.program, []
+    tr = prog.trainer
+    many = len(prog.runs) > 1
+    for r, run in enumerate(prog.runs):
+        d = os.path.join(out, run.name) if many else out
+        os.makedirs(d, exist_ok=True)
+        ts = run_state(result.state, r)
+        env_cfg = dataclasses.replace(tr.env.config)
+        if run.phys_lo == run.phys_hi:
+            from hybrid_lmc_jax.robot import PhysicalParams
+
+            env_cfg = dataclasses.replace(env_cfg, params=PhysicalParams(*run.phys_lo))
+        paths.append(export_policy(os.path.join(d, "policy.npz"), tr.spec,
+                                   ts.agent.actor_params, env_cfg,
+                                   {**to_dict(tr.config), "run": run._asdict()}))
+    metrics = os.path.join(out, "metrics.jsonl")
+    if os.path.exists(metrics) and os.path.getsize(metrics) > 0:
+        paths.append(plot_learning_curve(metrics, os.path.join(out, "learning_curve.png"),
+                                         ys=("eval_return", "eval_rmse_position"),
+                                         group="run" if many else None,
+                                         title=f"{tr.config.method} on {tr.config.env.task}"))
+    return paths
+
+
+def train_command(a) -> int:
+    from hybrid_lmc_jax.training.loop import TrainingStopped, make_runs, train_loop
+    from hybrid_lmc_jax.training.memory import DoesNotFit
+
+    if a.resume:
+        cfg, runs = _resume_config(a.resume)
+        out = a.resume
+    else:
+        cfg, cases = _config(a)
+        try:
+            runs = make_runs(cfg, a.seeds, cases)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        out = a.out
+    _check_writable(out)
+    try:
+        result = train_loop(cfg, runs, out, resume=bool(a.resume), progress=a.progress)
+    except DoesNotFit as e:
+        raise UserError(str(e)) from None
+    except TrainingStopped as e:
+        print(str(e))
+        return 3
+    except FileNotFoundError as e:
+        raise UserError(str(e)) from None
+    if result.interrupted:
+        return 130
+    for p in finish_outputs(result, out):
+        print(f"wrote {p}")
+    return 0

@@ -1,0 +1,232 @@
+"""The host side of training: runs (seeds x cases) as one vmapped program, chunk by chunk.
+
+Between jitted chunks the host shows progress (env steps, env steps/s, return, tracking
+RMSE, temperature, sigma_Pi^2 against sigma_H^2), appends to ``metrics.jsonl`` and the
+TensorBoard log, runs the deterministic evaluation and writes checkpoints. Files of a run
+directory ``DIR``:
+
+    DIR/config.json         the TrainConfig and the runs
+    DIR/metrics.jsonl       one line per chunk and run
+    DIR/tb/                 TensorBoard events
+    DIR/checkpoints/        ckpt_{iteration}.npz (atomic; the last 3 are kept)
+    DIR/policy.npz          the exported policy (one run) or DIR/<run>/policy.npz (several)
+    DIR/learning_curve.png  evaluation return and position RMSE against env steps
+
+Ctrl-C writes a checkpoint of the last completed chunk, then exits. A non-finite loss or
+parameter stops training with a message naming the iteration and the quantity; the last
+good checkpoint stays as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hybrid_lmc_jax.robot import PhysicalParams
+from hybrid_lmc_jax.training.checkpoint import CheckpointManager, atomic_write_text, to_jsonable
+from hybrid_lmc_jax.training.logs import JsonlLogger, Progress, TensorBoardLogger
+from hybrid_lmc_jax.training.memory import check_fits, tree_bytes
+from hybrid_lmc_jax.training.trainer import (
+    TrainConfig,
+    Trainer,
+    TrainState,
+    eval_summary,
+    make_train,
+    phys_range,
+)
+
+
+class TrainingStopped(RuntimeError):
+    """Training stopped on a non-finite quantity (the message names it)."""
+
+
+class Run(NamedTuple):
+    """One run of a batched program: a seed and a physical case (or range)."""
+
+    name: str
+    seed: int
+    phys_lo: tuple[float, float, float, float]
+    phys_hi: tuple[float, float, float, float]
+
+
+def make_runs(cfg: TrainConfig, seeds: int = 1,
+              cases: list[tuple[str, PhysicalParams]] | None = None) -> list[Run]:
+    """Runs for ``seeds`` seeds (cfg.seed, cfg.seed+1, ...) x ``cases`` (default: the
+    config's own case or randomization range)."""
+    if seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {seeds}")
+    if cases:
+        grid = [(n, p.as_tuple(), p.as_tuple()) for n, p in cases]
+    else:
+        lo, hi = phys_range(cfg)
+        grid = [("", tuple(map(float, lo)), tuple(map(float, hi)))]
+    runs = []
+    for name, lo, hi in grid:
+        for s in range(seeds):
+            seed = cfg.seed + s
+            label = "_".join(x for x in (name, f"seed{seed}" if seeds > 1 else "") if x)
+            runs.append(Run(label or "run", seed, lo, hi))
+    return runs
+
+
+class Program(NamedTuple):
+    trainer: Trainer
+    runs: list[Run]
+    init: object  # jitted: () -> TrainState batched over runs
+    chunk: object  # jitted: TrainState -> (TrainState, metrics)
+    evaluate: object  # jitted: TrainState -> eval RunningErrors batched over runs
+
+
+def build_program(cfg: TrainConfig, runs: list[Run]) -> Program:
+    tr = make_train(cfg)
+    keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in runs])
+    lo = jnp.asarray([r.phys_lo for r in runs], jnp.float32)
+    hi = jnp.asarray([r.phys_hi for r in runs], jnp.float32)
+    eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
+    init = jax.jit(lambda: jax.vmap(tr.init)(keys, lo, hi))
+    chunk = jax.jit(jax.vmap(tr.chunk))
+    ev = jax.vmap(tr.evaluate)
+    evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi, eval_keys))
+    return Program(tr, runs, init, chunk, evaluate)
+
+
+def memory_plan(prog: Program) -> str:
+    """Check, before anything is allocated, that the runs' state fits the device."""
+    shapes = jax.eval_shape(prog.init)
+    items = {"replay buffer": tree_bytes(shapes.buffer), "agents": tree_bytes(shapes.agent),
+             "env states": tree_bytes(shapes.env_state)}
+    return check_fits(items)
+
+
+def _finite_problem(m: dict, runs: list[Run]) -> str | None:
+    for k, v in m.items():
+        arr = np.asarray(v, dtype=np.float64)
+        bad = ~np.isfinite(arr) if k != "params_finite" else arr < 1
+        if np.any(bad):
+            r = int(np.argmax(bad))
+            what = "a network parameter" if k == "params_finite" else k
+            it = int(np.asarray(m["iteration"])[r])
+            return f"non-finite {what} at iteration {it} (run {runs[r].name})"
+    return None
+
+
+def _records(m: dict, runs: list[Run], extra: list[dict]) -> list[dict]:
+    out = []
+    for r, run in enumerate(runs):
+        rec = {"run": run.name, "seed": run.seed}
+        rec.update({k: float(np.asarray(v)[r]) for k, v in m.items()})
+        eps = rec.get("episodes", 0.0)
+        rec["episode_return"] = rec["ended_return"] / eps if eps > 0 else float("nan")
+        rec.update(extra[r] if extra else {})
+        out.append(rec)
+    return out
+
+
+def _eval_records(prog: Program, ts) -> list[dict]:
+    acc = jax.device_get(prog.evaluate(ts))
+    return [eval_summary(jax.tree_util.tree_map(lambda x, r=r: x[r], acc), prog.trainer.env)
+            for r in range(len(prog.runs))]
+
+
+def _show(records: list[dict], sigma_h2: float) -> dict:
+    def mean(k):
+        vals = [r[k] for r in records if k in r and math.isfinite(r[k])]
+        return float(np.mean(vals)) if vals else float("nan")
+
+    fields = {"ret": mean("episode_return"), "alpha": mean("alpha"),
+              "var_pi": mean("var_pi"), "var_h": sigma_h2}
+    if "eval_rmse_position" in records[0]:
+        fields["eval_ret"] = mean("eval_return")
+        fields["rmse_x"] = mean("eval_rmse_position")
+    return fields
+
+
+def save_config(out_dir: str, cfg: TrainConfig, runs: list[Run]) -> None:
+    doc = {"train_config": to_jsonable(dataclasses.asdict(cfg)),
+           "runs": [r._asdict() for r in runs]}
+    atomic_write_text(os.path.join(out_dir, "config.json"), json.dumps(doc, indent=2) + "\n")
+
+
+class TrainResult(NamedTuple):
+    state: TrainState
+    program: Program
+    interrupted: bool
+    records: list[dict]
+
+
+def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = False,
+               progress: bool | None = None, max_chunks: int | None = None,
+               log=print) -> TrainResult:
+    """Train all ``runs`` to ``cfg.total_steps`` (or ``max_chunks`` more chunks)."""
+    os.makedirs(out_dir, exist_ok=True)
+    prog = build_program(cfg, runs)
+    log(f"memory: {memory_plan(prog)}")
+    log(f"devices: {len(jax.devices())} x {jax.devices()[0].device_kind}; runs: {len(runs)}; "
+        f"method {cfg.method}, M={prog.trainer.sizes.members}, {cfg.num_envs} envs")
+    ckpt = CheckpointManager(os.path.join(out_dir, "checkpoints"), keep=3,
+                             exclude=() if cfg.checkpoint_buffer else ("buffer",))
+    ts = prog.init()
+    if resume:
+        restored = ckpt.restore(ts)
+        if restored is None:
+            raise FileNotFoundError(f"nothing to resume in {out_dir}/checkpoints")
+        ts, meta = restored
+        log(f"resumed from iteration {meta['step']}")
+    else:
+        save_config(out_dir, cfg, runs)
+    sz = prog.trainer.sizes
+    done_chunks = int(np.asarray(ts.iteration)[0]) // cfg.iters_per_chunk
+    todo = sz.chunks - done_chunks if max_chunks is None else min(max_chunks,
+                                                                  sz.chunks - done_chunks)
+    records: list[dict] = []
+    jsonl = JsonlLogger(os.path.join(out_dir, "metrics.jsonl"))
+    tb = TensorBoardLogger(os.path.join(out_dir, "tb"))
+    bar = Progress(cfg.total_steps * len(runs), desc=f"{cfg.method}", disable=(
+        None if progress is None else not progress))
+    bar.update(done_chunks * cfg.iters_per_chunk * sz.steps_per_iter * len(runs))
+    t0, interrupted = time.monotonic(), False
+    try:
+        for c in range(done_chunks, done_chunks + todo):
+            new_ts, m = prog.chunk(ts)
+            m = jax.device_get(m)
+            problem = _finite_problem(m, runs)
+            if problem:
+                last = ckpt.latest()
+                raise TrainingStopped(f"training stopped: {problem}; last good checkpoint: "
+                                      f"{last or 'none written yet'}")
+            ts = new_ts
+            evals = _eval_records(prog, ts) if (c + 1) % cfg.eval_every == 0 else []
+            recs = _records(m, runs, evals)
+            wall = time.monotonic() - t0
+            for rec in recs:
+                rec.update(chunk=c + 1, wall_s=wall)
+                jsonl.log(rec)
+                tb.log(int(rec["env_steps"]), {f"{rec['run']}/{k}": v for k, v in rec.items()
+                                               if isinstance(v, float)})
+            records.extend(recs)
+            bar.update(cfg.iters_per_chunk * sz.steps_per_iter * len(runs),
+                       **_show(recs, cfg.sigma_h2))
+            if (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks:
+                ckpt.save(int(np.asarray(ts.iteration)[0]), ts, {"chunk": c + 1})
+    except KeyboardInterrupt:
+        interrupted = True
+        path = ckpt.save(int(np.asarray(ts.iteration)[0]), ts, {"interrupted": True})
+        bar.write(f"interrupted: checkpoint written to {path}; resume with --resume {out_dir}")
+    finally:
+        bar.close()
+        jsonl.close()
+        tb.close()
+    return TrainResult(ts, prog, interrupted, records)
+
+
+def run_state(ts: TrainState, r: int) -> TrainState:
+    """Run r of a batched TrainState."""
+    return jax.tree_util.tree_map(lambda x: x[r], ts)

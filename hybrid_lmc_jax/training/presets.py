@@ -1,0 +1,48 @@
+"""Named training presets.
+
+* ``paper``: the paper's schedule (Training Details; OpenAI Spinning Up's SAC, which the
+  paper says it follows): one env, epochs of 4,000 steps, an update phase every 1,000
+  steps (1,000 gradient steps of batch 64, Spinning Up's ``update_every`` convention),
+  buffer 1e6, 500 epochs (2e6 steps), 1,000 warm-up steps, 256x256 networks, M = 10.
+* ``fast`` (default): many envs, bigger batches and fewer, larger updates, for wall-clock
+  to a good policy on one GPU; on a CPU the same shape with few envs. The numbers are
+  tuned on an H100 (see experiments/results/bench.md: time to target); the ratio of
+  gradient steps to collected transitions is what governs sample efficiency here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+
+from hybrid_lmc_jax.agents import SACConfig
+from hybrid_lmc_jax.training.trainer import TrainConfig
+
+PRESETS = ("fast", "paper")
+
+
+def on_accelerator() -> bool:
+    return jax.default_backend() in ("gpu", "cuda", "rocm", "tpu")
+
+
+def preset(name: str, **overrides) -> TrainConfig:
+    """The TrainConfig of preset ``name`` with ``overrides`` (TrainConfig fields) applied."""
+    if name == "paper":
+        base = TrainConfig(num_envs=1, collect_steps=1000, grad_steps=1000, batch_size=64,
+                           buffer_size=1_000_000, warmup_steps=1000, total_steps=2_000_000,
+                           iters_per_chunk=4, eval_every=1, checkpoint_every=5,
+                           sac=SACConfig(hidden=(256, 256)))
+    elif name == "fast":
+        if on_accelerator():
+            base = TrainConfig(num_envs=1024, collect_steps=2, grad_steps=8, batch_size=512,
+                               buffer_size=1_000_000, warmup_steps=20_000,
+                               total_steps=2_000_000, iters_per_chunk=50, eval_every=1,
+                               checkpoint_every=10)
+        else:
+            base = TrainConfig(num_envs=8, collect_steps=4, grad_steps=8, batch_size=128,
+                               buffer_size=200_000, warmup_steps=2_000, total_steps=100_000,
+                               iters_per_chunk=125, eval_every=1, checkpoint_every=5)
+    else:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return dataclasses.replace(base, **overrides)

@@ -1,0 +1,385 @@
+"""The scan-based trainer: ``make_train(cfg)`` for any of the seven methods.
+
+One *iteration* collects ``collect_steps`` ticks in ``num_envs`` parallel envs (acting with
+the method's behaviour policy, :mod:`hybrid_lmc_jax.agents.policy`), inserts them into the
+shared device replay buffer, and runs ``grad_steps`` gradient steps of every member (a
+``lax.scan``; each member draws its own minibatch with its own key, vmapped). A *chunk* is
+``iters_per_chunk`` iterations inside one ``lax.scan``, jitted once; between chunks the host
+shows progress, evaluates, logs and checkpoints (:mod:`hybrid_lmc_jax.training.loop`).
+
+Everything a run depends on is data in :class:`TrainState` - the agents, the buffer, the
+env states, the RNG, counters, and the run's physical-parameter range ``phys_lo/phys_hi``
+(a fixed case has lo = hi) - so runs (seeds x cases) are a ``vmap`` of the same program.
+
+Resets: envs that fall or reach the time limit restart from a pool of fresh resets drawn
+at the start of each iteration (new physical parameters, reference and initial lean). An
+env that ends twice within one iteration restarts from the same pool entry both times
+(only possible when ``collect_steps`` exceeds the shortest episode).
+
+Algorithm 1's "Select a single agent randomly among M policies" is read two ways, chosen
+by ``agent_selection``: ``"all"`` (default, as the BCF authors' code does): every member
+updates on its own minibatch at every gradient step; ``"random_one"``: at each iteration
+one member, drawn uniformly, updates and the others keep their parameters. In both, all
+members act together through the fused policy, as Algorithm 1's inner loop says.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from hybrid_lmc_jax.agents import (
+    DDPGConfig,
+    SACConfig,
+    ddpg_init,
+    ddpg_update,
+    ensemble_init,
+    masked_update,
+    sac_init,
+    sac_update,
+    select_one_mask,
+)
+from hybrid_lmc_jax.agents.fusion import SIGMA_H2
+from hybrid_lmc_jax.agents.policy import PolicySpec, act, policy_apply
+from hybrid_lmc_jax.agents.sac import Transition
+from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv
+from hybrid_lmc_jax.evaluation.metrics import finalize
+from hybrid_lmc_jax.evaluation.rollout import make_rollout
+from hybrid_lmc_jax.methods import Method, get_method
+from hybrid_lmc_jax.robot import ParamBatch
+from hybrid_lmc_jax.training.buffer import (
+    BufferState,
+    buffer_init,
+    buffer_insert,
+    buffer_sample_many,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A training run. RL hyperparameters follow the paper (Training Details) by default:
+    SAC with automatic temperature, gamma 0.99, polyak 0.995, learning rate 1e-3, Adam."""
+
+    method: str = "hybrid_lmc"
+    env: EnvConfig = EnvConfig()
+    num_envs: int = 16  # parallel envs
+    members: int | None = None  # ensemble size M (None: the method's default, 10 or 1)
+    total_steps: int = 100_000  # env steps, summed over envs
+    collect_steps: int = 4  # ticks per env per iteration (K)
+    grad_steps: int = 4  # gradient steps of every member per iteration (G)
+    batch_size: int = 256  # minibatch per member
+    buffer_size: int = 1_000_000
+    warmup_steps: int = 2_000  # env steps before the first update
+    sigma_h2: float = SIGMA_H2  # the LQR prior's variance, eq. (3)
+    agent_selection: str = "all"  # all | random_one (see the module docstring)
+    sac: SACConfig = SACConfig()
+    ddpg: DDPGConfig = DDPGConfig()
+    iters_per_chunk: int = 50  # iterations per jitted chunk (host work in between)
+    eval_every: int = 1  # chunks between evaluations
+    eval_trials: int = 8
+    checkpoint_every: int = 5  # chunks between checkpoints
+    checkpoint_buffer: bool = True  # include the replay buffer (needed for exact resume)
+    seed: int = 0
+
+    def __post_init__(self):
+        m = get_method(self.method)
+        if self.agent_selection not in ("all", "random_one"):
+            raise ValueError(f"agent_selection must be 'all' or 'random_one', got "
+                             f"{self.agent_selection!r}")
+        for name in ("num_envs", "collect_steps", "grad_steps", "batch_size", "buffer_size",
+                     "iters_per_chunk", "eval_trials", "total_steps"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.members is not None and self.members < 1:
+            raise ValueError(f"members must be >= 1, got {self.members}")
+        if self.members not in (None, 1) and m.fusion != "fused":
+            raise ValueError(f"method {m.name} has a single agent; --members applies to "
+                             f"bcf and hybrid_lmc")
+        if not self.sigma_h2 > 0:
+            raise ValueError(f"sigma_h2 must be > 0, got {self.sigma_h2}")
+        if self.num_envs * self.collect_steps > self.buffer_size:
+            raise ValueError("buffer_size must hold at least one iteration's transitions "
+                             f"({self.num_envs * self.collect_steps})")
+
+
+class Sizes(NamedTuple):
+    """Sizes derived from a TrainConfig (never written back into it)."""
+
+    members: int
+    steps_per_iter: int
+    iterations: int
+    chunks: int
+    obs_dim: int
+    act_dim: int
+
+
+@struct.dataclass
+class TrainState:
+    agent: Any  # SACState / DDPGState with a leading member axis (M, ...)
+    buffer: BufferState
+    env_state: Any  # brax State batched over num_envs
+    key: jax.Array
+    iteration: jax.Array  # int32
+    env_steps: jax.Array  # int32
+    ep_return: jax.Array  # (num_envs,) running return of each env's episode
+    ep_length: jax.Array  # (num_envs,)
+    phys_lo: jax.Array  # (4,) mass, gear, friction, com
+    phys_hi: jax.Array  # (4,)
+
+
+class Trainer(NamedTuple):
+    """The pure functions of one configuration (jit them; vmap them over runs)."""
+
+    config: TrainConfig
+    sizes: Sizes
+    method: Method
+    spec: PolicySpec
+    env: SatyrrEnv
+    init: Any  # (key, phys_lo, phys_hi) -> TrainState
+    chunk: Any  # TrainState -> (TrainState, metrics)
+    evaluate: Any  # (actor_params, phys_lo, phys_hi, key) -> eval metrics arrays
+    train: Any  # key -> (TrainState, per-chunk metrics): the whole run, pure
+
+
+def sizes_of(cfg: TrainConfig, env: SatyrrEnv) -> Sizes:
+    m = get_method(cfg.method)
+    members = cfg.members or max(m.members, 1)
+    per_iter = cfg.num_envs * cfg.collect_steps
+    iterations = max(1, -(-cfg.total_steps // per_iter))
+    chunks = max(1, -(-iterations // cfg.iters_per_chunk))
+    return Sizes(members, per_iter, chunks * cfg.iters_per_chunk, chunks,
+                 env.observation_size, env.action_size)
+
+
+def env_for(cfg: TrainConfig) -> SatyrrEnv:
+    """The training env: the method decides whether the LQR is in the loop."""
+    m = get_method(cfg.method)
+    return SatyrrEnv(dataclasses.replace(cfg.env, lqr_in_loop=m.lqr_in_loop))
+
+
+def spec_for(cfg: TrainConfig, env: SatyrrEnv) -> PolicySpec:
+    return PolicySpec(get_method(cfg.method), cfg.sac, cfg.ddpg, cfg.env.action_scale,
+                      cfg.sigma_h2, False, env.action_size)
+
+
+# ----------------------------------------------------------------------------- init
+def _agent_init(cfg: TrainConfig, sz: Sizes, key):
+    m = get_method(cfg.method)
+    if m.learner == "ddpg":
+        fn = functools.partial(ddpg_init, cfg.ddpg, obs_dim=sz.obs_dim, act_dim=sz.act_dim)
+    else:  # SAC learners; the LQR gets a (never trained) SAC stub to keep one pytree shape
+        fn = functools.partial(sac_init, cfg.sac, obs_dim=sz.obs_dim, act_dim=sz.act_dim)
+    return ensemble_init(fn, key, sz.members)
+
+
+def _example_transition(sz: Sizes) -> Transition:
+    z = jnp.zeros((), jnp.float32)
+    return Transition(jnp.zeros(sz.obs_dim), jnp.zeros(sz.act_dim), z, jnp.zeros(sz.obs_dim), z)
+
+
+def _draw_phys(key, lo, hi, n) -> ParamBatch:
+    u = jax.random.uniform(key, (n, 4))
+    p = lo + (hi - lo) * u
+    return ParamBatch(p[:, 0], p[:, 1], p[:, 2], p[:, 3])
+
+
+def _reset_pool(env, key, lo, hi, n):
+    k_phys, k_reset = jax.random.split(key)
+    return jax.vmap(env.reset_with)(jax.random.split(k_reset, n), _draw_phys(k_phys, lo, hi, n))
+
+
+def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi) -> TrainState:
+    k_agent, k_env, k_run = jax.random.split(key, 3)
+    lo, hi = jnp.asarray(phys_lo, jnp.float32), jnp.asarray(phys_hi, jnp.float32)
+    n = cfg.num_envs
+    return TrainState(
+        agent=_agent_init(cfg, sz, k_agent),
+        buffer=buffer_init(_example_transition(sz), cfg.buffer_size),
+        env_state=_reset_pool(env, k_env, lo, hi, n),
+        key=k_run,
+        iteration=jnp.zeros((), jnp.int32),
+        env_steps=jnp.zeros((), jnp.int32),
+        ep_return=jnp.zeros((n,), jnp.float32),
+        ep_length=jnp.zeros((n,), jnp.float32),
+        phys_lo=lo,
+        phys_hi=hi,
+    )
+
+
+# ----------------------------------------------------------------------------- collect
+def _select_envs(mask, a, b):
+    """Per env: ``a`` where mask else ``b`` (mask (N,), leaves (N, ...))."""
+    def pick(x, y):
+        return jnp.where(jnp.reshape(mask, mask.shape + (1,) * (x.ndim - 1)) > 0, x, y)
+
+    return jax.tree_util.tree_map(pick, a, b)
+
+
+class _Tick(NamedTuple):
+    transition: Transition
+    reward: jax.Array
+    var_pi: jax.Array
+    ended_return: jax.Array  # sum of returns of episodes that ended this tick
+    ended: jax.Array  # number of episodes that ended
+    fell: jax.Array  # number of falls
+
+
+def collect_tick(spec: PolicySpec, env, actor_params, pool, carry, key):
+    st, ep_ret, ep_len = carry
+    keys = jax.random.split(key, ep_ret.shape[0])
+    a, var_pi = jax.vmap(act, in_axes=(None, None, 0, 0, 0))(
+        spec, actor_params, st.obs, st.info["tau_lqr"], keys)
+    nxt = jax.vmap(env.step)(st, a)
+    tr = Transition(st.obs, a, nxt.reward, nxt.obs, 1.0 - nxt.done)
+    end = jnp.maximum(nxt.done, nxt.info["truncation"])
+    ret = ep_ret + nxt.reward
+    tick = _Tick(tr, jnp.mean(nxt.reward), jnp.mean(var_pi), jnp.sum(end * ret),
+                 jnp.sum(end), jnp.sum(nxt.done))
+    st = _select_envs(end, pool, nxt)
+    carry = (st, jnp.where(end > 0, 0.0, ret), jnp.where(end > 0, 0.0, ep_len + 1.0))
+    return carry, tick
+
+
+# ----------------------------------------------------------------------------- update
+def _update_fn(cfg: TrainConfig):
+    if get_method(cfg.method).learner == "ddpg":
+        return masked_update(functools.partial(ddpg_update, cfg.ddpg))
+    return masked_update(functools.partial(sac_update, cfg.sac))
+
+
+def update_phase(cfg: TrainConfig, sz: Sizes, agent, buffer, key):
+    """G gradient steps of every (or one randomly selected) member: a lax.scan."""
+    k_batch, k_upd, k_sel = jax.random.split(key, 3)
+    batches = buffer_sample_many(buffer, k_batch, cfg.grad_steps, sz.members, cfg.batch_size)
+    keys = jax.random.split(k_upd, cfg.grad_steps * sz.members).reshape(
+        cfg.grad_steps, sz.members, -1)
+    if cfg.agent_selection == "random_one":
+        mask = select_one_mask(k_sel, sz.members)
+    else:
+        mask = jnp.ones((sz.members,), bool)
+    step = _update_fn(cfg)
+
+    def body(ag, xs):
+        ag, metrics = step(ag, xs[0], xs[1], mask)
+        return ag, jax.tree_util.tree_map(jnp.mean, metrics)
+
+    agent, metrics = jax.lax.scan(body, agent, (batches, keys))
+    return agent, jax.tree_util.tree_map(jnp.mean, metrics)
+
+
+def _zero_update_metrics(cfg, sz, agent, buffer, key):
+    _, metrics = jax.eval_shape(functools.partial(update_phase, cfg, sz), agent, buffer, key)
+    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
+
+
+# ----------------------------------------------------------------------------- iteration
+def iteration(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState, _):
+    key, k_pool, k_collect, k_upd = jax.random.split(ts.key, 4)
+    pool = _reset_pool(env, k_pool, ts.phys_lo, ts.phys_hi, cfg.num_envs)
+    tick = functools.partial(collect_tick, spec, env, ts.agent.actor_params, pool)
+    carry = (ts.env_state, ts.ep_return, ts.ep_length)
+    (env_state, ep_ret, ep_len), ticks = jax.lax.scan(
+        tick, carry, jax.random.split(k_collect, cfg.collect_steps))
+    flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), ticks.transition)
+    buffer = buffer_insert(ts.buffer, flat)
+    env_steps = ts.env_steps + sz.steps_per_iter
+    learn = get_method(cfg.method).trains & (env_steps >= cfg.warmup_steps)
+    upd = functools.partial(update_phase, cfg, sz)
+    zero = functools.partial(_zero_update_metrics, cfg, sz)
+    agent, upd_metrics = jax.lax.cond(
+        learn, upd, lambda a, b, k: (a, zero(a, b, k)), ts.agent, buffer, k_upd)
+    metrics = {
+        "reward": jnp.mean(ticks.reward),
+        "var_pi": jnp.mean(ticks.var_pi),
+        "ended_return": jnp.sum(ticks.ended_return),
+        "episodes": jnp.sum(ticks.ended),
+        "falls": jnp.sum(ticks.fell),
+        "learning": learn.astype(jnp.float32),
+        **upd_metrics,
+    }
+    ts = ts.replace(agent=agent, buffer=buffer, env_state=env_state, key=key,
+                    iteration=ts.iteration + 1, env_steps=env_steps, ep_return=ep_ret,
+                    ep_length=ep_len)
+    return ts, metrics
+
+
+def _reduce(metrics):
+    """Chunk metrics: sums of counts, means of the rest."""
+    summed = ("ended_return", "episodes", "falls")
+    return {k: (jnp.sum(v) if k in summed else jnp.mean(v)) for k, v in metrics.items()}
+
+
+def _all_finite(tree) -> jax.Array:
+    leaves = [jnp.all(jnp.isfinite(x)) for x in jax.tree_util.tree_leaves(tree)
+              if jnp.issubdtype(x.dtype, jnp.floating)]
+    return jnp.all(jnp.stack(leaves))
+
+
+def chunk(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState):
+    body = functools.partial(iteration, cfg, sz, spec, env)
+    ts, metrics = jax.lax.scan(body, ts, None, length=cfg.iters_per_chunk)
+    out = _reduce(metrics)
+    out["params_finite"] = _all_finite(ts.agent).astype(jnp.float32)
+    out["env_steps"] = ts.env_steps
+    out["iteration"] = ts.iteration
+    return ts, out
+
+
+# ----------------------------------------------------------------------------- evaluation
+def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec):
+    """Deterministic evaluation on ``eval_trials`` fixed trials of the run's case range
+    (the same trials at every evaluation, so curves are comparable)."""
+    run = make_rollout(env, policy_apply(spec))
+
+    def evaluate(actor_params, phys_lo, phys_hi, key):
+        k_phys, k_trials = jax.random.split(key)
+        phys = _draw_phys(k_phys, phys_lo, phys_hi, cfg.eval_trials)
+        acc, _ = run(actor_params, jax.random.split(k_trials, cfg.eval_trials), phys)
+        return acc
+
+    return evaluate
+
+
+def eval_summary(acc, env) -> dict:
+    tm = finalize(acc, env.episode_steps)
+    import numpy as np
+
+    return {"eval_return": float(np.mean(tm.ret)),
+            "eval_rmse_position": float(np.mean(tm.rmse[..., 0])),
+            "eval_rmse_velocity": float(np.mean(tm.rmse[..., 1])),
+            "eval_rmse_pitch": float(np.mean(tm.rmse[..., 2])),
+            "eval_fell": float(np.mean(tm.fell)), "eval_lasted": float(np.mean(tm.lasted))}
+
+
+# ----------------------------------------------------------------------------- assembly
+def phys_range(cfg: TrainConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
+    env = cfg.env
+    if env.randomize is None:
+        p = jnp.asarray(env.params.as_tuple(), jnp.float32)
+        return p, p
+    r = env.randomize
+    lo = jnp.asarray([r.mass[0], r.gear[0], r.friction[0], r.com[0]], jnp.float32)
+    hi = jnp.asarray([r.mass[1], r.gear[1], r.friction[1], r.com[1]], jnp.float32)
+    return lo, hi
+
+
+def make_train(cfg: TrainConfig) -> Trainer:
+    """All pure functions of a configuration; ``train(key)`` runs the whole schedule."""
+    env = env_for(cfg)
+    sz = sizes_of(cfg, env)
+    spec = spec_for(cfg, env)
+    init = functools.partial(init_state, cfg, env, sz)
+    chunk_fn = functools.partial(chunk, cfg, sz, spec, env)
+    lo, hi = phys_range(cfg)
+
+    def train(key):
+        ts = init(key, lo, hi)
+        return jax.lax.scan(lambda s, _: chunk_fn(s), ts, None, length=sz.chunks)
+
+    return Trainer(cfg, sz, get_method(cfg.method), spec, env, init, chunk_fn,
+                   make_evaluate(cfg, env, spec), train)
