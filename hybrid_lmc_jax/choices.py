@@ -21,7 +21,7 @@ def physical_cases(case=None, mass=None, gear=None, friction=None, com=None,
             cases = [(name, PhysicalParams(*vals)) for vals, name in out]
         elif any(g is not None for g in grid):
             base = PhysicalParams()
-            lists = [g if g is not None else (d,) for g, d in zip(grid, base.as_tuple())]
+            lists = [g if g is not None else (d,) for g, d in zip(grid, base.as_tuple(), strict=True)]
             cases = [(f"m{m:g}_g{g:g}_f{f:g}_c{c:g}", PhysicalParams(m, g, f, c))
                      for m, g, f, c in itertools.product(*lists)]
         else:
