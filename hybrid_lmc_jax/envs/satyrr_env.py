@@ -160,7 +160,7 @@ class SatyrrEnv(Env):
         K = jnp.asarray(self.config.lqr_gains if gains is None else gains, jnp.float32)
         pitch0 = self.config.init_pitch * jax.random.uniform(k_pitch, (), minval=-1.0, maxval=1.0)
         model = self.robot.apply_params(*phys)
-        data = self.robot.init_data(model, pitch=pitch0)
+        data = self.robot.init_data(model, pitch=pitch0, forward=False)
         meas = self.robot.measure(data)
         des = self._desired(ref, jnp.zeros((), jnp.float32))
         tau_lqr = controller(meas, des, self._gains(K)).tau_lqr

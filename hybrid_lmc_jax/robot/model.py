@@ -204,14 +204,20 @@ class Satyrr:
         qpos = qpos.at[i.qpos_wheel_l].set(wheel).at[i.qpos_wheel_r].set(wheel)
         return qpos
 
-    def init_data(self, model=None, pitch=0.0, x=0.0, yaw=0.0, qvel=None):
-        """MJX data at rest (or with ``qvel``) in the standing configuration."""
+    def init_data(self, model=None, pitch=0.0, x=0.0, yaw=0.0, qvel=None, forward=True):
+        """MJX data at rest (or with ``qvel``) in the standing configuration.
+
+        ``forward=False`` skips ``mjx.forward``: qpos/qvel are set (all that
+        :meth:`measure` and the next :meth:`step` read; ``mjx.step`` recomputes the rest),
+        the derived fields (positions, contacts) stay zero until the first step. Env resets
+        use it: it halves the compile time of every program that resets.
+        """
         model = self.mjx_model if model is None else model
         data = mjx.make_data(model)
         data = data.replace(qpos=self.init_qpos(pitch, x, yaw))
         if qvel is not None:
             data = data.replace(qvel=qvel)
-        return mjx.forward(model, data)
+        return mjx.forward(model, data) if forward else data
 
     def step(self, model, data, ctrl: jax.Array):
         """One physics step with actuator controls ``ctrl`` = [tau_left, tau_right, f_height]."""

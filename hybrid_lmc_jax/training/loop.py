@@ -20,6 +20,7 @@ good checkpoint stays as it was.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -41,6 +42,7 @@ from hybrid_lmc_jax.training.trainer import (
     eval_summary,
     make_train,
     phys_range,
+    sizes_of,
 )
 
 
@@ -85,7 +87,24 @@ class Program(NamedTuple):
     evaluate: object  # jitted: TrainState -> eval RunningErrors batched over runs
 
 
+# Fields that only the host loop reads: programs differing in them compile the same.
+_HOST_ONLY = {"total_steps": 1, "eval_every": 1, "checkpoint_every": 1,
+              "checkpoint_buffer": True}
+
+
 def build_program(cfg: TrainConfig, runs: list[Run]) -> Program:
+    """The jitted program of ``runs`` (cached: same device config -> same compilation)."""
+    key = dataclasses.replace(cfg, **_HOST_ONLY)
+    prog = _build_program(key, tuple(runs))
+    # the cached trainer's whole-run ``train`` was built for the normalized total_steps:
+    # the host loop drives chunks itself, so it is dropped here rather than left wrong
+    trainer = prog.trainer._replace(config=cfg, sizes=sizes_of(cfg, prog.trainer.env),
+                                    train=None)
+    return prog._replace(trainer=trainer, runs=list(runs))
+
+
+@functools.lru_cache(maxsize=8)
+def _build_program(cfg: TrainConfig, runs: tuple[Run, ...]) -> Program:
     tr = make_train(cfg)
     keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in runs])
     lo = jnp.asarray([r.phys_lo for r in runs], jnp.float32)
@@ -95,7 +114,7 @@ def build_program(cfg: TrainConfig, runs: list[Run]) -> Program:
     chunk = jax.jit(jax.vmap(tr.chunk))
     ev = jax.vmap(tr.evaluate)
     evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi, eval_keys))
-    return Program(tr, runs, init, chunk, evaluate)
+    return Program(tr, list(runs), init, chunk, evaluate)
 
 
 def memory_plan(prog: Program) -> str:
@@ -106,7 +125,7 @@ def memory_plan(prog: Program) -> str:
     return check_fits(items)
 
 
-def _finite_problem(m: dict, runs: list[Run]) -> str | None:
+def _finite_problem(m: dict, runs: list[Run], per_chunk: int) -> str | None:
     for k, v in m.items():
         arr = np.asarray(v, dtype=np.float64)
         bad = ~np.isfinite(arr) if k != "params_finite" else arr < 1
@@ -114,7 +133,8 @@ def _finite_problem(m: dict, runs: list[Run]) -> str | None:
             r = int(np.argmax(bad))
             what = "a network parameter" if k == "params_finite" else k
             it = int(np.asarray(m["iteration"])[r])
-            return f"non-finite {what} at iteration {it} (run {runs[r].name})"
+            return (f"non-finite {what} in iterations {it - per_chunk + 1}-{it} "
+                    f"(run {runs[r].name})")
     return None
 
 
@@ -197,7 +217,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
         for c in range(done_chunks, done_chunks + todo):
             new_ts, m = prog.chunk(ts)
             m = jax.device_get(m)
-            problem = _finite_problem(m, runs)
+            problem = _finite_problem(m, runs, cfg.iters_per_chunk)
             if problem:
                 last = ckpt.latest()
                 raise TrainingStopped(f"training stopped: {problem}; last good checkpoint: "

@@ -1,0 +1,117 @@
+"""The trainer (issue: learning): scan vs Python loop, learning on CPU without recompiles,
+exact resume, memory refusal before allocation, and the non-finite stop."""
+
+import dataclasses
+import functools
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hybrid_lmc_jax.agents import SACConfig
+from hybrid_lmc_jax.envs import EnvConfig
+from hybrid_lmc_jax.training import loop
+from hybrid_lmc_jax.training.memory import DoesNotFit
+from hybrid_lmc_jax.training.trainer import TrainConfig, iteration, make_train, phys_range
+
+TINY = TrainConfig(
+    method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=1.0), num_envs=4,
+    members=3, total_steps=4 * 2 * 3 * 4, collect_steps=2, grad_steps=2, batch_size=16,
+    buffer_size=2_000, warmup_steps=8, iters_per_chunk=3, eval_trials=2, checkpoint_every=2,
+    sac=SACConfig(hidden=(16, 16)))
+
+
+def _leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def test_two_scanned_iterations_equal_a_python_loop():
+    cfg = dataclasses.replace(TINY, iters_per_chunk=2)
+    tr = make_train(cfg)
+    lo, hi = phys_range(cfg)
+    ts0 = jax.jit(tr.init)(jax.random.PRNGKey(0), lo, hi)
+    scanned, _ = jax.jit(tr.chunk)(ts0)
+    one = jax.jit(functools.partial(iteration, cfg, tr.sizes, tr.spec, tr.env))
+    ts = ts0
+    for _ in range(2):
+        ts, _ = one(ts, None)
+    assert int(scanned.iteration) == int(ts.iteration) == 2
+    assert int(scanned.buffer.size) == 2 * 4 * 2
+    for a, b in zip(_leaves(scanned), _leaves(ts), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    # and the update really ran (warm-up of 8 steps is over after the first iteration)
+    p0 = _leaves(ts0.agent.actor_params)
+    assert any(not np.allclose(x, y) for x, y in zip(p0, _leaves(ts.agent.actor_params),
+                                                     strict=True))
+
+
+def test_resume_gives_the_same_final_parameters(tmp_path):
+    runs = loop.make_runs(TINY)
+    full = loop.train_loop(TINY, runs, str(tmp_path / "full"), progress=False, log=lambda s: None)
+    part_dir = str(tmp_path / "part")
+    first = loop.train_loop(TINY, runs, part_dir, progress=False, max_chunks=2,
+                            log=lambda s: None)
+    assert int(np.asarray(first.state.iteration)[0]) == 2 * TINY.iters_per_chunk
+    rest = loop.train_loop(TINY, runs, part_dir, resume=True, progress=False,
+                           log=lambda s: None)
+    assert int(np.asarray(rest.state.iteration)[0]) == int(np.asarray(full.state.iteration)[0])
+    for a, b in zip(_leaves(full.state.agent), _leaves(rest.state.agent), strict=True):
+        np.testing.assert_array_equal(a, b)  # bitwise on CPU
+    for a, b in zip(_leaves(full.state.buffer), _leaves(rest.state.buffer), strict=True):
+        np.testing.assert_array_equal(a, b)
+    lines = open(os.path.join(part_dir, "metrics.jsonl")).read().strip().splitlines()
+    assert len(lines) == 4  # 2 chunks, then the 2 resumed ones, appended
+
+
+def test_buffer_that_cannot_fit_is_refused_before_allocation(tmp_path):
+    huge = dataclasses.replace(TINY, buffer_size=2_000_000_000, num_envs=4)
+    before = sum(x.nbytes for x in jax.live_arrays())
+    with pytest.raises(DoesNotFit, match="does not fit: replay buffer"):
+        loop.train_loop(huge, loop.make_runs(huge), str(tmp_path / "huge"), progress=False,
+                        log=lambda s: None)
+    after = sum(x.nbytes for x in jax.live_arrays())
+    assert after - before < 50e6  # nothing the size of the buffer (264 GB) was allocated
+    assert not os.path.exists(tmp_path / "huge" / "checkpoints")
+
+
+def test_non_finite_loss_stops_training_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+    runs = loop.make_runs(TINY)
+    out = str(tmp_path / "nan")
+    res = loop.train_loop(TINY, runs, out, progress=False, max_chunks=2, log=lambda s: None)
+    ckpts = sorted(os.listdir(os.path.join(out, "checkpoints")))
+    good = open(os.path.join(out, "checkpoints", ckpts[-1]), "rb").read()
+    def poisoned_chunk(ts):
+        ts, m = prog.chunk(ts)
+        return ts, {**m, "critic_loss": m["critic_loss"] * jnp.nan}
+
+    prog = loop.build_program(TINY, runs)
+    monkeypatch.setattr(loop, "build_program",
+                        lambda cfg, r: prog._replace(chunk=poisoned_chunk))
+    with pytest.raises(loop.TrainingStopped, match=r"non-finite critic_loss in iterations 7-9"):
+        loop.train_loop(TINY, runs, out, resume=True, progress=False, log=lambda s: None)
+    assert sorted(os.listdir(os.path.join(out, "checkpoints"))) == ckpts
+    assert open(os.path.join(out, "checkpoints", ckpts[-1]), "rb").read() == good
+    del res
+
+
+LEARN = TrainConfig(
+    method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=2.0), num_envs=8,
+    members=3, total_steps=8 * 4 * 100 * 6, collect_steps=4, grad_steps=8, batch_size=64,
+    buffer_size=50_000, warmup_steps=1_000, iters_per_chunk=100, eval_trials=4,
+    checkpoint_every=100, sac=SACConfig(hidden=(64, 64)))
+
+
+@pytest.mark.slow
+def test_short_hybrid_lmc_run_improves_and_does_not_recompile(tmp_path):
+    runs = loop.make_runs(LEARN)
+    prog = loop.build_program(LEARN, runs)
+    ts = prog.init()
+    start = loop._eval_records(prog, ts)[0]["eval_return"]
+    res = loop.train_loop(LEARN, runs, str(tmp_path / "learn"), progress=False,
+                          log=lambda s: None)
+    end = res.records[-1]["eval_return"]
+    assert end > start, (start, end)
+    assert prog.chunk._cache_size() == 1  # one compilation for all chunks
+    assert prog.evaluate._cache_size() == 1
