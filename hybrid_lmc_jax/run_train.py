@@ -51,7 +51,8 @@ def _resume_config(out: str):
         with open(path) as f:
             doc = json.load(f)
         cfg = train_config_from_dict(doc["train_config"])
-        runs = [Run(r["name"], int(r["seed"]), tuple(r["phys_lo"]), tuple(r["phys_hi"]))
+        runs = [Run(r["name"], int(r["seed"]), tuple(r["phys_lo"]), tuple(r["phys_hi"]),
+                    r.get("task", cfg.env.task), r.get("method", cfg.method))
                 for r in doc["runs"]]
     except FileNotFoundError:
         raise UserError(f"--resume {out}: no config.json there") from None
@@ -71,6 +72,20 @@ def _check_writable(out: str) -> None:
         raise UserError(f"cannot write to {out}: {e.strerror or e}") from None
 
 
+def run_spec_and_env(trainer, run):
+    """The PolicySpec and single-task EnvConfig of one run of a (batched) program."""
+    from hybrid_lmc_jax.methods import get_method
+    from hybrid_lmc_jax.robot import PhysicalParams
+
+    method = get_method(run.method or trainer.config.method)
+    env_cfg = dataclasses.replace(trainer.env.config, task=run.task or trainer.config.env.task,
+                                  tasks=(), lqr_in_loop=method.lqr_in_loop)
+    if tuple(run.phys_lo) == tuple(run.phys_hi):
+        env_cfg = dataclasses.replace(env_cfg, params=PhysicalParams(*run.phys_lo),
+                                      randomize=None)
+    return dataclasses.replace(trainer.spec, method=method), env_cfg
+
+
 def finish_outputs(result, out: str) -> list[str]:
     """Export each run's policy and draw the learning curve; returns the written paths."""
     from hybrid_lmc_jax.export import export_policy
@@ -85,12 +100,8 @@ def finish_outputs(result, out: str) -> list[str]:
         d = os.path.join(out, run.name) if many else out
         os.makedirs(d, exist_ok=True)
         ts = run_state(result.state, r)
-        env_cfg = dataclasses.replace(tr.env.config)
-        if run.phys_lo == run.phys_hi:
-            from hybrid_lmc_jax.robot import PhysicalParams
-
-            env_cfg = dataclasses.replace(env_cfg, params=PhysicalParams(*run.phys_lo))
-        paths.append(export_policy(os.path.join(d, "policy.npz"), tr.spec,
+        spec, env_cfg = run_spec_and_env(tr, run)
+        paths.append(export_policy(os.path.join(d, "policy.npz"), spec,
                                    ts.agent.actor_params, env_cfg,
                                    {**to_dict(tr.config), "run": run._asdict()}))
     metrics = os.path.join(out, "metrics.jsonl")

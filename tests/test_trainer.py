@@ -31,7 +31,7 @@ def test_two_scanned_iterations_equal_a_python_loop():
     cfg = dataclasses.replace(TINY, iters_per_chunk=2)
     tr = make_train(cfg)
     lo, hi = phys_range(cfg)
-    ts0 = jax.jit(tr.init)(jax.random.PRNGKey(0), lo, hi)
+    ts0 = jax.jit(tr.init)(jax.random.PRNGKey(0), lo, hi, 0, 1.0)
     scanned, _ = jax.jit(tr.chunk)(ts0)
     one = jax.jit(functools.partial(iteration, cfg, tr.sizes, tr.spec, tr.env))
     ts = ts0

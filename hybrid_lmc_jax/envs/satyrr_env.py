@@ -69,6 +69,10 @@ class EnvConfig:
     """Settings of the SATYRR env (RL hyperparameters live in the trainer's presets)."""
 
     task: str = "velocity"
+    # Several tasks in one env (one program trains or evaluates them batched): each
+    # instance carries a task index into ``tasks`` (default: just ``task``). Then
+    # info["ref"] holds one reference draw per task, a tuple.
+    tasks: tuple[str, ...] = ()
     episode_time: float = 10.0  # s
     control_dt: float = 0.01  # s (100 Hz)
     sim: SimOptions = SimOptions()
@@ -113,6 +117,12 @@ class SatyrrEnv(Env):
         self.config = cfg = _config_from_kwargs(config, kwargs)
         self.robot = Satyrr(cfg.sim)
         self.task = make_task(cfg.task, cfg.episode_time)
+        names = cfg.tasks or (cfg.task,)
+        if cfg.task not in names:
+            raise ValueError(f"task {cfg.task!r} must be one of tasks {names}")
+        self.tasks = tuple(make_task(n, cfg.episode_time) for n in names)
+        self.task_index = names.index(cfg.task)
+        self.multi_task = len(self.tasks) > 1
         self.obs_index = mask_indices(cfg.obs_mask)
         self.n_substeps = cfg.n_substeps
         self.episode_steps = cfg.episode_steps
@@ -152,23 +162,31 @@ class SatyrrEnv(Env):
         phys = ParamBatch(*(self._phys_lo + (self._phys_hi - self._phys_lo) * u))
         return self.reset_with(k_rest, phys)
 
-    def reset_with(self, rng: jax.Array, phys: ParamBatch, ref_params=None, gains=None) -> State:
+    def reset_with(self, rng: jax.Array, phys: ParamBatch, ref_params=None, gains=None,
+                   task_id=None, lqr_on=None) -> State:
         """Reset with given physical parameters (scalars), and optionally given reference
-        parameters and LQR gains K (4,); what is not given is drawn / the configured one."""
+        parameters, LQR gains K (4,), task index (into ``config.tasks``) and whether the
+        LQR torque is executed (``lqr_on``, default ``config.lqr_in_loop``); what is not
+        given is drawn / the configured one."""
         k_ref, k_pitch = jax.random.split(rng)
-        ref = self.task.sample(k_ref) if ref_params is None else ref_params
+        ref = self._sample_refs(k_ref) if ref_params is None else ref_params
         K = jnp.asarray(self.config.lqr_gains if gains is None else gains, jnp.float32)
+        task_id = jnp.asarray(self.task_index if task_id is None else task_id, jnp.int32)
+        lqr_on = jnp.asarray(self.config.lqr_in_loop if lqr_on is None else lqr_on,
+                             jnp.float32)
         pitch0 = self.config.init_pitch * jax.random.uniform(k_pitch, (), minval=-1.0, maxval=1.0)
         model = self.robot.apply_params(*phys)
         data = self.robot.init_data(model, pitch=pitch0, forward=False)
         meas = self.robot.measure(data)
-        des = self._desired(ref, jnp.zeros((), jnp.float32))
+        des = self._desired(ref, task_id, jnp.zeros((), jnp.float32))
         tau_lqr = controller(meas, des, self._gains(K)).tau_lqr
         ex = des.q[0] - meas.x
         info = {
             "phys": ParamBatch(*(jnp.asarray(p, jnp.float32) for p in phys)),
             "ref": ref,
             "K": K,
+            "task_id": task_id,
+            "lqr_on": lqr_on,
             "t": jnp.zeros((), jnp.int32),
             "prev_tau": jnp.zeros(3, jnp.float32),
             "x_err_hist": jnp.full(3, ex, jnp.float32),
@@ -186,14 +204,14 @@ class SatyrrEnv(Env):
         model = self.robot.apply_params(*info["phys"])
         gains = self._gains(info["K"])
         meas = self.robot.measure(state.pipeline_state)
-        des = self._desired(info["ref"], info["t"] * cfg.control_dt)
+        des = self._desired(info["ref"], info["task_id"], info["t"] * cfg.control_dt)
         tau_phi = cfg.action_scale * jnp.clip(jnp.reshape(action, (-1,))[0], -1.0, 1.0)
-        w = controller(meas, des, gains, tau_extra=tau_phi, use_lqr=cfg.lqr_in_loop)
+        w = controller(meas, des, gains, tau_extra=tau_phi, use_lqr=info["lqr_on"] > 0)
         data = control_step(self.robot, model, state.pipeline_state, w.left, w.right, des,
                             gains, self.n_substeps)
         t = info["t"] + 1
         new = self.robot.measure(data)
-        des_new = self._desired(info["ref"], t * cfg.control_dt)
+        des_new = self._desired(info["ref"], info["task_id"], t * cfg.control_dt)
         # eq. (6): err' compares the previous tick's state (meas) with the new target
         reward = reward_eq6(des_new.q[0], new.x, new.theta, meas.x, meas.theta, cfg.reward_k)
         fell = self._fell(data, new, des_new)
@@ -218,8 +236,23 @@ class SatyrrEnv(Env):
     def _gains(self, K):
         return self._pd_gains._replace(K=K)
 
-    def _desired(self, ref_params, t) -> Desired:
-        r = self.task(ref_params, jnp.asarray(t, jnp.float32))
+    def _sample_refs(self, key):
+        if not self.multi_task:
+            return self.task.sample(key)
+        keys = jax.random.split(key, len(self.tasks))
+        return tuple(task.sample(k) for task, k in zip(self.tasks, keys, strict=True))
+
+    def reference(self, ref_params, task_id, t):
+        """The desired values (references.Reference) of an instance at time t (s)."""
+        t = jnp.asarray(t, jnp.float32)
+        if not self.multi_task:
+            return self.task(ref_params, t)
+        refs = [task(p, t) for task, p in zip(self.tasks, ref_params, strict=True)]
+        return jax.tree_util.tree_map(
+            lambda *xs: jnp.select([task_id == i for i in range(len(xs))], list(xs)), *refs)
+
+    def _desired(self, ref_params, task_id, t) -> Desired:
+        r = self.reference(ref_params, task_id, t)
         z = jnp.zeros((), jnp.float32)
         q = jnp.stack([r.x, z, r.xdot, z]).astype(jnp.float32)
         return Desired(q, r.yaw, r.yawdot, z)

@@ -34,20 +34,23 @@ def _freeze(done_before, new, old):
 
 def make_rollout(env, policy_apply: PolicyApply, n_steps: int | None = None,
                  record: bool = False):
-    """A function ``run(params, keys, phys, ref_params, gains)`` over a leading batch axis.
+    """A function ``run(params, keys, phys, ref_params, gains, task_id, lqr_on)`` over a
+    leading batch axis.
 
     keys: (B, 2) PRNG keys (initial lean and, if ref_params is None, reference draws);
     phys: ParamBatch of (B,) arrays; ref_params: batched reference parameters or None;
-    gains: (B, 4) LQR gains or None (the env's). Returns (RunningErrors of shape (B,),
+    gains: (B, 4) LQR gains or None (the env's); task_id: (B,) task indices into the env's
+    ``tasks`` or None; lqr_on: (B,) whether tau_LQR is executed, or None (the env's
+    config). Returns (RunningErrors of shape (B,),
     per-tick metrics stacked (T, B) if ``record`` else None). Not jitted: wrap it.
     """
     steps = env.episode_steps if n_steps is None else n_steps
 
-    def run(params, keys, phys, ref_params=None, gains=None):
+    def run(params, keys, phys, ref_params=None, gains=None, task_id=None, lqr_on=None):
         b = keys.shape[0]
         reset = jax.vmap(env.reset_with)
         k_reset, k_act = jax.vmap(lambda k: tuple(jax.random.split(k)))(keys)
-        state = reset(k_reset, phys, ref_params, gains)
+        state = reset(k_reset, phys, ref_params, gains, task_id, lqr_on)
         act = jax.vmap(policy_apply, in_axes=(None, 0, 0, 0))
 
         def tick(carry, _):

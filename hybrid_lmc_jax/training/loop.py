@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hybrid_lmc_jax.methods import get_method
 from hybrid_lmc_jax.robot import PhysicalParams
 from hybrid_lmc_jax.training.checkpoint import CheckpointManager, atomic_write_text, to_jsonable
 from hybrid_lmc_jax.training.logs import JsonlLogger, Progress, TensorBoardLogger
@@ -51,18 +52,25 @@ class TrainingStopped(RuntimeError):
 
 
 class Run(NamedTuple):
-    """One run of a batched program: a seed and a physical case (or range)."""
+    """One run of a batched program: a seed, a physical case (or range), a task and a
+    method. Methods that act and learn alike (sac and sac_lqr, ddpg and ddpg_lqr, bcf and
+    hybrid_lmc) differ only in whether the LQR torque is executed, which is data, so
+    they share one program; the task is data too (an index into ``cfg.env.tasks``)."""
 
     name: str
     seed: int
     phys_lo: tuple[float, float, float, float]
     phys_hi: tuple[float, float, float, float]
+    task: str = ""  # "" -> cfg.env.task
+    method: str = ""  # "" -> cfg.method
 
 
 def make_runs(cfg: TrainConfig, seeds: int = 1,
-              cases: list[tuple[str, PhysicalParams]] | None = None) -> list[Run]:
+              cases: list[tuple[str, PhysicalParams]] | None = None,
+              tasks: tuple[str, ...] = (), methods: tuple[str, ...] = ()) -> list[Run]:
     """Runs for ``seeds`` seeds (cfg.seed, cfg.seed+1, ...) x ``cases`` (default: the
-    config's own case or randomization range)."""
+    config's own case or randomization range) x ``tasks`` x ``methods`` (defaults: the
+    config's)."""
     if seeds < 1:
         raise ValueError(f"--seeds must be >= 1, got {seeds}")
     if cases:
@@ -71,12 +79,39 @@ def make_runs(cfg: TrainConfig, seeds: int = 1,
         lo, hi = phys_range(cfg)
         grid = [("", tuple(map(float, lo)), tuple(map(float, hi)))]
     runs = []
-    for name, lo, hi in grid:
-        for s in range(seeds):
-            seed = cfg.seed + s
-            label = "_".join(x for x in (name, f"seed{seed}" if seeds > 1 else "") if x)
-            runs.append(Run(label or "run", seed, lo, hi))
+    for method in methods or ("",):
+        for task in tasks or ("",):
+            for name, lo, hi in grid:
+                for s in range(seeds):
+                    seed = cfg.seed + s
+                    parts = (method, task, name, f"seed{seed}" if seeds > 1 else "")
+                    label = "_".join(x for x in parts if x) or "run"
+                    runs.append(Run(label, seed, lo, hi, task or cfg.env.task,
+                                    method or cfg.method))
     return runs
+
+
+def check_runs(cfg: TrainConfig, runs: list[Run]) -> None:
+    """Every run's method must share the program's learner and fusion; its task must be
+    one of the env's tasks."""
+    base = get_method(cfg.method)
+    tasks = cfg.env.tasks or (cfg.env.task,)
+    for r in runs:
+        m = get_method(r.method or cfg.method)
+        if (m.learner, m.fusion) != (base.learner, base.fusion):
+            raise ValueError(f"run {r.name}: method {m.name} cannot share a program with "
+                             f"{base.name} (different learner or fusion)")
+        if (r.task or cfg.env.task) not in tasks:
+            raise ValueError(f"run {r.name}: task {r.task!r} is not one of the env's tasks "
+                             f"{tasks}")
+
+
+def run_arrays(cfg: TrainConfig, runs: list[Run]):
+    """(task_id (R,), lqr_on (R,)) of the runs."""
+    tasks = cfg.env.tasks or (cfg.env.task,)
+    task_id = [tasks.index(r.task or cfg.env.task) for r in runs]
+    lqr_on = [float(get_method(r.method or cfg.method).lqr_in_loop) for r in runs]
+    return jnp.asarray(task_id, jnp.int32), jnp.asarray(lqr_on, jnp.float32)
 
 
 class Program(NamedTuple):
@@ -105,15 +140,18 @@ def build_program(cfg: TrainConfig, runs: list[Run]) -> Program:
 
 @functools.lru_cache(maxsize=8)
 def _build_program(cfg: TrainConfig, runs: tuple[Run, ...]) -> Program:
+    check_runs(cfg, list(runs))
     tr = make_train(cfg)
     keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in runs])
     lo = jnp.asarray([r.phys_lo for r in runs], jnp.float32)
     hi = jnp.asarray([r.phys_hi for r in runs], jnp.float32)
+    task_id, lqr_on = run_arrays(cfg, list(runs))
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
-    init = jax.jit(lambda: jax.vmap(tr.init)(keys, lo, hi))
+    init = jax.jit(lambda: jax.vmap(tr.init)(keys, lo, hi, task_id, lqr_on))
     chunk = jax.jit(jax.vmap(tr.chunk))
     ev = jax.vmap(tr.evaluate)
-    evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi, eval_keys))
+    evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi,
+                                     ts.task_id, ts.lqr_on, eval_keys))
     return Program(tr, list(runs), init, chunk, evaluate)
 
 
@@ -141,7 +179,8 @@ def _finite_problem(m: dict, runs: list[Run], per_chunk: int) -> str | None:
 def _records(m: dict, runs: list[Run], extra: list[dict]) -> list[dict]:
     out = []
     for r, run in enumerate(runs):
-        rec = {"run": run.name, "seed": run.seed}
+        rec = {"run": run.name, "seed": run.seed, "task": run.task,
+               "method": run.method}
         rec.update({k: float(np.asarray(v)[r]) for k, v in m.items()})
         eps = rec.get("episodes", 0.0)
         rec["episode_return"] = rec["ended_return"] / eps if eps > 0 else float("nan")

@@ -130,6 +130,8 @@ class TrainState:
     ep_length: jax.Array  # (num_envs,)
     phys_lo: jax.Array  # (4,) mass, gear, friction, com
     phys_hi: jax.Array  # (4,)
+    task_id: jax.Array  # int32: the run's task, an index into the env's tasks
+    lqr_on: jax.Array  # float32: does the run's method execute tau_LQR (sac vs sac_lqr)
 
 
 class Trainer(NamedTuple):
@@ -140,9 +142,9 @@ class Trainer(NamedTuple):
     method: Method
     spec: PolicySpec
     env: SatyrrEnv
-    init: Any  # (key, phys_lo, phys_hi) -> TrainState
+    init: Any  # (key, phys_lo, phys_hi, task_id, lqr_on) -> TrainState
     chunk: Any  # TrainState -> (TrainState, metrics)
-    evaluate: Any  # (actor_params, phys_lo, phys_hi, key) -> eval metrics arrays
+    evaluate: Any  # (actor_params, phys_lo, phys_hi, task_id, lqr_on, key) -> RunningErrors
     train: Any  # key -> (TrainState, per-chunk metrics): the whole run, pure
 
 
@@ -188,19 +190,25 @@ def _draw_phys(key, lo, hi, n) -> ParamBatch:
     return ParamBatch(p[:, 0], p[:, 1], p[:, 2], p[:, 3])
 
 
-def _reset_pool(env, key, lo, hi, n):
+def _reset_pool(env, key, lo, hi, n, task_id, lqr_on):
     k_phys, k_reset = jax.random.split(key)
-    return jax.vmap(env.reset_with)(jax.random.split(k_reset, n), _draw_phys(k_phys, lo, hi, n))
+
+    def reset(k, p):
+        return env.reset_with(k, p, None, None, task_id, lqr_on)
+
+    return jax.vmap(reset)(jax.random.split(k_reset, n), _draw_phys(k_phys, lo, hi, n))
 
 
-def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi) -> TrainState:
+def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi, task_id,
+               lqr_on) -> TrainState:
     k_agent, k_env, k_run = jax.random.split(key, 3)
     lo, hi = jnp.asarray(phys_lo, jnp.float32), jnp.asarray(phys_hi, jnp.float32)
+    task_id, lqr_on = jnp.asarray(task_id, jnp.int32), jnp.asarray(lqr_on, jnp.float32)
     n = cfg.num_envs
     return TrainState(
         agent=_agent_init(cfg, sz, k_agent),
         buffer=buffer_init(_example_transition(sz), cfg.buffer_size),
-        env_state=_reset_pool(env, k_env, lo, hi, n),
+        env_state=_reset_pool(env, k_env, lo, hi, n, task_id, lqr_on),
         key=k_run,
         iteration=jnp.zeros((), jnp.int32),
         env_steps=jnp.zeros((), jnp.int32),
@@ -208,6 +216,8 @@ def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi) -> Train
         ep_length=jnp.zeros((n,), jnp.float32),
         phys_lo=lo,
         phys_hi=hi,
+        task_id=task_id,
+        lqr_on=lqr_on,
     )
 
 
@@ -280,7 +290,8 @@ def _zero_update_metrics(cfg, sz, agent, buffer, key):
 # ----------------------------------------------------------------------------- iteration
 def iteration(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState, _):
     key, k_pool, k_collect, k_upd = jax.random.split(ts.key, 4)
-    pool = _reset_pool(env, k_pool, ts.phys_lo, ts.phys_hi, cfg.num_envs)
+    pool = _reset_pool(env, k_pool, ts.phys_lo, ts.phys_hi, cfg.num_envs, ts.task_id,
+                       ts.lqr_on)
     tick = functools.partial(collect_tick, spec, env, ts.agent.actor_params, pool)
     carry = (ts.env_state, ts.ep_return, ts.ep_length)
     (env_state, ep_ret, ep_len), ticks = jax.lax.scan(
@@ -336,10 +347,12 @@ def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec):
     (the same trials at every evaluation, so curves are comparable)."""
     run = make_rollout(env, policy_apply(spec))
 
-    def evaluate(actor_params, phys_lo, phys_hi, key):
+    def evaluate(actor_params, phys_lo, phys_hi, task_id, lqr_on, key):
+        n = cfg.eval_trials
         k_phys, k_trials = jax.random.split(key)
-        phys = _draw_phys(k_phys, phys_lo, phys_hi, cfg.eval_trials)
-        acc, _ = run(actor_params, jax.random.split(k_trials, cfg.eval_trials), phys)
+        phys = _draw_phys(k_phys, phys_lo, phys_hi, n)
+        acc, _ = run(actor_params, jax.random.split(k_trials, n), phys, None, None,
+                     jnp.full((n,), task_id, jnp.int32), jnp.full((n,), lqr_on, jnp.float32))
         return acc
 
     return evaluate
@@ -376,9 +389,10 @@ def make_train(cfg: TrainConfig) -> Trainer:
     init = functools.partial(init_state, cfg, env, sz)
     chunk_fn = functools.partial(chunk, cfg, sz, spec, env)
     lo, hi = phys_range(cfg)
+    task_id, lqr_on = env.task_index, float(get_method(cfg.method).lqr_in_loop)
 
     def train(key):
-        ts = init(key, lo, hi)
+        ts = init(key, lo, hi, task_id, lqr_on)
         return jax.lax.scan(lambda s, _: chunk_fn(s), ts, None, length=sz.chunks)
 
     return Trainer(cfg, sz, get_method(cfg.method), spec, env, init, chunk_fn,
