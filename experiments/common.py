@@ -1,0 +1,215 @@
+"""Shared pieces of the experiment scripts: sizes, training groups, batched evaluation of
+trained runs over tasks x cases x trials, and the results-file header.
+
+Every script runs at full size on a GPU and at a reduced size with ``--quick`` on a CPU;
+it writes ``experiments/results/<name>.md`` (``--out-dir`` to change) with the paper's
+numbers beside ours, the hardware, commit, seeds and wall-clock, and its figures as PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import functools
+import os
+import platform
+import subprocess
+import sys
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+from hybrid_lmc_jax.agents import DDPGConfig, SACConfig  # noqa: E402
+from hybrid_lmc_jax.agents.policy import policy_apply  # noqa: E402
+from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv  # noqa: E402
+from hybrid_lmc_jax.evaluation.metrics import finalize  # noqa: E402
+from hybrid_lmc_jax.evaluation.rollout import lqr_policy, make_rollout  # noqa: E402
+from hybrid_lmc_jax.robot import CASES, ParamBatch  # noqa: E402
+from hybrid_lmc_jax.training import loop  # noqa: E402
+from hybrid_lmc_jax.training.checkpoint import atomic_write_text  # noqa: E402
+from hybrid_lmc_jax.training.presets import preset  # noqa: E402
+
+TASKS = ("balance", "velocity", "position")  # Tasks 1, 2, 3
+CASE_NAMES = ("case1", "case2", "case3")
+METRICS = ("position", "velocity", "pitch")
+
+
+class Size(NamedTuple):
+    seeds: int
+    steps: int  # env steps per run
+    trials: int  # evaluation trials per cell (the paper: 5)
+    episode_time: float
+    overrides: dict
+
+
+def size(quick: bool, seeds: int | None = None, steps: int | None = None) -> Size:
+    """Full size (GPU): 5 seeds, the fast preset, 5 trials, 10 s episodes. Quick (CPU):
+    1 seed, a few envs, short episodes, a few thousand steps - minutes, not a result."""
+    if quick:
+        s = Size(1, 2_400, 2, 2.0, dict(num_envs=4, collect_steps=4, grad_steps=4,
+                                         batch_size=32, buffer_size=20_000,
+                                         warmup_steps=400, iters_per_chunk=50, eval_trials=2,
+                                         sac=SACConfig(hidden=(32, 32)),
+                                         ddpg=DDPGConfig(hidden=(32, 32))))
+    else:
+        s = Size(5, 1_000_000, 5, 10.0, dict(eval_trials=5))
+    return s._replace(seeds=seeds or s.seeds, steps=steps or s.steps)
+
+
+def parse_args(description: str, argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--quick", action="store_true", help="reduced size for a CPU (minutes)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per method (default 5, quick 1)")
+    p.add_argument("--steps", type=int, default=None, help="env steps per run")
+    p.add_argument("--out-dir", default=os.path.join(ROOT, "experiments", "results"),
+                   help="where the results .md, .json and figures go")
+    p.add_argument("--work-dir", default=None, help="training outputs (default: OUT/runs)")
+    return p.parse_args(argv)
+
+
+def train_config(method: str, tasks: tuple[str, ...], sz: Size, obs_mask: str = "full",
+                 members: int | None = None) -> object:
+    env = EnvConfig(task=tasks[0], tasks=tasks if len(tasks) > 1 else (),
+                    episode_time=sz.episode_time, obs_mask=obs_mask)
+    over = dict(sz.overrides)
+    return preset("fast", method=method, env=env, total_steps=sz.steps, members=members,
+                  checkpoint_every=10**6, **over)
+
+
+class Trained(NamedTuple):
+    runs: list  # loop.Run
+    actor_params: object  # batched over runs
+    records: list[dict]
+    spec: object
+    env_config: EnvConfig
+    wall_s: float
+
+
+def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
+    """One batched program for ``runs`` (methods sharing a learner x tasks x seeds)."""
+    t0 = time.monotonic()
+    res = loop.train_loop(cfg, runs, work_dir, progress=False, log=log)
+    wall = time.monotonic() - t0
+    return Trained(runs, res.state.agent.actor_params, res.records, res.program.trainer.spec,
+                   res.program.trainer.env.config, wall)
+
+
+def case_batch(names=CASE_NAMES) -> ParamBatch:
+    cols = np.array([CASES[n].as_tuple() for n in names], np.float32)
+    return ParamBatch(*(jnp.asarray(cols[:, i]) for i in range(4)))
+
+
+class Cells(NamedTuple):
+    """Evaluation results with axes (policy, task, case, trial)."""
+
+    rmse: np.ndarray  # (..., 4): position, velocity, pitch, yaw
+    fell: np.ndarray
+    lasted: np.ndarray
+    ret: np.ndarray
+    traj: dict  # per-tick metrics, each (policy, tick, task*case*trial); first trial only
+    dt: float
+
+
+def evaluate_grid(env_config: EnvConfig, spec, actor_params, lqr_on, eval_tasks,
+                  cases=CASE_NAMES, trials: int = 5, seed: int = 123, gains=None,
+                  lqr_only: bool = False) -> Cells:
+    """Deterministic evaluation of P policies (actor params batched over P; lqr_on (P,))
+    on tasks x cases x trials in one jitted call. ``gains`` (P, 4) tests other LQR gains
+    than the trained one. The same trial keys (initial lean, reference draw) serve every
+    policy and case, as the paper compares methods on the same 5 trials."""
+    tasks = tuple(dict.fromkeys(tuple(env_config.tasks or (env_config.task,)) + tuple(eval_tasks)))
+    env_cfg = dataclasses.replace(env_config, tasks=tasks, task=tasks[0], randomize=None)
+    env, fn = _eval_fn(env_cfg, None if lqr_only else spec, len(eval_tasks) * len(cases),
+                       trials)
+    t_ids = jnp.asarray([tasks.index(t) for t in eval_tasks], jnp.int32)
+    phys = case_batch(cases)
+    nt, nc, n = len(eval_tasks), len(cases), trials
+    keys = jax.random.split(jax.random.PRNGKey(seed), n)
+    # flatten (task, case, trial)
+    tid = jnp.repeat(t_ids, nc * n)
+    ph = ParamBatch(*(jnp.tile(jnp.repeat(a, n), nt) for a in phys))
+    ks = jnp.tile(keys, (nt * nc, 1))
+    p = jnp.asarray(lqr_on, jnp.float32)
+    g = jnp.broadcast_to(jnp.asarray(env_cfg.lqr_gains if gains is None else gains,
+                                     jnp.float32), (p.shape[0], 4))
+    acc, traj = fn(actor_params, p, g, ks, ph, tid)
+    tm = finalize(jax.device_get(acc), env.episode_steps)
+    shape = (p.shape[0], nt, nc, n)
+    traj = {k: np.asarray(v) for k, v in jax.device_get(traj).items()}
+    return Cells(tm.rmse.reshape(shape + (-1,)), tm.fell.reshape(shape),
+                 tm.lasted.reshape(shape), tm.ret.reshape(shape), traj, env.dt)
+
+
+@functools.lru_cache(maxsize=16)
+def _eval_fn(env_cfg: EnvConfig, spec, n_cells: int, trials: int):
+    """The jitted evaluation of P policies on n_cells x trials (compiled once per shape)."""
+    env = SatyrrEnv(env_cfg)
+    run = make_rollout(env, lqr_policy if spec is None else policy_apply(spec), record=True)
+    first = jnp.arange(n_cells) * trials  # trial 0 of every (task, case): kept for plots
+
+    def one(params, lqr, gain, ks, ph, tid):
+        gg = jnp.broadcast_to(gain, (ks.shape[0], 4))
+        acc, traj = run(params, ks, ph, None, gg, tid, jnp.full(tid.shape, lqr))
+        return acc, jax.tree_util.tree_map(lambda x: x[:, first], traj)
+
+    return env, jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None, None, None)))
+
+
+def keep_section(path: str, title: str, default: str) -> str:
+    """The text of section ``## title`` of an existing results file (kept across reruns:
+    the discussion is written by a person after reading the numbers), else ``default``."""
+    try:
+        text = open(path).read()
+    except OSError:
+        return default
+    marker = f"## {title}\n"
+    if marker not in text:
+        return default
+    body = text.split(marker, 1)[1]
+    nxt = body.find("\n## ")
+    return (body if nxt < 0 else body[:nxt]).strip() + "\n"
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                             capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=ROOT, capture_output=True, text=True, timeout=10)
+        c = out.stdout.strip() or "unknown"
+        return c + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def header(title: str, sz: Size, quick: bool, wall_s: float) -> str:
+    dev = jax.devices()[0]
+    mode = "QUICK (reduced size on CPU: a smoke run, not a result)" if quick else "full size"
+    return (f"# {title}\n\n"
+            f"- mode: {mode}\n- device: {len(jax.devices())} x {dev.device_kind} "
+            f"({jax.default_backend()}), host {platform.node() or 'unknown'}\n"
+            f"- commit: {git_commit()}\n"
+            f"- date: {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}\n"
+            f"- seeds: {sz.seeds}; env steps per run: {sz.steps:,}; evaluation trials: "
+            f"{sz.trials}; episode: {sz.episode_time:g} s\n"
+            f"- wall-clock: {wall_s:.0f} s (training, compilation and evaluation)\n")
+
+
+def write(out_dir: str, name: str, text: str) -> str:
+    os.makedirs(out_dir, exist_ok=True)
+    return atomic_write_text(os.path.join(out_dir, name), text)
+
+
+def fmt_cell(vals: np.ndarray, lasted: np.ndarray) -> str:
+    """mean +- std over seeds; with falls, the mean fraction lasted in parentheses."""
+    m, s = float(np.mean(vals)), float(np.std(vals))
+    text = f"{m:.3f} ± {s:.3f}" if vals.size > 1 else f"{m:.3f}"
+    lf = float(np.mean(lasted))
+    return text + (f" ({lf:.2f})" if lf < 0.999 else "")

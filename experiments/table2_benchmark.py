@@ -1,0 +1,239 @@
+"""Table II of the paper (locomotion benchmark), Fig. 5 (tracking) and Fig. 6 (a, b)
+(learning curves).
+
+All seven methods, S seeds each (5 at full size). Hybrid LMC is trained on velocity
+profiles only; the other methods on each task, as the paper did; all on case 1. Each is
+evaluated on the three tasks x three cases (Hybrid LMC on all three tasks; the others on
+the task they were trained on), 5 trials per cell. Cells: position / velocity / pitch RMSE,
+mean +- std over seeds, and for runs that fell the mean fraction of the episode lasted.
+
+Methods that act and learn alike share one batched program (sac + sac_lqr, ddpg +
+ddpg_lqr, bcf + hybrid_lmc: the LQR in the loop and the task are per-run data), so the
+whole table is three compilations.
+
+    python experiments/table2_benchmark.py            # full size (GPU)
+    python experiments/table2_benchmark.py --quick    # minutes on a CPU (a smoke run)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common as C  # noqa: E402
+from paper_values import METHOD_ORDER, TABLE2  # noqa: E402
+
+from hybrid_lmc_jax.training import loop  # noqa: E402
+
+NAMES = {"lqr": "LQR", "ddpg": "DDPG", "sac": "SAC", "ddpg_lqr": "DDPG+LQR",
+         "sac_lqr": "SAC+LQR", "bcf": "BCF", "hybrid_lmc": "Hybrid LMC"}
+GROUPS = (  # (program method, [(method, training tasks)])
+    ("sac", [("sac", C.TASKS), ("sac_lqr", C.TASKS)]),
+    ("ddpg", [("ddpg", C.TASKS), ("ddpg_lqr", C.TASKS)]),
+    ("hybrid_lmc", [("bcf", C.TASKS), ("hybrid_lmc", ("velocity",))]),
+)
+
+
+def train_and_evaluate(sz, work):
+    """{method: {"train_task": [...], "cells": Cells (policy, task, case, trial)}} + curves."""
+    out, records = {}, []
+    for prog_method, members in GROUPS:
+        cfg = C.train_config(prog_method, C.TASKS, sz)
+        runs = [r for m, tasks in members for r in loop.make_runs(cfg, sz.seeds, tasks=tasks,
+                                                                  methods=(m,))]
+        tr = C.train_group(cfg, runs, os.path.join(work, prog_method))
+        records += tr.records
+        lqr_on = [float(r.method in ("sac_lqr", "ddpg_lqr", "hybrid_lmc")) for r in runs]
+        cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, lqr_on, C.TASKS,
+                                trials=sz.trials)
+        for i, r in enumerate(runs):
+            d = out.setdefault(r.method, {"idx": [], "train_task": [], "cells": cells})
+            d["idx"].append(i)
+            d["train_task"].append(r.task)
+    cfg = C.train_config("sac", C.TASKS, sz)
+    lqr = C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
+                          lqr_only=True)
+    out["lqr"] = {"idx": [0], "train_task": [None], "cells": lqr}
+    return out, records
+
+
+def cell_values(res, method, task, case):
+    """(rmse (seeds, trials, 4), lasted (seeds, trials)) of ``method`` in one cell."""
+    d = res[method]
+    ti, ci = C.TASKS.index(task), C.CASE_NAMES.index(case)
+    idx = [i for i, t in zip(d["idx"], d["train_task"], strict=True) if t in (None, task)
+           or method == "hybrid_lmc"]
+    return d["cells"].rmse[idx, ti, ci], d["cells"].lasted[idx, ti, ci]
+
+
+def summarize(res) -> dict:
+    table = {}
+    for task in C.TASKS:
+        for case in C.CASE_NAMES:
+            for method in METHOD_ORDER:
+                rmse, lasted = cell_values(res, method, task, case)
+                per_seed = rmse.mean(axis=1)  # mean over the trials, per seed
+                for k, metric in enumerate(C.METRICS):
+                    table.setdefault(task, {}).setdefault(case, {}).setdefault(metric, {})[
+                        method] = {"mean": float(per_seed[:, k].mean()),
+                                   "std": float(per_seed[:, k].std()),
+                                   "seeds": per_seed[:, k].tolist(),
+                                   "lasted": float(lasted.mean()),
+                                   "fell_trials": int((lasted < 0.999).sum())}
+    return table
+
+
+def markdown_table(table, task) -> str:
+    head = "| case | metric | " + " | ".join(NAMES[m] for m in METHOD_ORDER) + " |"
+    lines = [head, "|" + "---|" * (len(METHOD_ORDER) + 2)]
+    for case in C.CASE_NAMES:
+        for k, metric in enumerate(C.METRICS):
+            cells = []
+            for j, m in enumerate(METHOD_ORDER):
+                v = table[task][case][metric][m]
+                ours = C.fmt_cell(np.asarray(v["seeds"]), np.asarray([v["lasted"]]))
+                cells.append(f"{ours} [{TABLE2[task][case][metric][j]}]")
+            unit = ("m", "m/s", "rad")[k]
+            lines.append(f"| {case} | {metric} ({unit}) | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def position_cuts(table) -> dict:
+    """Hybrid LMC's position-RMSE cut against the LQR, per task and case."""
+    return {t: {c: 1.0 - table[t][c]["position"]["hybrid_lmc"]["mean"]
+                / table[t][c]["position"]["lqr"]["mean"] for c in C.CASE_NAMES}
+            for t in C.TASKS}
+
+
+def facts(table) -> str:
+    cuts = position_cuts(table)
+    lines = ["Hybrid LMC's position-RMSE cut against the LQR (paper: 48 % on average; our "
+             "goal: at least 40 % on every case of Tasks 2 and 3):", ""]
+    for t in C.TASKS:
+        lines.append(f"- {t}: " + ", ".join(f"{c} {100 * cuts[t][c]:+.0f} %"
+                                             for c in C.CASE_NAMES))
+    goal = all(cuts[t][c] >= 0.40 for t in ("velocity", "position") for c in C.CASE_NAMES)
+    avg = float(np.mean([cuts[t][c] for t in C.TASKS for c in C.CASE_NAMES]))
+    lines += ["", f"Average cut over the 9 cells: {100 * avg:.0f} % (paper 48 %). Goal of "
+              f">= 40 % on every case of Tasks 2 and 3: {'MET' if goal else 'MISSED'}."]
+    best = []
+    for t in C.TASKS:
+        for c in C.CASE_NAMES:
+            ranked = sorted(METHOD_ORDER, key=lambda m: table[t][c]["position"][m]["mean"])
+            best.append(f"{t}/{c}: {NAMES[ranked[0]]}")
+    lines += ["", "Lowest position RMSE per cell: " + "; ".join(best) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def plot_tracking(res, path, dt):
+    """Fig. 5: position and pitch tracking of every method, case 1, first trial."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(15, 7), sharex=True)
+    ci = C.CASE_NAMES.index("case1")
+    for ti, task in enumerate(C.TASKS):
+        for m in METHOD_ORDER:
+            d = res[m]
+            pick = [i for i, t in zip(d["idx"], d["train_task"], strict=True)
+                    if t in (None, task) or m == "hybrid_lmc"]
+            col = ti * len(C.CASE_NAMES) + ci
+            traj = d["cells"].traj
+            x, th = traj["x"][pick[0], :, col], traj["theta"][pick[0], :, col]
+            t = np.arange(x.shape[0]) * dt
+            axes[0, ti].plot(t, x, label=NAMES[m], lw=1)
+            axes[1, ti].plot(t, th, lw=1)
+        xd = res["lqr"]["cells"].traj["x_des"][0, :, ti * len(C.CASE_NAMES) + ci]
+        axes[0, ti].plot(t, xd, "k--", lw=1.5, label="desired")
+        axes[0, ti].set_title(f"Task {ti + 1} ({task}), case 1")
+        axes[1, ti].set_xlabel("time (s)")
+    axes[0, 0].set_ylabel("position x_w (m)")
+    axes[1, 0].set_ylabel("pitch (rad)")
+    axes[0, 0].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_curves(records, path, task_names=("velocity", "balance")):
+    """Fig. 6 (a, b): evaluation return against env steps, mean and spread over seeds."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(task_names), figsize=(6 * len(task_names), 4))
+    for ax, task, tag in zip(np.atleast_1d(axes), task_names, "ab", strict=False):
+        for m in METHOD_ORDER[1:]:
+            rs = [r for r in records if r.get("method") == m and r.get("task") == task
+                  and "eval_return" in r]
+            if not rs:
+                continue
+            steps = sorted({r["env_steps"] for r in rs})
+            ys = np.array([[r["eval_return"] for r in rs if r["env_steps"] == s] for s in steps],
+                          dtype=object)
+            mean = np.array([np.mean(y) for y in ys])
+            lo = np.array([np.min(y) for y in ys])
+            hi = np.array([np.max(y) for y in ys])
+            ax.plot(steps, mean, label=NAMES[m])
+            ax.fill_between(steps, lo, hi, alpha=0.2)
+        ax.set_title(f"({tag}) {task}: evaluation return")
+        ax.set_xlabel("env steps per run")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _save(fig, path):
+    import io
+
+    from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+DEFAULT_DISCUSSION = ("(Written after reading the numbers; kept when the script reruns.)\n")
+
+
+def main(argv=None) -> int:
+    a = C.parse_args(__doc__.splitlines()[0], argv)
+    sz = C.size(a.quick, a.seeds, a.steps)
+    work = a.work_dir or os.path.join(a.out_dir, "runs", "table2")
+    t0 = time.monotonic()
+    res, records = train_and_evaluate(sz, work)
+    table = summarize(res)
+    dt = res["lqr"]["cells"].dt
+    os.makedirs(a.out_dir, exist_ok=True)
+    plot_tracking(res, os.path.join(a.out_dir, "fig5_tracking.png"), dt)
+    plot_curves(records, os.path.join(a.out_dir, "fig6ab_learning_curves.png"))
+    wall = time.monotonic() - t0
+    md_path = os.path.join(a.out_dir, "table2_benchmark.md")
+    discussion = C.keep_section(md_path, "Discussion", DEFAULT_DISCUSSION)
+    parts = [C.header("Table II: locomotion benchmark", sz, a.quick, wall),
+             "Cells: ours (mean ± std over seeds of the per-seed mean over trials; the "
+             "fraction of the episode lasted in parentheses where trials fell) and "
+             "[the paper's value]. Hybrid LMC is trained on Task 2 (velocity) only; the "
+             "other methods on the task of the table. All trained on case 1.\n"]
+    for i, task in enumerate(C.TASKS):
+        parts.append(f"## Task {i + 1}: {task}\n\n{markdown_table(table, task)}\n")
+    parts += ["## Summary\n\n" + facts(table),
+              "Figures: fig5_tracking.png (Fig. 5), fig6ab_learning_curves.png (Fig. 6 a, b).\n",
+              "## Discussion\n\n" + discussion]
+    C.write(a.out_dir, "table2_benchmark.md", "\n".join(parts))
+    C.write(a.out_dir, "table2_benchmark.json", json.dumps(
+        {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
+         "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick},
+        indent=1) + "\n")
+    print(f"wrote {md_path} ({wall:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""Table III of the paper (ablation of Hybrid LMC's observation) and Fig. 6 (c).
+
+Hybrid LMC without the history of position errors and velocities, without the previous
+torques, without both, and with both (the full 15-entry observation), trained on the
+velocity task (case 1), evaluated on Tasks 1 (balance) and 2 (velocity), case 1.
+Each observation size is its own program (the network's input differs).
+
+    python experiments/table3_ablation.py [--quick]
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common as C  # noqa: E402
+from paper_values import TABLE3  # noqa: E402
+from table2_benchmark import _save  # noqa: E402
+
+from hybrid_lmc_jax.training import loop  # noqa: E402
+
+ABLATIONS = (("no_history", "W/O history data"), ("no_torques", "W/O LQR torque"),
+             ("no_both", "W/O Both"), ("full", "W Both"))
+EVAL_TASKS = ("balance", "velocity")
+
+
+def run(sz, work):
+    results, records = {}, {}
+    for mask, _ in ABLATIONS:
+        cfg = C.train_config("hybrid_lmc", ("velocity",), sz, obs_mask=mask)
+        runs = loop.make_runs(cfg, sz.seeds)
+        tr = C.train_group(cfg, runs, os.path.join(work, f"hybrid_{mask}"))
+        cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, [1.0] * len(runs),
+                                EVAL_TASKS, cases=("case1",), trials=sz.trials)
+        per_seed = cells.rmse[:, :, 0].mean(axis=2)  # (seeds, tasks, 4)
+        results[mask] = {t: {m: {"mean": float(per_seed[:, i, k].mean()),
+                                 "std": float(per_seed[:, i, k].std()),
+                                 "seeds": per_seed[:, i, k].tolist()}
+                             for k, m in enumerate(C.METRICS)}
+                         for i, t in enumerate(EVAL_TASKS)}
+        results[mask]["lasted"] = float(cells.lasted.mean())
+        records[mask] = tr.records
+    return results, records
+
+
+def table(results) -> str:
+    lines = ["| task | Hybrid LMC | position (m) | velocity (m/s) | pitch (rad) |",
+             "|---|---|---|---|---|"]
+    for i, task in enumerate(EVAL_TASKS):
+        for mask, label in ABLATIONS:
+            r = results[mask][task]
+            cells = [f"{C.fmt_cell(np.asarray(r[m]['seeds']), np.asarray([1.0]))} "
+                     f"[{TABLE3[task][mask][k]}]" for k, m in enumerate(C.METRICS)]
+            lines.append(f"| Task {i + 1} ({task}) | {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(records, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for mask, label in ABLATIONS:
+        rs = [r for r in records[mask] if "eval_return" in r]
+        steps = sorted({r["env_steps"] for r in rs})
+        ys = [[r["eval_return"] for r in rs if r["env_steps"] == s] for s in steps]
+        ax.plot(steps, [np.mean(y) for y in ys], label=label)
+        ax.fill_between(steps, [np.min(y) for y in ys], [np.max(y) for y in ys], alpha=0.2)
+    ax.set_title("(c) ablation: evaluation return (velocity task)")
+    ax.set_xlabel("env steps per run")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def main(argv=None) -> int:
+    a = C.parse_args(__doc__.splitlines()[0], argv)
+    sz = C.size(a.quick, a.seeds, a.steps)
+    work = a.work_dir or os.path.join(a.out_dir, "runs", "table3")
+    t0 = time.monotonic()
+    results, records = run(sz, work)
+    os.makedirs(a.out_dir, exist_ok=True)
+    plot(records, os.path.join(a.out_dir, "fig6c_ablation_curves.png"))
+    wall = time.monotonic() - t0
+    md = os.path.join(a.out_dir, "table3_ablation.md")
+    full = results["full"]["velocity"]["position"]["mean"]
+    worse = [label for mask, label in ABLATIONS[:3]
+             if results[mask]["velocity"]["position"]["mean"] > full]
+    summary = (f"Task 2 position RMSE with the full observation: {full:.3f} m; ablations "
+               f"worse than it: {', '.join(worse) or 'none'} (the paper: all three).\n")
+    text = "\n".join([
+        C.header("Table III: ablation of Hybrid LMC's observation", sz, a.quick, wall),
+        "Cells: ours (mean ± std over seeds) [the paper's value]. Trained on the velocity "
+        "task, case 1; evaluated on case 1.\n", table(results) + "\n",
+        "## Summary\n\n" + summary, "Figure: fig6c_ablation_curves.png (Fig. 6 c).\n",
+        "## Discussion\n\n" + C.keep_section(md, "Discussion", "(to be written)\n")])
+    C.write(a.out_dir, "table3_ablation.md", text)
+    C.write(a.out_dir, "table3_ablation.json", json.dumps(
+        {"results": results, "wall_s": wall, "quick": a.quick}, indent=1) + "\n")
+    print(f"wrote {md} ({wall:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
