@@ -107,9 +107,146 @@ def cmd_train(a: TrainArgs) -> int:
     return train_command(a)
 
 
+@dataclasses.dataclass
+class EvalArgs:
+    """Evaluate a policy (or the LQR) on one task and physical case.
+
+    Reports the RMSE of position, velocity and pitch (and yaw where the task commands
+    yaw) against the desired values, the trials that fell, and the mean fraction of the
+    episode lasted. All trials run in one batched MJX call; --engine mujoco runs the exported controller (numpy, deploy.py) in
+    MuJoCo's C engine instead, a sim-to-sim check with no JAX code in the loop.
+
+    An exported policy runs with the env settings stored in it; --task, the case,
+    --lqr-gains and --episode-time override them."""
+
+    policy: str | None = opt(None, "exported policy .npz (or 'pretrained')", metavar="NPZ")
+    method: str | None = opt(None, "lqr: evaluate the LQR alone (no policy file)")
+    task: str | None = opt(None, "balance, velocity, position, human or file:PATH.csv "
+                           "(default: the policy's training task; velocity for lqr)")
+    case: str | None = opt(None, "physical case of Table II: case1, case2 or case3 "
+                           "(default: the policy's; case1 for lqr)")
+    mass: tuple[float, ...] | None = opt(None, "torso mass in kg", metavar="KG",
+                                         parse=parse_floats(None, "--mass"))
+    gear: tuple[float, ...] | None = opt(None, "wheel gear scale", metavar="G",
+                                         parse=parse_floats(None, "--gear"))
+    friction: tuple[float, ...] | None = opt(None, "wheel-floor friction scale", metavar="MU",
+                                             parse=parse_floats(None, "--friction"))
+    com: tuple[float, ...] | None = opt(None, "torso CoM shift in m along its vertical axis",
+                                        metavar="M", parse=parse_floats(None, "--com"))
+    trials: int = opt(5, "trials (initial lean and reference draw each)")
+    lqr_gains: tuple[float, ...] | None = opt(None, "LQR gain K1,K2,K3,K4 (default: the "
+                                              "policy's / the paper's)",
+                                              parse=parse_floats(4, "--lqr-gains"),
+                                              metavar="K1,K2,K3,K4")
+    engine: str = opt("mjx", "mjx (batched, JAX) or mujoco (deploy.Controller in MuJoCo's "
+                      "C engine)", choices=("mjx", "mujoco"))
+    episode_time: float | None = opt(None, "episode length in s (default: the policy's; 10)")
+    seed: int = opt(0, "seed of the trials (the same trials for every case)")
+    ensemble_only: bool = opt(False, "BCF as its authors deploy it: the ensemble's mean alone, "
+                              "no LQR prior (bcf, hybrid_lmc)")
+    json: bool = opt(False, "print one JSON object: method, task, params, trials, rmse, fell, "
+                     "lasted")
+    plot: str | None = opt(None, "draw position, velocity and pitch (and yaw) against the "
+                           "desired values for the first trial (like the paper's Fig. 5)",
+                           metavar="PNG")
+
+
+def cmd_eval(a: EvalArgs) -> int:
+    from hybrid_lmc_jax.run_eval import eval_command
+
+    return eval_command(a)
+
+
+@dataclasses.dataclass
+class SweepArgs:
+    """Evaluate policies on a grid of physical parameters, in one batched call.
+
+    The grid is the product of the --mass, --gear, --friction and --com lists (a missing
+    list is case 1's value), evaluated in one batched call per policy: one CSV row per
+    point and policy, and heatmaps of position RMSE and
+    falls over two axes (means over the others). The grid's values are data: any grid of
+    the same size reuses one compilation."""
+
+    policy: tuple[str, ...] | None = opt(None, "exported policy .npz file(s), comma-separated",
+                                         parse=_names, metavar="NPZ[,NPZ...]")
+    method: str | None = opt(None, "lqr: sweep the LQR alone (no policy file)")
+    task: str | None = opt(None, "balance, velocity, position, human or file:PATH.csv "
+                           "(default: the policies' training task; velocity for lqr)")
+    mass: tuple[float, ...] | None = opt(None, "torso masses in kg", metavar="KG,...",
+                                         parse=parse_floats(None, "--mass"))
+    gear: tuple[float, ...] | None = opt(None, "wheel gear scales", metavar="G,...",
+                                         parse=parse_floats(None, "--gear"))
+    friction: tuple[float, ...] | None = opt(None, "wheel-floor friction scales",
+                                             metavar="MU,...",
+                                             parse=parse_floats(None, "--friction"))
+    com: tuple[float, ...] | None = opt(None, "torso CoM shifts in m", metavar="M,...",
+                                        parse=parse_floats(None, "--com"))
+    trials: int = opt(5, "trials per grid point (the same trials at every point)")
+    lqr_gains: tuple[float, ...] | None = opt(None, "LQR gain K1,K2,K3,K4",
+                                              parse=parse_floats(4, "--lqr-gains"),
+                                              metavar="K1,K2,K3,K4")
+    episode_time: float | None = opt(None, "episode length in s (default: the policy's; 10)")
+    seed: int = opt(0, "seed of the trials")
+    ensemble_only: bool = opt(False, "evaluate bcf / hybrid_lmc with the ensemble's mean alone")
+    axes: tuple[str, ...] | None = opt(None, "the two heatmap axes, e.g. mass,gear (default: "
+                                       "the first two swept)", parse=_names, metavar="X,Y")
+    out: str | None = opt(None, "write the CSV here (columns policy, method, mass, gear, "
+                          "friction, com, trials, rmse_*, fell, lasted)", metavar="CSV")
+    plot: str | None = opt(None, "write the heatmaps here", metavar="PNG")
+    json: bool = opt(False, "print one JSON object with every row")
+
+
+def cmd_sweep(a: SweepArgs) -> int:
+    from hybrid_lmc_jax.run_eval import sweep_command
+
+    return sweep_command(a)
+
+
+@dataclasses.dataclass
+class ExportArgs:
+    """Export a trained policy from a training directory to one .npz.
+
+    The directory is one that `hlmc train` wrote (config.json + checkpoints/): the latest
+    checkpoint's actor of one run goes into one .npz that deploy.py runs with numpy
+    alone."""
+
+    checkpoint_dir: str = opt(None, "training directory (with config.json and checkpoints/)",
+                              positional=True, metavar="CHECKPOINT_DIR")
+    out: str | None = opt(None, "policy file to write (.npz)", metavar="NPZ")
+    run: str | None = opt(None, "which run of a batched training (default: the only one)")
+
+
+def cmd_export(a: ExportArgs) -> int:
+    from hybrid_lmc_jax.run_eval import export_command
+
+    return export_command(a)
+
+
+@dataclasses.dataclass
+class InfoArgs:
+    """Versions, JAX devices, and what a policy file holds.
+
+    Versions of python, jax, jaxlib, mujoco, mujoco-mjx, brax, flax, optax, control and
+    hybrid_lmc_jax; with --policy: method, members, observation mask, action scale, LQR
+    gains, sigma_H^2, training summary, golden vectors and format version."""
+
+    policy: str | None = opt(None, "a policy .npz to describe (or 'pretrained')", metavar="NPZ")
+    json: bool = opt(False, "print one JSON object")
+
+
+def cmd_info(a: InfoArgs) -> int:
+    from hybrid_lmc_jax.run_eval import info_command
+
+    return info_command(a)
+
+
 COMMANDS = {
     "lqr": (LqrArgs, cmd_lqr),
     "train": (TrainArgs, cmd_train),
+    "eval": (EvalArgs, cmd_eval),
+    "sweep": (SweepArgs, cmd_sweep),
+    "export": (ExportArgs, cmd_export),
+    "info": (InfoArgs, cmd_info),
 }
 
 
