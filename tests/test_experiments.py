@@ -1,0 +1,68 @@
+"""Each experiment script's --quick mode runs and writes its results file (issue:
+evaluation and experiments, test 3). Slow: they train (tiny) policies."""
+
+import json
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "experiments"))
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory):
+    return str(tmp_path_factory.mktemp("results"))
+
+
+def _quick(mod, out, work=None):
+    argv = ["--quick", "--steps", "800", "--out-dir", out]
+    if work:
+        argv += ["--work-dir", work]
+    assert mod.main(argv) == 0
+
+
+@pytest.mark.slow
+def test_table2_quick_writes_results(out):
+    import table2_benchmark
+
+    _quick(table2_benchmark, out)
+    md = open(os.path.join(out, "table2_benchmark.md")).read()
+    for task in ("Task 1: balance", "Task 2: velocity", "Task 3: position"):
+        assert task in md
+    assert "QUICK" in md and "[0.147]" in md  # the paper's LQR position RMSE, Task 2 case 1
+    data = json.load(open(os.path.join(out, "table2_benchmark.json")))
+    cell = data["table"]["velocity"]["case1"]["position"]
+    assert set(cell) == {"lqr", "ddpg", "sac", "ddpg_lqr", "sac_lqr", "bcf", "hybrid_lmc"}
+    assert all(v["mean"] > 0 for v in cell.values())
+    for png in ("fig5_tracking.png", "fig6ab_learning_curves.png"):
+        assert open(os.path.join(out, png), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.slow
+def test_table3_quick_writes_results(out):
+    import table3_ablation
+
+    _quick(table3_ablation, out)
+    md = open(os.path.join(out, "table3_ablation.md")).read()
+    assert "W/O history data" in md and "W Both" in md and "[0.079]" in md
+    assert os.path.exists(os.path.join(out, "fig6c_ablation_curves.png"))
+
+
+@pytest.mark.slow
+def test_table4_and_human_quick_share_one_training(out):
+    import human_commands
+    import table4_lqr_gains
+
+    work = os.path.join(out, "runs", "hybrid_velocity")
+    _quick(table4_lqr_gains, out, work)
+    ckpts = sorted(os.listdir(os.path.join(work, "hybrid", "checkpoints")))
+    _quick(human_commands, out, work)
+    assert sorted(os.listdir(os.path.join(work, "hybrid", "checkpoints"))) == ckpts
+    md4 = open(os.path.join(out, "table4_lqr_gains.md")).read()
+    assert "[-150, -350, -50, -50]" in md4 and "[0.1]" in md4
+    mdh = open(os.path.join(out, "human_commands.md")).read()
+    assert "| yaw |" in mdh and "0.2419" in mdh
+    data = json.load(open(os.path.join(out, "human_commands.json")))
+    assert data["results"]["yaw"]["lqr"] > 0
