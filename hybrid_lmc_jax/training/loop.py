@@ -248,9 +248,10 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
     records: list[dict] = []
     jsonl = JsonlLogger(os.path.join(out_dir, "metrics.jsonl"))
     tb = TensorBoardLogger(os.path.join(out_dir, "tb"))
-    bar = Progress(cfg.total_steps * len(runs), desc=f"{cfg.method}", disable=(
+    per_chunk = cfg.iters_per_chunk * sz.steps_per_iter * len(runs)
+    bar = Progress(sz.chunks * per_chunk, desc=f"{cfg.method}", disable=(
         None if progress is None else not progress))
-    bar.update(done_chunks * cfg.iters_per_chunk * sz.steps_per_iter * len(runs))
+    bar.update(done_chunks * per_chunk)
     t0, interrupted = time.monotonic(), False
     try:
         for c in range(done_chunks, done_chunks + todo):
@@ -271,8 +272,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
                 tb.log(int(rec["env_steps"]), {f"{rec['run']}/{k}": v for k, v in rec.items()
                                                if isinstance(v, float)})
             records.extend(recs)
-            bar.update(cfg.iters_per_chunk * sz.steps_per_iter * len(runs),
-                       **_show(recs, cfg.sigma_h2))
+            bar.update(per_chunk, **_show(recs, cfg.sigma_h2))
             if (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks:
                 ckpt.save(int(np.asarray(ts.iteration)[0]), ts, {"chunk": c + 1})
     except KeyboardInterrupt:
