@@ -63,8 +63,10 @@ def size(quick: bool, seeds: int | None = None, steps: int | None = None) -> Siz
     return s._replace(seeds=seeds or s.seeds, steps=steps or s.steps)
 
 
-def parse_args(description: str, argv=None) -> argparse.Namespace:
+def parse_args(description: str, argv=None, extra=()) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=description)
+    for flag, kw in extra:
+        p.add_argument(flag, **kw)
     p.add_argument("--quick", action="store_true", help="reduced size for a CPU (minutes)")
     p.add_argument("--seeds", type=int, default=None, help="seeds per method (default 5, quick 1)")
     p.add_argument("--steps", type=int, default=None, help="env steps per run")
@@ -90,6 +92,7 @@ class Trained(NamedTuple):
     spec: object
     env_config: EnvConfig
     wall_s: float
+    program: object  # loop.Program
 
 
 def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
@@ -98,7 +101,7 @@ def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
     res = loop.train_loop(cfg, runs, work_dir, progress=False, log=log)
     wall = time.monotonic() - t0
     return Trained(runs, res.state.agent.actor_params, res.records, res.program.trainer.spec,
-                   res.program.trainer.env.config, wall)
+                   res.program.trainer.env.config, wall, res.program)
 
 
 def case_batch(names=CASE_NAMES) -> ParamBatch:

@@ -22,6 +22,7 @@ import os
 import sys
 import time
 
+import jax
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -53,9 +54,11 @@ def train_and_evaluate(sz, work):
         cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, lqr_on, C.TASKS,
                                 trials=sz.trials)
         for i, r in enumerate(runs):
-            d = out.setdefault(r.method, {"idx": [], "train_task": [], "cells": cells})
+            d = out.setdefault(r.method, {"idx": [], "train_task": [], "cells": cells,
+                                          "trained": tr, "runs": []})
             d["idx"].append(i)
             d["train_task"].append(r.task)
+            d["runs"].append(r)
     cfg = C.train_config("sac", C.TASKS, sz)
     lqr = C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
                           lqr_only=True)
@@ -199,11 +202,31 @@ def _save(fig, path):
     atomic_write_bytes(path, buf.getvalue())
 
 
+def export_best_hybrid(res, path) -> str:
+    """Export the Hybrid LMC seed with the lowest mean position RMSE over the 9 cells."""
+    from hybrid_lmc_jax.export import export_policy
+    from hybrid_lmc_jax.run_train import run_spec_and_env
+    from hybrid_lmc_jax.training.configio import to_dict
+
+    d = res["hybrid_lmc"]
+    score = d["cells"].rmse[d["idx"]][..., 0].mean(axis=(1, 2, 3))
+    best = int(np.argmin(score))
+    i, run, tr = d["idx"][best], d["runs"][best], d["trained"]
+    spec, env_cfg = run_spec_and_env(tr.program.trainer, run)
+    params = jax.tree_util.tree_map(lambda x: x[i], tr.actor_params)
+    info = {**to_dict(tr.program.trainer.config), "run": run._asdict(),
+            "selected_by": "lowest mean position RMSE over Table II's 9 cells",
+            "mean_position_rmse": float(score[best])}
+    return export_policy(path, spec, params, env_cfg, info)
+
+
 DEFAULT_DISCUSSION = ("(Written after reading the numbers; kept when the script reruns.)\n")
 
 
 def main(argv=None) -> int:
-    a = C.parse_args(__doc__.splitlines()[0], argv)
+    a = C.parse_args(__doc__.splitlines()[0], argv, extra=[(
+        "--export-hybrid", dict(default=None, metavar="NPZ",
+                                help="export the best Hybrid LMC seed's policy here"))])
     sz = C.size(a.quick, a.seeds, a.steps)
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table2")
     t0 = time.monotonic()
@@ -231,6 +254,8 @@ def main(argv=None) -> int:
         {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
          "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick},
         indent=1) + "\n")
+    if a.export_hybrid:
+        print(f"wrote {export_best_hybrid(res, a.export_hybrid)}")
     print(f"wrote {md_path} ({wall:.0f} s)")
     return 0
 
