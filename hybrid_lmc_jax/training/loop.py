@@ -120,6 +120,8 @@ class Program(NamedTuple):
     init: object  # jitted: () -> TrainState batched over runs
     chunk: object  # jitted: TrainState -> (TrainState, metrics)
     evaluate: object  # jitted: TrainState -> eval RunningErrors batched over runs
+    devices: int = 1
+    sharding: object = None  # the TrainState's shardings (see state_sharding)
 
 
 # Fields that only the host loop reads: programs differing in them compile the same.
@@ -127,10 +129,11 @@ _HOST_ONLY = {"total_steps": 1, "eval_every": 1, "checkpoint_every": 1,
               "checkpoint_buffer": True}
 
 
-def build_program(cfg: TrainConfig, runs: list[Run]) -> Program:
-    """The jitted program of ``runs`` (cached: same device config -> same compilation)."""
+def build_program(cfg: TrainConfig, runs: list[Run], devices: int | None = None) -> Program:
+    """The jitted program of ``runs`` (cached: same device config -> same compilation),
+    on the first ``devices`` devices (default: all, see :func:`state_sharding`)."""
     key = dataclasses.replace(cfg, **_HOST_ONLY)
-    prog = _build_program(key, tuple(runs))
+    prog = _build_program(key, tuple(runs), resolve_devices(devices))
     # the cached trainer's whole-run ``train`` was built for the normalized total_steps:
     # the host loop drives chunks itself, so it is dropped here rather than left wrong
     trainer = prog.trainer._replace(config=cfg, sizes=sizes_of(cfg, prog.trainer.env),
@@ -138,8 +141,45 @@ def build_program(cfg: TrainConfig, runs: list[Run]) -> Program:
     return prog._replace(trainer=trainer, runs=list(runs))
 
 
+def resolve_devices(devices: int | None) -> int:
+    n = len(jax.devices())
+    if devices is None:
+        return n
+    if not 1 <= devices <= n:
+        raise ValueError(f"--devices {devices}: this machine has {n} device(s)")
+    return int(devices)
+
+
+def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int):
+    """How a TrainState (batched over runs) is laid out on ``n_dev`` devices.
+
+    Runs (seeds x cases x tasks) are independent: when ``n_dev`` divides their number,
+    each device trains its share of runs and no data crosses devices. Otherwise the envs
+    of every run are split along the env axis (``n_dev`` must divide ``num_envs``) and
+    everything else is replicated; XLA's partitioner inserts the collectives where the
+    shared replay buffer and the updates need data from every device, so the same global
+    batch gives the same result on 1 or N devices (up to float reassociation).
+    """
+    mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:n_dev]), ("d",))
+    P = jax.sharding.PartitionSpec
+
+    def named(spec):
+        return jax.sharding.NamedSharding(mesh, spec)
+
+    if n_dev == 1 or n_runs % n_dev == 0:
+        return jax.tree_util.tree_map(lambda _: named(P("d") if n_dev > 1 else P()), shapes)
+    if num_envs % n_dev:
+        raise ValueError(f"--devices {n_dev} must divide the number of runs ({n_runs}) or "
+                         f"of envs per run ({num_envs})")
+    rep = jax.tree_util.tree_map(lambda _: named(P()), shapes)
+    per_env = named(P(None, "d"))
+    return rep.replace(
+        env_state=jax.tree_util.tree_map(lambda _: per_env, shapes.env_state),
+        ep_return=per_env, ep_length=per_env)
+
+
 @functools.lru_cache(maxsize=8)
-def _build_program(cfg: TrainConfig, runs: tuple[Run, ...]) -> Program:
+def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1) -> Program:
     check_runs(cfg, list(runs))
     tr = make_train(cfg)
     keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in runs])
@@ -147,12 +187,17 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...]) -> Program:
     hi = jnp.asarray([r.phys_hi for r in runs], jnp.float32)
     task_id, lqr_on = run_arrays(cfg, list(runs))
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
-    init = jax.jit(lambda: jax.vmap(tr.init)(keys, lo, hi, task_id, lqr_on))
-    chunk = jax.jit(jax.vmap(tr.chunk))
+    def init_fn():
+        return jax.vmap(tr.init)(keys, lo, hi, task_id, lqr_on)
+
+    sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs)
+    init = jax.jit(init_fn, out_shardings=sharding)
+    chunk = jax.jit(jax.vmap(tr.chunk), in_shardings=(sharding,),
+                    out_shardings=(sharding, None))
     ev = jax.vmap(tr.evaluate)
     evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi,
-                                     ts.task_id, ts.lqr_on, eval_keys))
-    return Program(tr, list(runs), init, chunk, evaluate)
+                                     ts.task_id, ts.lqr_on, eval_keys), in_shardings=(sharding,))
+    return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding)
 
 
 def memory_plan(prog: Program) -> str:
@@ -223,12 +268,13 @@ class TrainResult(NamedTuple):
 
 def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = False,
                progress: bool | None = None, max_chunks: int | None = None,
-               log=print) -> TrainResult:
-    """Train all ``runs`` to ``cfg.total_steps`` (or ``max_chunks`` more chunks)."""
+               log=print, devices: int | None = None) -> TrainResult:
+    """Train all ``runs`` to ``cfg.total_steps`` (or ``max_chunks`` more chunks) on
+    ``devices`` devices (default: all)."""
     os.makedirs(out_dir, exist_ok=True)
-    prog = build_program(cfg, runs)
+    prog = build_program(cfg, runs, devices)
     log(f"memory: {memory_plan(prog)}")
-    log(f"devices: {len(jax.devices())} x {jax.devices()[0].device_kind}; runs: {len(runs)}; "
+    log(f"devices: {prog.devices} x {jax.devices()[0].device_kind}; runs: {len(runs)}; "
         f"method {cfg.method}, M={prog.trainer.sizes.members}, {cfg.num_envs} envs")
     ckpt = CheckpointManager(os.path.join(out_dir, "checkpoints"), keep=3,
                              exclude=() if cfg.checkpoint_buffer else ("buffer",))
@@ -238,6 +284,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
         if restored is None:
             raise FileNotFoundError(f"nothing to resume in {out_dir}/checkpoints")
         ts, meta = restored
+        ts = jax.device_put(ts, prog.sharding)
         log(f"resumed from iteration {meta['step']}")
     else:
         save_config(out_dir, cfg, runs)
@@ -272,7 +319,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
                 tb.log(int(rec["env_steps"]), {f"{rec['run']}/{k}": v for k, v in rec.items()
                                                if isinstance(v, float)})
             records.extend(recs)
-            bar.update(per_chunk, **_show(recs, cfg.sigma_h2))
+            bar.update(per_chunk, **_show(recs, cfg.sigma_h2), devices=prog.devices)
             if (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks:
                 ckpt.save(int(np.asarray(ts.iteration)[0]), ts, {"chunk": c + 1})
     except KeyboardInterrupt:
