@@ -99,6 +99,8 @@ class TrainArgs:
     out: str = opt("runs/train", "output directory")
     resume: str | None = opt(None, "resume the run in this directory (its config.json)")
     progress: bool | None = opt(None, "progress bar (default: on a terminal)")
+    devices: int | None = opt(None, "devices to use (default: all): runs are split across "
+                              "them, or each run's envs when the runs do not divide")
 
 
 def cmd_train(a: TrainArgs) -> int:

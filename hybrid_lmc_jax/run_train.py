@@ -129,13 +129,14 @@ def train_command(a) -> int:
         out = a.out
     _check_writable(out)
     try:
-        result = train_loop(cfg, runs, out, resume=bool(a.resume), progress=a.progress)
+        result = train_loop(cfg, runs, out, resume=bool(a.resume), progress=a.progress,
+                            devices=a.devices)
     except DoesNotFit as e:
         raise UserError(str(e)) from None
     except TrainingStopped as e:
         print(str(e))
         return 3
-    except FileNotFoundError as e:
+    except (FileNotFoundError, ValueError) as e:
         raise UserError(str(e)) from None
     if result.interrupted:
         return 130

@@ -317,7 +317,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
                 rec.update(chunk=c + 1, wall_s=wall)
                 jsonl.log(rec)
                 tb.log(int(rec["env_steps"]), {f"{rec['run']}/{k}": v for k, v in rec.items()
-                                               if isinstance(v, float)})
+                                               if isinstance(v, float) and math.isfinite(v)})
             records.extend(recs)
             bar.update(per_chunk, **_show(recs, cfg.sigma_h2), devices=prog.devices)
             if (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks:

@@ -1,0 +1,48 @@
+"""Run under XLA_FLAGS=--xla_force_host_platform_device_count=4 (tests/test_multidevice.py):
+train the same runs on 1 and on 4 (simulated) devices and print the largest difference."""
+
+import json
+import sys
+import tempfile
+
+import jax
+import numpy as np
+
+from hybrid_lmc_jax.agents import SACConfig
+from hybrid_lmc_jax.envs import EnvConfig
+from hybrid_lmc_jax.training import loop
+from hybrid_lmc_jax.training.trainer import TrainConfig
+
+CFG = TrainConfig(
+    method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=1.0), num_envs=4,
+    members=2, total_steps=4 * 2 * 2 * 3, collect_steps=2, grad_steps=2, batch_size=16,
+    buffer_size=2_000, warmup_steps=8, iters_per_chunk=2, eval_trials=2,
+    checkpoint_every=100, sac=SACConfig(hidden=(16, 16)))
+
+
+def final(cfg, seeds, devices):
+    runs = loop.make_runs(cfg, seeds)
+    with tempfile.TemporaryDirectory() as d:
+        res = loop.train_loop(cfg, runs, d, progress=False, log=lambda s: None,
+                              devices=devices)
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(res.state.agent)]
+    return leaves, res.program.devices, [r["eval_return"] for r in res.records]
+
+
+def diff(a, b):
+    return max(float(np.max(np.abs(x - y))) for x, y in zip(a, b, strict=True))
+
+
+def main():
+    assert len(jax.devices()) == 4, jax.devices()
+    out = {}
+    for name, seeds in (("envs_split", 1), ("runs_split", 4)):
+        one, d1, ev1 = final(CFG, seeds, 1)
+        four, d4, ev4 = final(CFG, seeds, 4)
+        out[name] = {"max_param_diff": diff(one, four), "devices": [d1, d4],
+                     "eval_diff": float(np.max(np.abs(np.subtract(ev1, ev4))))}
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,27 @@
+"""Issue: past one GPU. On 4 simulated CPU devices a short training equals the 1-device
+run with the same global batch (envs split along the env axis, or runs split across
+devices)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.mark.slow
+def test_training_on_4_devices_equals_1_device():
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4 "
+           "--xla_backend_optimization_level=0", "JAX_PLATFORMS": "cpu"}
+    out = subprocess.run([sys.executable, os.path.join(ROOT, "tests", "multidevice_check.py")],
+                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=1500)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    for name in ("envs_split", "runs_split"):
+        assert res[name]["devices"] == [1, 4]
+        # float reassociation across devices only: parameters agree to 1e-4 after training
+        assert res[name]["max_param_diff"] < 1e-4, res
+        assert res[name]["eval_diff"] < 1e-2, res
