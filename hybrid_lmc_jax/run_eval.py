@@ -170,14 +170,16 @@ def eval_command(a) -> int:
            "trials": res.trials, "rmse": rec["rmse"], "fell": rec["fell"],
            "lasted": rec["lasted"]}
     if a.plot:
-        from hybrid_lmc_jax.evaluation.plots import plot_tracking
+        from hybrid_lmc_jax.evaluation.plots import figure_bytes, tracking_figure
+        from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes
 
-        title = f"{setup.method} on {res.task} ({a.engine})"
-        _write(plot_tracking, res, a.plot, 0, 0, title, what=a.plot)
+        fig = tracking_figure(res, 0, 0, f"{setup.method} on {res.task} ({a.engine})")
+        _write(atomic_write_bytes, a.plot, figure_bytes(fig, a.plot), what=a.plot)
     if a.json:
         print(json.dumps(doc))
     else:
-        print(_eval_table(doc, a.engine, a.seed, res.episode_steps * res.control_dt))
+        print(_eval_table(doc, a.engine, a.seed, res.episode_steps * res.control_dt,
+                          None if setup.raw is None else setup.label))
     if a.plot:
         _info(f"wrote {a.plot}", a.json)
     return 0
@@ -186,10 +188,11 @@ def eval_command(a) -> int:
 _UNITS = {"position": "m", "velocity": "m/s", "pitch": "rad", "yaw": "rad"}
 
 
-def _eval_table(doc: dict, engine: str, seed: int, episode: float) -> str:
+def _eval_table(doc: dict, engine: str, seed: int, episode: float, policy: str | None) -> str:
     p = doc["params"]
-    lines = [f"{doc['method']} on task {doc['task']} ({engine}, {doc['trials']} trials of "
-             f"{episode:g} s, seed {seed})",
+    source = f" ({policy})" if policy else ""
+    lines = [f"{doc['method']}{source} on task {doc['task']} ({engine}, {doc['trials']} "
+             f"trials of {episode:g} s, seed {seed})",
              f"case: torso mass {p['mass']:g} kg, gear {p['gear']:g}, friction "
              f"{p['friction']:g}, CoM {p['com']:+g} m"]
     for i, (k, v) in enumerate(doc["rmse"].items()):
@@ -235,11 +238,16 @@ def sweep_command(a) -> int:
         res = S.run_sweep(s.cfg, s.apply, s.params, points, a.trials, a.seed, gains)
         commands_yaw = res.commands_yaw
         all_rows.extend(S.rows(s.label, s.method, res))
-    written = []
+    # everything rendered first, then written: a failure leaves no output half done
+    from hybrid_lmc_jax.evaluation.plots import figure_bytes
+    from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes
+
+    outputs = []
     if a.out:
-        written.append(_write(S.write_csv, a.out, all_rows, commands_yaw, what=a.out))
+        outputs.append((a.out, S.csv_text(all_rows, commands_yaw).encode()))
     if a.plot:
-        written.append(_write(S.plot_sweep, all_rows, axes, a.plot, what=a.plot))
+        outputs.append((a.plot, figure_bytes(S.sweep_figure(all_rows, axes), a.plot)))
+    written = [_write(atomic_write_bytes, path, data, what=path) for path, data in outputs]
     if a.json:
         print(json.dumps({"task": task, "trials": a.trials, "points": len(points),
                           "axes": list(axes), "rows": all_rows}))

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 from collections.abc import Sequence
 
 import jax
@@ -69,24 +70,30 @@ class TrialDraws:
 
 
 def trial_draws(env, keys, n_steps: int, task_id: int) -> TrialDraws:
-    """What the MJX evaluation of these trial keys draws (one jit): the lean
-    ``init_pitch * U(-1, 1)`` from ``k_pitch`` and the references of
+    """What the MJX evaluation of these trial keys draws (one jit, cached per env and
+    length): the lean ``init_pitch * U(-1, 1)`` from ``k_pitch`` and the references of
     :func:`~hybrid_lmc_jax.evaluation.evaluate.trial_refs`, evaluated by
     ``env.reference`` at ticks 0..n_steps for task ``task_id``."""
-    cfg = env.config
-
-    def one(key, ref):
-        _, k_pitch = reset_keys(key)
-        lean = cfg.init_pitch * jax.random.uniform(k_pitch, (), minval=-1.0, maxval=1.0)
-        t = jnp.arange(n_steps + 1, dtype=jnp.float32) * jnp.float32(cfg.control_dt)
-        r = env.reference(ref, jnp.int32(task_id), t)
-        return env.robot.init_qpos(lean), lean, r
-
-    draw = jax.jit(lambda k: jax.vmap(one)(k, trial_refs(env, k)))
-    qpos, lean, r = jax.device_get(draw(keys))
+    draw = _draw_fn(env, int(n_steps))
+    qpos, lean, r = jax.device_get(draw(keys, jnp.int32(task_id)))
     b = lambda a: np.broadcast_to(np.asarray(a, np.float64), (len(lean), n_steps + 1))  # noqa: E731
     return TrialDraws(np.asarray(qpos, np.float64), np.asarray(lean, np.float64), b(r.x),
                       b(r.xdot), b(r.yaw), b(r.yawdot))
+
+
+@functools.lru_cache(maxsize=32)
+def _draw_fn(env, n_steps: int):
+    cfg = env.config
+
+    def one(key, ref, task_id):
+        _, k_pitch = reset_keys(key)
+        lean = cfg.init_pitch * jax.random.uniform(k_pitch, (), minval=-1.0, maxval=1.0)
+        t = jnp.arange(n_steps + 1, dtype=jnp.float32) * jnp.float32(cfg.control_dt)
+        r = env.reference(ref, task_id, t)
+        return env.robot.init_qpos(lean), lean, r
+
+    return jax.jit(lambda keys, task_id: jax.vmap(one, in_axes=(0, 0, None))(
+        keys, trial_refs(env, keys), task_id))
 
 
 def mj_model_for(robot, params: PhysicalParams) -> mujoco.MjModel:

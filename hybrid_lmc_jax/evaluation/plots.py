@@ -33,16 +33,26 @@ def plot_format(path: str) -> str:
     return ext
 
 
-def save_figure(fig, path: str) -> str:
+def figure_bytes(fig, path: str) -> bytes:
+    """The figure rendered in the format of ``path``'s extension (nothing written)."""
     buf = io.BytesIO()
     fig.savefig(buf, format=plot_format(path), dpi=120)
-    return atomic_write_bytes(path, buf.getvalue())
+    return buf.getvalue()
+
+
+def save_figure(fig, path: str) -> str:
+    return atomic_write_bytes(path, figure_bytes(fig, path))
 
 
 def plot_tracking(result, path: str, case: int = 0, trial: int = 0, title: str = "") -> str:
     """Position, velocity and pitch (and yaw where the task commands it) of one trial
     against the desired values (dashed), stacked against time; ticks after a fall are not
     drawn. ``result``: an EvalResult with ``traj`` (evaluated with ``record=True``)."""
+    return save_figure(tracking_figure(result, case, trial, title), path)
+
+
+def tracking_figure(result, case: int = 0, trial: int = 0, title: str = ""):
+    """The figure of :func:`plot_tracking`."""
     if result.traj is None:
         raise ValueError("the evaluation has no trajectories (record=False)")
     tr = {k: np.array(v[case, trial], np.float64) for k, v in result.traj.items()}
@@ -69,7 +79,7 @@ def plot_tracking(result, path: str, case: int = 0, trial: int = 0, title: str =
     fig.suptitle(f"{head}: mass {p.mass:g} kg, gear {p.gear:g}, friction {p.friction:g}, "
                  f"CoM {p.com:g} m, trial {trial + 1}" + (" (fell)" if fell else ""),
                  fontsize="medium")
-    return save_figure(fig, path)
+    return fig
 
 
 def plot_heatmaps(panels: list[tuple[str, np.ndarray, np.ndarray]], xs, ys,
@@ -79,6 +89,11 @@ def plot_heatmaps(panels: list[tuple[str, np.ndarray, np.ndarray]], xs, ys,
     panels: (policy label, rmse (len(ys), len(xs)), fell fraction (len(ys), len(xs)))
     already averaged over the other axes.
     """
+    return save_figure(heatmap_figure(panels, xs, ys, xlabel, ylabel), path)
+
+
+def heatmap_figure(panels, xs, ys, xlabel: str, ylabel: str):
+    """The figure of :func:`plot_heatmaps`."""
     fig, axes = _figure(len(panels), 2, (9.0, 3.2 * len(panels) + 0.4))
     for row, (label, rmse, fell) in enumerate(panels):
         for col, (data, what, cmap, lim) in enumerate(
@@ -98,4 +113,4 @@ def plot_heatmaps(panels: list[tuple[str, np.ndarray, np.ndarray]], xs, ys,
                 ax.text(j, i, f"{v:.3g}", ha="center", va="center", fontsize="x-small",
                         color="k" if dark_text else "w")
             fig.colorbar(im, ax=ax)
-    return save_figure(fig, path)
+    return fig

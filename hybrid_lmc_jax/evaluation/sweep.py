@@ -97,21 +97,26 @@ def heatmap(policy_rows: list[dict], x: str, y: str, key: str) -> tuple[list, li
     return xs, ys, total / np.maximum(count, 1)
 
 
-def plot_sweep(all_rows: list[dict], axes: tuple[str, str], path: str) -> str:
-    """Heatmaps of position RMSE and of the fraction of fallen trials, one row per policy."""
-    from hybrid_lmc_jax.evaluation.plots import plot_heatmaps
+def sweep_figure(all_rows: list[dict], axes: tuple[str, str]):
+    """Heatmaps of position RMSE and of the fraction of fallen trials, one row per policy
+    (means over the axes not shown)."""
+    from hybrid_lmc_jax.evaluation.plots import heatmap_figure
 
     x, y = axes
     panels, xs, ys = [], [], []
     for label in dict.fromkeys(r["policy"] for r in all_rows):
-        pr = [r for r in all_rows if r["policy"] == label]
-        for r in pr:
-            r["_fell_frac"] = r["fell"] / r["trials"]
+        pr = [{**r, "fell_fraction": r["fell"] / r["trials"]} for r in all_rows
+              if r["policy"] == label]
         xs, ys, rmse = heatmap(pr, x, y, "rmse_position")
-        _, _, fell = heatmap(pr, x, y, "_fell_frac")
-        for r in pr:
-            del r["_fell_frac"]
+        _, _, fell = heatmap(pr, x, y, "fell_fraction")
         panels.append((label, rmse, fell))
     units = {"mass": "torso mass (kg)", "gear": "gear scale", "friction": "friction scale",
              "com": "CoM shift (m)"}
-    return plot_heatmaps(panels, xs, ys, units[x], units[y], path)
+    return heatmap_figure(panels, xs, ys, units[x], units[y])
+
+
+def plot_sweep(all_rows: list[dict], axes: tuple[str, str], path: str) -> str:
+    """Write :func:`sweep_figure` to ``path`` (atomically)."""
+    from hybrid_lmc_jax.evaluation.plots import save_figure
+
+    return save_figure(sweep_figure(all_rows, axes), path)

@@ -1,0 +1,271 @@
+"""The `hlmc` commands eval, sweep, export and info (issue: command line): every bad input
+gets one line naming the problem and exit status 2, no traceback, and leaves existing
+files as they were; --help of every command; export from a training directory and info on
+the file it writes; the MuJoCo engine on an exported policy.
+
+No MJX rollout is compiled here: every failure is caught before the evaluation runs, and
+the evaluations that do run use --engine mujoco (numpy controller, MuJoCo's C engine).
+"""
+
+import io
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hybrid_lmc_jax.agents import SACConfig
+from hybrid_lmc_jax.agents.policy import PolicySpec
+from hybrid_lmc_jax.cli import COMMANDS, main
+from hybrid_lmc_jax.envs import EnvConfig
+from hybrid_lmc_jax.export import export_policy
+from hybrid_lmc_jax.methods import METHODS
+from hybrid_lmc_jax.robot import CASES
+from hybrid_lmc_jax.training import loop
+from hybrid_lmc_jax.training.checkpoint import CheckpointManager
+from hybrid_lmc_jax.training.trainer import TrainConfig
+
+KEEP = b"a good file that a failed command must not touch\n"
+TINY = TrainConfig(method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=1.0),
+                   num_envs=2, members=3, total_steps=64, collect_steps=2, grad_steps=1,
+                   batch_size=8, buffer_size=64, warmup_steps=8, iters_per_chunk=2,
+                   eval_trials=2, sac=SACConfig(hidden=(16, 16)))
+
+
+def _run(args, capsys):
+    """(exit status, stdout, stderr) of ``main(args)`` in-process (argparse exits too)."""
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as e:
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _fake_state(like, seed=0):
+    """A TrainState of random numbers in the structure of ``jax.eval_shape(prog.init)``."""
+    rng = np.random.default_rng(seed)
+
+    def fill(x):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            data = jax.eval_shape(jax.random.key_data, x)
+            return jax.random.wrap_key_data(jnp.zeros(data.shape, data.dtype))
+        if np.issubdtype(x.dtype, np.floating):
+            return jnp.asarray(rng.normal(size=x.shape).astype(x.dtype))
+        return jnp.zeros(x.shape, x.dtype)
+
+    return jax.tree_util.tree_map(fill, like)
+
+
+def _training_dir(path, seeds):
+    """What `hlmc train` leaves: config.json and checkpoints/ckpt_*.npz (no training run:
+    a random state of the right structure, two checkpoints, the buffer excluded)."""
+    runs = loop.make_runs(TINY, seeds=seeds, cases=[("case2", CASES["case2"])])
+    os.makedirs(path, exist_ok=True)
+    loop.save_config(str(path), TINY, runs)
+    like = jax.eval_shape(loop.build_program(TINY, runs).init)
+    mgr = CheckpointManager(os.path.join(path, "checkpoints"), exclude=("buffer",))
+    mgr.save(4, _fake_state(like, 1))
+    state = _fake_state(like, 2)
+    mgr.save(9, state)
+    return runs, state
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("inputs")
+    lqr = export_policy(d / "lqr.npz", PolicySpec(METHODS["lqr"]), None,
+                        EnvConfig(task="balance", episode_time=1.0))
+    with np.load(lqr) as z:
+        raw = {k: z[k] for k in z.files}
+    good = open(lqr, "rb").read()
+    (d / "truncated.npz").write_bytes(good[: len(good) // 2])
+    (d / "corrupted.npz").write_bytes(good[:100] + bytes(range(256)) * 8 + good[2148:])
+    (d / "notnpz.npz").write_bytes(b"hello, I am text\n")
+    buf = io.BytesIO()
+    np.savez(buf, **{**raw, "obs_mask_name": np.array("no_history")})  # 15 indices, 9 named
+    (d / "layout.npz").write_bytes(buf.getvalue())
+    (d / "bad.csv").write_text("t,x_des\n0,abc\n")
+    (d / "badvalue.csv").write_text("t,x_des,xdot_des\n0,0,0\n1,zero,0\n")
+    one, state1 = _training_dir(d / "one_run", seeds=1)
+    many, state2 = _training_dir(d / "two_runs", seeds=2)
+    os.makedirs(d / "no_ckpt")
+    loop.save_config(str(d / "no_ckpt"), TINY, one)
+    broken = d / "broken_ckpt"
+    _training_dir(broken, seeds=1)
+    (broken / "checkpoints" / "ckpt_0000000099.npz").write_bytes(good[:300])
+    os.makedirs(d / "bad_config")
+    (d / "bad_config" / "config.json").write_text("{not json")
+    return {"dir": d, "lqr": lqr, "one": (one, state1), "many": (many, state2)}
+
+
+def test_help_of_every_command(capsys):
+    code, out, _ = _run(["--help"], capsys)
+    assert code == 0 and all(name in out for name in ("eval", "sweep", "export", "info"))
+    want = {"eval": ["--policy", "--method", "--task", "--case", "--mass", "--gear",
+                     "--friction", "--com", "--trials", "--lqr-gains", "--engine", "--json",
+                     "--plot", "--seed", "--ensemble-only", "--episode-time"],
+            "sweep": ["--policy", "--method", "--task", "--mass", "--gear", "--friction",
+                      "--com", "--trials", "--out", "--plot", "--json", "--axes"],
+            "export": ["CHECKPOINT_DIR", "--out", "--run"],
+            "info": ["--policy", "--json"]}
+    for name in COMMANDS:
+        code, out, _ = _run([name, "--help"], capsys)
+        assert code == 0 and out.startswith(f"usage: hlmc {name}"), name
+        for option in want.get(name, []):
+            assert option in out, (name, option)
+
+
+BAD = [  # (arguments, a fragment of the one-line message); {d} is the inputs folder
+    (["eval", "--method", "foo"], "unknown method 'foo'"),
+    (["eval", "--method", "sac"], "needs a trained policy"),
+    (["eval"], "give either --policy NPZ"),
+    (["eval", "--method", "lqr", "--task", "jump"], "unknown task 'jump'"),
+    (["sweep", "--method", "lqr", "--task", "jump"], "unknown task 'jump'"),
+    (["eval", "--method", "lqr", "--case", "case9"], "unknown case 'case9'"),
+    (["eval", "--method", "lqr", "--mass", "100"], "mass=100 is out of range"),
+    (["eval", "--method", "lqr", "--friction", "-1"], "friction=-1 is out of range"),
+    (["sweep", "--method", "lqr", "--com", "0,0.5"], "com=0.5 is out of range"),
+    (["eval", "--method", "lqr", "--mass", "4,8"], "use `hlmc sweep` for a grid"),
+    (["eval", "--method", "lqr", "--lqr-gains", "1,2"], "needs 4 comma-separated numbers"),
+    (["eval", "--method", "lqr", "--trials", "0"], "--trials must be >= 1"),
+    (["eval", "--method", "lqr", "--engine", "bullet"], "invalid choice: 'bullet'"),
+    (["eval", "--method", "lqr", "--ensemble-only"], "--ensemble-only applies"),
+    (["eval", "--method", "lqr", "--task", "file:{d}/bad.csv"], "missing column 'xdot_des'"),
+    (["sweep", "--method", "lqr", "--task", "file:{d}/badvalue.csv"], "badvalue.csv"),
+    (["eval", "--method", "lqr", "--task", "file:{d}/nothere.csv"], "nothere.csv"),
+    (["eval", "--policy", "{d}/missing.npz"], "missing.npz: no such policy file"),
+    (["eval", "--policy", "{d}/truncated.npz"], "truncated.npz: truncated or corrupted"),
+    (["eval", "--policy", "{d}/corrupted.npz"], "corrupted.npz"),
+    (["eval", "--policy", "{d}/notnpz.npz"], "notnpz.npz: not an npz"),
+    (["eval", "--policy", "{d}/layout.npz"], "does not match observation mask 'no_history'"),
+    (["sweep", "--policy", "{d}/lqr.npz,{d}/layout.npz"], "layout.npz"),
+    (["info", "--policy", "{d}/truncated.npz"], "truncated.npz: truncated or corrupted"),
+    (["eval", "--policy", "{d}/lqr.npz", "--ensemble-only"], "--ensemble-only applies"),
+    (["eval", "--method", "lqr", "--plot", "{d}/no/such/dir/x.png"], "does not exist"),
+    (["eval", "--method", "lqr", "--plot", "{d}"], "is a directory"),
+    (["eval", "--method", "lqr", "--plot", "{d}/x.xyz"], "unknown image format 'xyz'"),
+    (["sweep", "--method", "lqr", "--out", "{d}/no/such/dir/x.csv"], "does not exist"),
+    (["sweep", "--method", "lqr", "--axes", "mass,mass"], "--axes needs two different"),
+    (["export", "{d}/nothere", "--out", "{d}/p.npz"], "no such training directory"),
+    (["export", "{d}/bad_config", "--out", "{d}/p.npz"], "unreadable training config"),
+    (["export", "{d}/no_ckpt", "--out", "{d}/p.npz"], "no checkpoint"),
+    (["export", "{d}/broken_ckpt", "--out", "{d}/p.npz"], "truncated or corrupted"),
+    (["export", "{d}/two_runs", "--out", "{d}/p.npz"], "holds 2 runs"),
+    (["export", "{d}/two_runs", "--out", "{d}/p.npz", "--run", "nope"], "--run nope: no such"),
+    (["export", "{d}/one_run", "--out", "{d}/no/such/dir/p.npz"], "does not exist"),
+    (["export", "{d}/one_run"], "give --out NPZ"),
+]
+
+
+@pytest.mark.parametrize("args,message", BAD, ids=[" ".join(a[:3]) for a, _ in BAD])
+def test_bad_input_is_one_line_and_exit_2(args, message, files, capsys):
+    d = str(files["dir"])
+    code, out, err = _run([a.format(d=d) for a in args], capsys)
+    print(err, end="")
+    assert code == 2, (code, out, err)
+    assert err.count("\n") == 1 and err.endswith("\n"), err
+    assert message in err and "Traceback" not in err, err
+    assert err.startswith(f"hlmc {args[0]}: error: "), err
+    assert out == ""
+
+
+def test_failed_commands_leave_existing_files_intact(files, capsys, tmp_path):
+    d = str(files["dir"])
+    keep_png, keep_csv, keep_npz = tmp_path / "keep.png", tmp_path / "keep.csv", tmp_path / "k.npz"
+    for p in (keep_png, keep_csv, keep_npz):
+        p.write_bytes(KEEP)
+    failing = [
+        ["eval", "--method", "lqr", "--task", "jump", "--plot", keep_png],
+        ["eval", "--policy", f"{d}/layout.npz", "--plot", keep_png],
+        ["eval", "--policy", f"{d}/truncated.npz", "--engine", "mujoco", "--plot", keep_png],
+        ["sweep", "--policy", f"{d}/lqr.npz,{d}/missing.npz", "--out", keep_csv, "--plot",
+         keep_png],
+        ["sweep", "--method", "lqr", "--mass", "4,100", "--out", keep_csv],
+        ["export", f"{d}/broken_ckpt", "--out", keep_npz],  # fails after reading the config
+        ["export", f"{d}/two_runs", "--out", keep_npz],
+    ]
+    for args in failing:
+        code, _, err = _run(args, capsys)
+        assert code == 2 and err.count("\n") == 1, (args, err)
+    for p in (keep_png, keep_csv, keep_npz):
+        assert p.read_bytes() == KEEP, p
+    assert sorted(os.listdir(tmp_path)) == ["k.npz", "keep.csv", "keep.png"]  # no temp files
+
+
+def test_a_real_process_prints_one_line_and_no_traceback(files, tmp_path):
+    keep = tmp_path / "keep.png"
+    keep.write_bytes(KEEP)
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    for bad in ("corrupted.npz", "layout.npz"):
+        cmd = [sys.executable, "-m", "hybrid_lmc_jax.cli", "eval", "--policy",
+               str(files["dir"] / bad), "--plot", str(keep), "--json"]
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=env)
+        assert r.returncode == 2, r
+        assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.startswith("hlmc eval: error: ") and bad in r.stderr
+        assert r.stdout == ""
+    assert keep.read_bytes() == KEEP
+
+
+def test_export_writes_the_latest_checkpoints_actor_of_the_chosen_run(files, capsys, tmp_path):
+    d = files["dir"]
+    runs, state = files["many"]
+    out = tmp_path / "p.npz"
+    code, text, err = _run(["export", d / "two_runs", "--out", out, "--run", runs[1].name],
+                           capsys)
+    assert code == 0, err
+    assert f"run {runs[1].name}" in text and "checkpoint step 9" in text
+    with np.load(out, allow_pickle=False) as z:
+        raw = {k: z[k] for k in z.files}
+    actor = state.agent.actor_params["params"]
+    for i in range(3):  # the second run's members, from the latest checkpoint (step 9)
+        for part in ("kernel", "bias"):
+            np.testing.assert_array_equal(raw[f"actor/Dense_{i}/{part}"],
+                                          np.asarray(actor[f"Dense_{i}"][part][1]))
+    assert str(raw["method"]) == "hybrid_lmc" and int(raw["members"]) == 3
+    env = json.loads(str(raw["env_config"]))
+    assert env["task"] == "balance" and env["params"]["mass"] == pytest.approx(8.05)
+    assert json.loads(str(raw["train_config"]))["run"]["name"] == runs[1].name
+
+    one = tmp_path / "one.npz"
+    code, _, err = _run(["export", d / "one_run", "--out", one], capsys)
+    assert code == 0, err
+    code, text, err = _run(["info", "--policy", one, "--json"], capsys)
+    assert code == 0, err
+    doc = json.loads(text)
+    assert set(doc["versions"]) >= {"python", "jax", "jaxlib", "mujoco", "mujoco-mjx", "brax",
+                                    "flax", "optax", "control", "hybrid_lmc_jax"}
+    assert doc["devices"] and doc["versions"]["hybrid_lmc_jax"]
+    pol = doc["policy"]
+    assert (pol["method"], pol["members"], pol["obs_mask"]) == ("hybrid_lmc", 3, "full")
+    assert pol["lqr_gains"] == [-100.0, -315.0, -40.0, -40.0] and pol["sigma_h2"] > 0
+    assert pol["golden_vectors"] == 16 and pol["format"] == "hybrid_lmc_jax.policy/1"
+    assert pol["training"]["checkpoint_step"] == 9 and pol["training"]["members"] == 3
+    code, text, _ = _run(["info", "--policy", one], capsys)
+    assert code == 0 and "method         hybrid_lmc" in text and "jaxlib" in text
+
+
+def test_mujoco_engine_runs_an_exported_policy(files, capsys, tmp_path):
+    one = tmp_path / "one.npz"
+    assert _run(["export", files["dir"] / "one_run", "--out", one], capsys)[0] == 0
+    png = tmp_path / "track.png"
+    args = ["eval", "--policy", one, "--engine", "mujoco", "--trials", "2", "--json"]
+    code, text, err = _run(args + ["--plot", png], capsys)
+    assert code == 0, err
+    doc = json.loads(text)
+    assert list(doc) == ["method", "task", "params", "trials", "rmse", "fell", "lasted"]
+    assert doc["method"] == "hybrid_lmc" and doc["task"] == "balance"  # stored in the file
+    assert doc["params"]["mass"] == pytest.approx(8.05)  # the run's case 2
+    assert f"wrote {png}" in err and png.read_bytes()[:4] == b"\x89PNG"
+    code, text, _ = _run(args + ["--ensemble-only", "--task", "velocity", "--case", "case1"],
+                         capsys)
+    alone = json.loads(text)
+    assert code == 0 and alone["task"] == "velocity" and alone["params"]["mass"] == 4.05
+    code, text, _ = _run(["eval", "--policy", one, "--engine", "mujoco", "--trials", "2"],
+                         capsys)
+    assert code == 0 and "RMSE position" in text and "fell" in text
