@@ -170,7 +170,7 @@ class SweepArgs:
     the same size reuses one compilation."""
 
     policy: tuple[str, ...] | None = opt(None, "exported policy .npz file(s), comma-separated",
-                                         parse=_names, metavar="NPZ[,NPZ...]")
+                                         parse=_names, metavar="NPZ[,NPZ...]", repeat=True)
     method: str | None = opt(None, "lqr: sweep the LQR alone (no policy file)")
     task: str | None = opt(None, "balance, velocity, position, human or file:PATH.csv "
                            "(default: the policies' training task; velocity for lqr)")
@@ -229,10 +229,11 @@ class InfoArgs:
     """Versions, JAX devices, and what a policy file holds.
 
     Versions of python, jax, jaxlib, mujoco, mujoco-mjx, brax, flax, optax, control and
-    hybrid_lmc_jax; with --policy: method, members, observation mask, action scale, LQR
+    hybrid_lmc_jax; with a policy file (hlmc info NPZ): method, members, observation mask, action scale, LQR
     gains, sigma_H^2, training summary, golden vectors and format version."""
 
-    policy: str | None = opt(None, "a policy .npz to describe (or 'pretrained')", metavar="NPZ")
+    policy: str | None = opt(None, "a policy .npz to describe (or 'pretrained')", metavar="NPZ",
+                             positional=True)
     json: bool = opt(False, "print one JSON object")
 
 

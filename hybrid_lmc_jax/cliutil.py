@@ -23,13 +23,28 @@ class UserError(Exception):
 
 def opt(default: Any = None, help: str = "", *, parse: Callable[[str], Any] | None = None,
         flag: str | None = None, positional: bool = False, metavar: str | None = None,
-        choices: tuple | None = None, default_factory: Callable[[], Any] | None = None):
-    """A dataclass field that is also a command-line option."""
+        choices: tuple | None = None, default_factory: Callable[[], Any] | None = None,
+        repeat: bool = False):
+    """A dataclass field that is also a command-line option.
+
+    ``positional=True`` with a default makes an optional positional argument;
+    ``repeat=True`` lets the flag be given several times, the parsed values (tuples, e.g.
+    from a comma-separated list) concatenated."""
     meta = {"help": help, "parse": parse, "flag": flag, "positional": positional,
-            "metavar": metavar, "choices": choices}
+            "metavar": metavar, "choices": choices, "repeat": repeat}
     if default_factory is not None:
         return dataclasses.field(default_factory=default_factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
+
+
+class _Concat(argparse.Action):
+    """Repeated flag: concatenate the parsed tuples (a first use replaces the default)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        seen = getattr(namespace, f"_{self.dest}_seen", False)
+        old = getattr(namespace, self.dest) if seen else ()
+        setattr(namespace, self.dest, tuple(old or ()) + tuple(values))
+        setattr(namespace, f"_{self.dest}_seen", True)
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -70,10 +85,17 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls) -> None:
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
         helptext = meta.get("help", "")
         if meta.get("positional"):
+            optional = f.default is not dataclasses.MISSING
             parser.add_argument(f.name, type=_converter(f.name, tp, meta.get("parse")),
-                                help=helptext, metavar=meta.get("metavar") or f.name.upper())
+                                help=helptext, metavar=meta.get("metavar") or f.name.upper(),
+                                nargs="?" if optional else None, default=default)
             continue
         flag = meta.get("flag") or "--" + f.name.replace("_", "-")
+        if meta.get("repeat"):
+            parser.add_argument(flag, dest=f.name, default=default, action=_Concat,
+                                type=_converter(f.name, tp, meta.get("parse")),
+                                help=helptext + " (may be repeated)", metavar=meta.get("metavar"))
+            continue
         if _base_type(tp) is bool:
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
                                 default=default, help=helptext)

@@ -112,7 +112,7 @@ def test_help_of_every_command(capsys):
             "sweep": ["--policy", "--method", "--task", "--mass", "--gear", "--friction",
                       "--com", "--trials", "--out", "--plot", "--json", "--axes"],
             "export": ["CHECKPOINT_DIR", "--out", "--run"],
-            "info": ["--policy", "--json"]}
+            "info": ["NPZ", "--json"]}
     for name in COMMANDS:
         code, out, _ = _run([name, "--help"], capsys)
         assert code == 0 and out.startswith(f"usage: hlmc {name}"), name
@@ -144,7 +144,7 @@ BAD = [  # (arguments, a fragment of the one-line message); {d} is the inputs fo
     (["eval", "--policy", "{d}/notnpz.npz"], "notnpz.npz: not an npz"),
     (["eval", "--policy", "{d}/layout.npz"], "does not match observation mask 'no_history'"),
     (["sweep", "--policy", "{d}/lqr.npz,{d}/layout.npz"], "layout.npz"),
-    (["info", "--policy", "{d}/truncated.npz"], "truncated.npz: truncated or corrupted"),
+    (["info", "{d}/truncated.npz"], "truncated.npz: truncated or corrupted"),
     (["eval", "--policy", "{d}/lqr.npz", "--ensemble-only"], "--ensemble-only applies"),
     (["eval", "--method", "lqr", "--plot", "{d}/no/such/dir/x.png"], "does not exist"),
     (["eval", "--method", "lqr", "--plot", "{d}"], "is a directory"),
@@ -235,7 +235,7 @@ def test_export_writes_the_latest_checkpoints_actor_of_the_chosen_run(files, cap
     one = tmp_path / "one.npz"
     code, _, err = _run(["export", d / "one_run", "--out", one], capsys)
     assert code == 0, err
-    code, text, err = _run(["info", "--policy", one, "--json"], capsys)
+    code, text, err = _run(["info", one, "--json"], capsys)
     assert code == 0, err
     doc = json.loads(text)
     assert set(doc["versions"]) >= {"python", "jax", "jaxlib", "mujoco", "mujoco-mjx", "brax",
@@ -246,7 +246,7 @@ def test_export_writes_the_latest_checkpoints_actor_of_the_chosen_run(files, cap
     assert pol["lqr_gains"] == [-100.0, -315.0, -40.0, -40.0] and pol["sigma_h2"] > 0
     assert pol["golden_vectors"] == 16 and pol["format"] == "hybrid_lmc_jax.policy/1"
     assert pol["training"]["checkpoint_step"] == 9 and pol["training"]["members"] == 3
-    code, text, _ = _run(["info", "--policy", one], capsys)
+    code, text, _ = _run(["info", one], capsys)
     assert code == 0 and "method         hybrid_lmc" in text and "jaxlib" in text
 
 
@@ -269,3 +269,15 @@ def test_mujoco_engine_runs_an_exported_policy(files, capsys, tmp_path):
     code, text, _ = _run(["eval", "--policy", one, "--engine", "mujoco", "--trials", "2"],
                          capsys)
     assert code == 0 and "RMSE position" in text and "fell" in text
+
+
+def test_repeated_policy_flag_concatenates_and_info_takes_a_positional():
+    from hybrid_lmc_jax.cli import COMMANDS
+    from hybrid_lmc_jax.cliutil import build_parser
+
+    p = build_parser("hlmc", "", COMMANDS)
+    ns = p.parse_args(["sweep", "--policy", "a.npz", "--policy", "b.npz,c.npz"])
+    assert ns.policy == ("a.npz", "b.npz", "c.npz")
+    assert p.parse_args(["sweep"]).policy is None
+    assert p.parse_args(["info", "x.npz"]).policy == "x.npz"
+    assert p.parse_args(["info"]).policy is None
