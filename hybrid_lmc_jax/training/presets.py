@@ -35,9 +35,12 @@ def preset(name: str, **overrides) -> TrainConfig:
                            sac=SACConfig(hidden=(256, 256)))
     elif name == "fast":
         if on_accelerator():
-            base = TrainConfig(num_envs=1024, collect_steps=2, grad_steps=8, batch_size=512,
-                               buffer_size=1_000_000, warmup_steps=20_000,
-                               total_steps=2_000_000, iters_per_chunk=50, eval_every=1,
+            # env steps are cheap on a GPU and gradient steps are not: 512 envs give 512
+            # fresh transitions per iteration, 16 gradient steps of batch 256 a member use
+            # each of them 8 times (the paper's schedule: 64 per transition)
+            base = TrainConfig(num_envs=512, collect_steps=1, grad_steps=16, batch_size=256,
+                               buffer_size=1_000_000, warmup_steps=10_000,
+                               total_steps=1_000_000, iters_per_chunk=100, eval_every=1,
                                checkpoint_every=10)
         else:
             base = TrainConfig(num_envs=8, collect_steps=4, grad_steps=8, batch_size=128,
