@@ -33,20 +33,51 @@ carried over from the ``bench.json`` already in ``DIR``; the ``## Changes`` sect
 ``bench.md`` is kept verbatim. ``--quick`` runs tiny sizes and writes to
 ``experiments/results/quick`` so it never overwrites the committed GPU results.
 
+Full sizes: 1,024 / 4,096 / 16,384 / 65,536 envs x 200 ticks (1,000 physics steps) per
+call; M = 1, 2, 5, 10 at batch 256 and 4,096 (256x256, 200 updates per call, a buffer of
+100,000 random transitions); sections 3 and 4 train the ``fast`` preset (``--train``
+overrides it) for at most 5 M / 2 M env steps (``--steps``) or 300 / 150 s; memory grid
+(envs, buffer) = (1,024, 1 M), (4,096, 1 M), (16,384, 1 M), (1,024, 100 k), (1,024, 4 M).
+Default section budgets: 480, 180, 420, 540, 300 s (``--budget`` sets all). On a machine
+lent by 10-minute commands, run one section per command; the others are kept.
+
 A section's time budget is checked between measurements (a jitted call cannot be
-interrupted): a measurement whose estimated time exceeds what is left is skipped and
-recorded as skipped. One failing measurement or section is recorded (``status``,
-``error``) and the rest still run.
+interrupted, nor can brax's ``train``): a measurement whose estimated time exceeds what is
+left is skipped and recorded as skipped. One failing measurement or section is recorded
+(``status``, ``error``) and the rest still run. Sections 1 and 2 use one device; sections
+3-5 pass ``--devices`` to the trainer (default 1) and brax gets as many.
 
 JSON layout (``schema`` = ``hlmc-bench/1``)::
 
-    {"schema", "quick", "environment": {card, platform, device_count, devices_used,
-       versions{jax, jaxlib, mujoco, mujoco-mjx, brax, flax, optax}, git_commit,
-       git_dirty, date, python, xla_flags},
-     "sections": {NAME: {"number", "title", "status": ok|partial|error|skipped,
-       "error", "seconds", "budget_s", "measured_at", "card", "commit", "quick",
-       "carried_over", "params", "rows": [...], "summary": {...}}},
+    {"schema", "quick", "options",
+     "environment": {card, platform, device_count, devices_used, versions{jax, jaxlib,
+       mujoco, mujoco-mjx, brax, flax, optax}, git_commit, git_dirty, date, python,
+       xla_flags, jax_platforms},
+     "sections": {NAME: {"number", "title", "status": ok|partial|error|interrupted,
+       "error", "traceback"?, "seconds", "budget_s", "measured_at", "card", "commit",
+       "quick", "carried_over", "params": {...}, "rows": [...], "summary": {...}}},
      "targets": [{"name", "goal", "value", "pass": true|false|null, "note"}]}
+
+    physics rows:  model (env|reference), envs, ticks_per_call, physics_steps_per_call,
+                   compile_s, first_call_s, times_s, median_s, physics_steps_per_s,
+                   env_steps_per_s, finite, fell_fraction | upright_fraction, status
+                   summary.env_over_reference {envs: ratio of physics steps/s}
+    updates rows:  members, batch, hidden, updates_per_call, compile_s, times_s, median_s,
+                   updates_per_s, member_updates_per_s, samples_per_s, s_per_update
+                   summary.cost_ratio_max_over_min_members {batch: {members, cost_ratio}}
+    time_to_target rows: the curve (chunk, env_steps, wall_s, wall_no_compile_s,
+                   train_s, wall_with_eval_s, eval_*); summary: lqr_rmse_position,
+                   target_rmse_position, best_rmse_position, reached, env_steps_to_target,
+                   seconds_to_target (compile in, evaluation out),
+                   seconds_to_target_no_compile, train_seconds_to_target,
+                   seconds_to_target_with_eval, compile_s, eval_compile_s, stopped
+    peer rows:     who (ours|brax), env_steps, wall_s, eval_return, eval_rmse_position,
+                   eval_fell; summary: target_return, {ours,brax}_max_return,
+                   {ours,brax}_seconds_to_target, ratio_brax_over_ours, ...;
+                   params.unmatched: what brax's API could not match
+    memory rows:   envs, buffer, kind, peak_bytes (null unless measured), planned_bytes,
+                   planned {replay buffer, agents, env states, other state},
+                   compiled_chunk {argument/output/temp/alias _size_in_bytes} (measured)
 
 Non-finite numbers are written as null.
 """
@@ -87,6 +118,7 @@ CHANGES_DEFAULT = (
     "the commit. `hlmc bench` keeps this section verbatim when it rewrites this file.\n")
 TARGET_RMSE_FACTOR = 0.6
 _RESULT_MARK = "HLMC-BENCH-RESULT "
+_FORCE_MEASURE = "HLMC_BENCH_MEASURE_ON_CPU"  # "1": section 5 takes the accelerator path
 VERSION_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax")
 
 
@@ -238,6 +270,7 @@ class Plan:
     memory_grid: tuple[tuple[int, int], ...]
     memory_iters: int
     budgets: tuple[tuple[int, float], ...]
+    devices: int = 1  # sections 3-5 (the trainer's --devices); 1 and 2 use one device
 
     def budget(self, section: int) -> float:
         return dict(self.budgets)[section]
@@ -259,7 +292,7 @@ def make_plan(o: BenchOptions) -> Plan:
                     tuple(train.items()), steps, 60.0, steps, 60.0, 3,
                     ((8, 1_000), (16, 1_000), (8, 4_000)), 2, tuple(budgets.items()))
     else:
-        budgets = {1: 360.0, 2: 240.0, 3: 420.0, 4: 540.0, 5: 420.0}
+        budgets = {1: 480.0, 2: 180.0, 3: 420.0, 4: 540.0, 5: 300.0}
         plan = Plan(False, o.reps, (1_024, 4_096, 16_384, 65_536), 200, (1, 2, 5, 10),
                     (256, 4_096), (256, 256), 200, 100_000, o.train,
                     o.steps or 5_000_000, 300.0, o.steps or 2_000_000, 150.0, 16,
@@ -267,7 +300,7 @@ def make_plan(o: BenchOptions) -> Plan:
                      (1_024, 100_000), (1_024, 4_000_000)), 5, tuple(budgets.items()))
     if o.budget is not None:
         plan = dataclasses.replace(plan, budgets=tuple((s, o.budget) for s in SECTIONS))
-    return plan
+    return dataclasses.replace(plan, devices=o.devices or 1)
 
 
 # ============================================================================ small helpers
@@ -758,7 +791,7 @@ def _config_record(cfg) -> dict:
     return rec
 
 
-def lqr_evaluation(cfg) -> dict:
+def lqr_evaluation(cfg, devices: int = 1) -> dict:
     """The LQR on the trainer's own evaluation: an ``lqr`` Program of ``loop.build_program``
     with the same env settings, seed, case and eval_trials as ``cfg`` (so the same eval keys
     and trials as ``cfg``'s Program)."""
@@ -769,7 +802,7 @@ def lqr_evaluation(cfg) -> dict:
 
     small = cfg.num_envs * cfg.collect_steps
     lcfg = dataclasses.replace(cfg, method="lqr", members=None, buffer_size=small)
-    prog = loop.build_program(lcfg, loop.make_runs(lcfg))
+    prog = loop.build_program(lcfg, loop.make_runs(lcfg), devices)
     t = time.perf_counter()
     ts = prog.init()
     acc = _fetch(prog.evaluate(ts))
@@ -792,10 +825,11 @@ class Curve(dict):
 
 def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Budget,
                 stop: Callable[[dict], bool] | None = None, tag: str = "",
-                keep_state: bool = False) -> Curve:
+                keep_state: bool = False, devices: int = 1) -> Curve:
     """Train chunk by chunk through ``loop.build_program``, every program compiled ahead
     of time; evaluate after every chunk with the Program's own evaluation.
 
+    Point 0 evaluates the untrained policy (compiled init, before the chunk is compiled).
     Clocks: ``wall_s`` runs from before the program is built, evaluation time (its
     compilation included) taken out; ``wall_no_compile_s`` also leaves out the compilation
     of init and chunk; ``train_s`` counts chunk executions only; ``wall_with_eval_s`` is
@@ -808,17 +842,37 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
     from hybrid_lmc_jax.training.trainer import eval_summary
 
     t0 = time.monotonic()
-    prog = loop.build_program(cfg, runs)
+    prog = loop.build_program(cfg, runs, devices)
     plan_line = loop.memory_plan(prog)
+    env = prog.trainer.env
     init_c, c_init = _compile(prog.init)
     ts = _block(init_c())
-    chunk_c, c_chunk = _compile(prog.chunk, ts)
     eval_c, c_eval = _compile(prog.evaluate, ts)
-    eval_s, train_s = c_eval, 0.0
+    eval_s, train_s, c_chunk = c_eval, 0.0, 0.0
     curve: list[dict] = []
     stopped, reached = "steps budget", None
-    env = prog.trainer.env
-    while True:
+
+    def evaluate(chunk: int, env_steps: int) -> dict:
+        nonlocal eval_s
+        t = time.perf_counter()
+        acc = _fetch(eval_c(ts))
+        rec = eval_summary(jax.tree_util.tree_map(lambda x: x[0], acc), env)
+        eval_s += time.perf_counter() - t
+        wall = time.monotonic() - t0
+        point = {"chunk": chunk, "env_steps": env_steps, "wall_s": wall - eval_s,
+                 "wall_no_compile_s": wall - eval_s - c_init - c_chunk, "train_s": train_s,
+                 "wall_with_eval_s": wall, **rec}
+        curve.append(point)
+        _log(f"{tag}chunk {chunk}: {env_steps:,} env steps, {point['wall_s']:.1f} s, "
+             f"rmse_x {rec['eval_rmse_position']:.4f}, return {rec['eval_return']:.2f}")
+        return point
+
+    point = evaluate(0, 0)  # the untrained policy, as brax's SAC evaluates at step 0
+    if stop is not None and stop(point):
+        stopped, reached = "target", point
+    else:
+        chunk_c, c_chunk = _compile(prog.chunk, ts)
+    while reached is None:
         t = time.perf_counter()
         new_ts, m = chunk_c(ts)
         m = _fetch(m)
@@ -827,18 +881,7 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
             stopped = "non-finite parameters"
             break
         ts = new_ts
-        t = time.perf_counter()
-        acc = _fetch(eval_c(ts))
-        rec = eval_summary(jax.tree_util.tree_map(lambda x: x[0], acc), env)
-        eval_s += time.perf_counter() - t
-        wall = time.monotonic() - t0
-        point = {"chunk": len(curve) + 1, "env_steps": int(np.asarray(m["env_steps"])[0]),
-                 "wall_s": wall - eval_s, "wall_no_compile_s": wall - eval_s - c_init - c_chunk,
-                 "train_s": train_s, "wall_with_eval_s": wall, **rec}
-        curve.append(point)
-        _log(f"{tag}chunk {point['chunk']}: {point['env_steps']:,} env steps, "
-             f"{point['wall_s']:.1f} s, rmse_x {rec['eval_rmse_position']:.4f}, "
-             f"return {rec['eval_return']:.2f}")
+        point = evaluate(len(curve), int(np.asarray(m["env_steps"])[0]))
         if stop is not None and stop(point):
             stopped, reached = "target", point
             break
@@ -848,7 +891,7 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
         if point["wall_s"] >= seconds_budget:
             stopped = "time budget"
             break
-        if budget.left < 2 * train_s / len(curve) + 5:
+        if budget.left < 2 * train_s / (len(curve) - 1) + 5:
             stopped = "section budget"
             break
     out = Curve(memory_plan=plan_line, eval_s=eval_s, curve=curve, stopped=stopped,
@@ -864,7 +907,7 @@ def section_time_to_target(plan: Plan, budget: Budget) -> dict:
 
     cfg = train_config(plan, "hybrid_lmc")
     runs = loop.make_runs(cfg)
-    lqr = lqr_evaluation(cfg)
+    lqr = lqr_evaluation(cfg, plan.devices)
     target = TARGET_RMSE_FACTOR * lqr["eval_rmse_position"]
     _log(f"3 time to target: LQR rmse_x {lqr['eval_rmse_position']:.4f} -> target "
          f"{target:.4f} ({lqr['seconds']:.1f} s to evaluate, compilation included)")
@@ -873,7 +916,7 @@ def section_time_to_target(plan: Plan, budget: Budget) -> dict:
         return p["eval_rmse_position"] <= target and p["eval_fell"] == 0
 
     res = train_curve(cfg, runs, plan.ttt_steps, min(plan.ttt_seconds, budget.left),
-                      budget, hit, tag="3 time to target: ")
+                      budget, hit, tag="3 time to target: ", devices=plan.devices)
     r, curve = res["reached"], res["curve"]
     best = min((p["eval_rmse_position"] for p in curve), default=float("nan"))
     summary = {
@@ -926,9 +969,11 @@ def brax_actor_as_ours(brax_policy_params, template):
     dst = template["params"]
     if sorted(dst) != [f"Dense_{i}" for i in range(len(src))] or len(src) != len(dst):
         raise ValueError(f"brax policy layers {sorted(src)} do not match ours {sorted(dst)}")
-    out = {"params": {f"Dense_{i}": {k: jnp.reshape(jnp.asarray(src[f"hidden_{i}"][k],
-                                                                dst[f"Dense_{i}"][k].dtype),
-                                                    dst[f"Dense_{i}"][k].shape)
+    def like(x, t):
+        x = jnp.reshape(jnp.asarray(x, t.dtype), t.shape)
+        return jax.device_put(x, t.sharding) if hasattr(t, "sharding") else x
+
+    out = {"params": {f"Dense_{i}": {k: like(src[f"hidden_{i}"][k], dst[f"Dense_{i}"][k])
                                      for k in ("kernel", "bias")}
                       for i in range(len(dst))}}
     if jax.tree_util.tree_structure(out) != jax.tree_util.tree_structure(template):
@@ -988,7 +1033,8 @@ class _OurEvaluator:
                 "eval/fell": rec["eval_fell"], **dict(training_metrics)}
 
 
-def run_brax_sac(cfg, steps: int, num_evals: int, evaluate_ours, template) -> dict:
+def run_brax_sac(cfg, steps: int, num_evals: int, evaluate_ours, template,
+                 devices: int = 1) -> dict:
     """brax's SAC on our ``sac`` env, hyperparameters matched where its API allows;
     ``evaluate_ours(actor_params) -> eval record`` evaluates its policy."""
     from hybrid_lmc_jax.brax_compat import ensure_brax_trainers_run
@@ -1008,7 +1054,8 @@ def run_brax_sac(cfg, steps: int, num_evals: int, evaluate_ours, template) -> di
         "kernel init: brax lecun_uniform (ours flax's default lecun_normal)",
         f"collection: brax 1 tick per env per training step (ours {cfg.collect_steps} ticks "
         "per iteration); the update-to-data ratio is matched through grad_updates_per_step",
-        "devices: brax pmaps over the local devices; limited to 1 (max_devices_per_host=1)",
+        f"devices: brax pmaps over the local devices; limited to {devices} "
+        "(max_devices_per_host)",
         "evaluation: brax's Evaluator is replaced by ours (the same trials) while it runs",
     ]
     if abs(gups - round(gups)) > 1e-9 or round(gups) < 1:
@@ -1024,7 +1071,8 @@ def run_brax_sac(cfg, steps: int, num_evals: int, evaluate_ours, template) -> di
               num_evals=int(num_evals), normalize_observations=False,
               reward_scaling=cfg.sac.reward_scale, tau=1.0 - cfg.sac.polyak,
               min_replay_size=int(min_replay), max_replay_size=cfg.buffer_size,
-              grad_updates_per_step=gups, deterministic_eval=True, max_devices_per_host=1)
+              grad_updates_per_step=gups, deterministic_eval=True,
+              max_devices_per_host=devices)
     curve: list[dict] = []
     _OurEvaluator.last = None
     factory = functools.partial(_OurEvaluator, evaluate_ours, template, cfg.sac,
@@ -1071,7 +1119,8 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
     cfg = train_config(plan, "sac")
     runs = loop.make_runs(cfg)
     ours = train_curve(cfg, runs, plan.peer_steps, min(plan.peer_seconds, budget.left / 2),
-                       budget, None, tag="4 peer: ours ", keep_state=True)
+                       budget, None, tag="4 peer: ours ", keep_state=True,
+                       devices=plan.devices)
     steps = max(p["env_steps"] for p in ours["curve"])
     ts, eval_c, env = ours.state, ours.evaluate, ours.env
     template = ts.agent.actor_params
@@ -1082,7 +1131,14 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
         return eval_summary(jax.tree_util.tree_map(lambda x: x[0], acc), env)
 
     gc.collect()
-    brax = run_brax_sac(cfg, steps, plan.peer_evals, evaluate_ours, template)
+    try:
+        brax = run_brax_sac(cfg, steps, plan.peer_evals, evaluate_ours, template,
+                            plan.devices)
+    except Exception as e:  # noqa: BLE001 - keep our curve; the section is "partial"
+        _log(f"4 peer: brax's SAC failed: {_err(e)}")
+        brax = {"curve": [], "kwargs": {}, "unmatched": [], "total_s": None, "eval_s": None,
+                "conversion_error": None, "error": _err(e),
+                "traceback": traceback.format_exc()[-3000:]}
     ours.state = ours.evaluate = None
     keys = ("env_steps", "wall_s", "wall_no_compile_s", "eval_return", "eval_rmse_position",
             "eval_fell")
@@ -1113,7 +1169,11 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
                             "tanh(mean) is the same function)",
               "target_rule": "target return = min(max ours, max brax); time to target = "
                              "the first evaluation at or above it"}
-    rows = [{"who": "ours", **p} for p in oc] + [{"who": "brax", **p} for p in bc]
+    rows = [{"who": "ours", "status": "ok", **p} for p in oc]
+    rows += [{"who": "brax", "status": "ok", **p} for p in bc]
+    if brax.get("error"):
+        rows.append({"who": "brax", "status": "error", "error": brax["error"]})
+        params["brax_traceback"] = brax["traceback"]
     return {"params": params, "rows": rows, "summary": summary}
 
 
@@ -1128,10 +1188,11 @@ def _memory_point(plan: Plan, envs: int, buffer: int, measure: bool) -> dict:
     cfg = train_config(plan, "hybrid_lmc", num_envs=envs, buffer_size=buffer, warmup_steps=0,
                        iters_per_chunk=plan.memory_iters)
     runs = loop.make_runs(cfg)
-    prog = loop.build_program(cfg, runs)
+    prog = loop.build_program(cfg, runs, plan.devices)
     shapes = jax.eval_shape(prog.init)
     items = {"replay buffer": tree_bytes(shapes.buffer), "agents": tree_bytes(shapes.agent),
              "env states": tree_bytes(shapes.env_state)}
+    items["other state"] = tree_bytes(shapes) - sum(items.values())  # keys, counters
     row.update(planned_bytes=tree_bytes(shapes), planned=items, members=cfg.members or 10,
                status="ok")
     if not measure:
@@ -1166,7 +1227,7 @@ def _probe_memory(request: dict) -> dict:
     first point measured (one per process: the peak counter never resets)."""
     info = device_info()
     plan = _plan_from_json(request["plan"])
-    measure = info["platform"] != "cpu"
+    measure = info["platform"] != "cpu" or os.environ.get(_FORCE_MEASURE) == "1"
     points = [tuple(p) for p in request["points"]]
     rows = []
     for envs, buf in (points[:1] if measure else points):
@@ -1227,7 +1288,7 @@ def section_memory(plan: Plan, budget: Budget) -> dict:
             todo = todo[1:]
             continue
         rows += out["rows"]
-        kind = "measured" if out["platform"] != "cpu" else "planned, not measured"
+        kind = next((r["kind"] for r in out["rows"] if r.get("kind")), kind)
         for r in out["rows"]:
             peak = r.get("peak_bytes")
             _log(f"5 memory: {r['envs']:,} envs, buffer {r['buffer']:,}: "
@@ -1431,7 +1492,23 @@ def _md_ttt(s: dict) -> str:
           ("stopped by", str(su.get("stopped"))),
           ("run", f"{_fmt(su.get('env_steps_run'))} env steps, {_fmt(su.get('seconds_run'))} s"),
           ("config", ", ".join(f"{k}={v}" for k, v in cfg.items()))]
-    return _table(["", ""], [[a, b] for a, b in kv])
+    return (_table(["", ""], [[a, b] for a, b in kv]) + "\n\nLearning curve (every "
+            "evaluation, or an even subsample):\n\n" + _curve_table(s.get("rows", [])))
+
+
+def _thin(points: list[dict], n: int = 16) -> list[dict]:
+    if len(points) <= n:
+        return points
+    idx = sorted({round(i * (len(points) - 1) / (n - 1)) for i in range(n)})
+    return [points[i] for i in idx]
+
+
+def _curve_table(points: list[dict], who: str | None = None) -> str:
+    rows = [[*([who] if who else []), _fmt(p.get("env_steps")), _fmt(p.get("wall_s")),
+             _fmt(p.get("eval_rmse_position"), 4), _fmt(p.get("eval_return"), 4),
+             _fmt(p.get("eval_fell"), 2)] for p in _thin(points)]
+    head = ["env steps", "s (compile in, eval out)", "rmse_x", "return", "fell"]
+    return _table([*(["who"] if who else []), *head], rows)
 
 
 def _md_peer(s: dict) -> str:
@@ -1446,6 +1523,12 @@ def _md_peer(s: dict) -> str:
            f"brax / ours = **{_fmt(su.get('ratio_brax_over_ours'))}x**; run to "
            f"{_fmt(su.get('env_steps'))} env steps. {p.get('clocks', '')}.\n\n")
     txt += _table(["", "ours (sac, M=1)", "brax sac"], body)
+    rows = [r for r in s.get("rows", []) if r.get("status", "ok") == "ok"]
+    ours = [r for r in rows if r.get("who") == "ours"]
+    brax = [r for r in rows if r.get("who") == "brax"]
+    if ours or brax:
+        parts = [_curve_table(c, w) for w, c in (("ours", ours), ("brax", brax)) if c]
+        txt += "\n\nCurves:\n\n" + "\n\n".join(parts)
     um = p.get("unmatched") or []
     if um:
         txt += "\n\nNot matched:\n" + "\n".join(f"- {u}" for u in um)
@@ -1600,8 +1683,9 @@ def _summary_lines(doc: dict) -> list[str]:
             key = f"brax/ours {_fmt(g(name, 'ratio_brax_over_ours'))}"
         else:
             key = f"{g(name, 'kind')}: " + ", ".join(
-                f"{r['envs']}x{r['buffer']}={_bytes(r.get('peak_bytes') or r.get('planned_bytes'))}"
-                for r in s.get("rows", []) if r.get("status") == "ok")
+                f"{r['envs']}x{r['buffer']} peak {_bytes(r.get('peak_bytes'))} planned "
+                f"{_bytes(r.get('planned_bytes'))}" for r in s.get("rows", [])
+                if r.get("status") == "ok")
         lines.append(f"{n} {name:<15} {st:<24} {key}")
     for t in doc.get("targets", []):
         res = "PASS" if t["pass"] else "MISS" if t["pass"] is False else "n/a "
@@ -1614,18 +1698,20 @@ def run_bench(o: BenchOptions) -> dict:
     plan = make_plan(o)
     out = o.out
     json_path, md_path = os.path.join(out, "bench.json"), os.path.join(out, "bench.md")
+    order = ([5] if 5 in o.sections else []) + [s for s in o.sections if s != 5]
+    # section 5 needs the accelerator untouched by this process: ask a child first
+    # (unless JAX is told to use the CPU only: then there is no accelerator to keep free)
+    cpu_only = os.environ.get("JAX_PLATFORMS", "").strip().lower() == "cpu"
+    info = _device_info_subprocess() if 5 in o.sections and not cpu_only else device_info()
+    if o.devices is not None and o.devices > info["device_count"]:
+        raise BenchError(f"--devices {o.devices}: only {info['device_count']} device(s) "
+                         f"available ({info['card']})")
     try:
         os.makedirs(out, exist_ok=True)
     except OSError as e:
         raise BenchError(f"cannot create {out}: {e.strerror or e}") from None
     changes = read_changes(md_path)
     prev = _load_previous(json_path)
-    order = ([5] if 5 in o.sections else []) + [s for s in o.sections if s != 5]
-    # section 5 needs the accelerator untouched by this process: ask a child first
-    info = _device_info_subprocess() if 5 in o.sections else device_info()
-    if o.devices is not None and o.devices > info["device_count"]:
-        raise BenchError(f"--devices {o.devices}: only {info['device_count']} device(s) "
-                         f"available ({info['card']})")
     env_rec = environment_record(info, o.devices)
     _log(f"{info['device_count']} x {info['card']} ({info['platform']}); commit "
          f"{env_rec['git_commit'][:10]}{' (dirty)' if env_rec['git_dirty'] else ''}; "

@@ -1,0 +1,285 @@
+"""hlmc bench (issue: performance): ``--quick`` runs in the suite on CPU and writes
+well-formed JSON and markdown; a rerun keeps the ``## Changes`` section verbatim and
+carries over the sections it did not run. No timing is asserted anywhere here."""
+
+import datetime
+import json
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+
+from hybrid_lmc_jax import bench
+from hybrid_lmc_jax.cli import main
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# Faster XLA CPU compilation for the bench subprocesses (compilation is most of a --quick
+# run on 2 cores); results agree to rounding, and nothing here measures speed.
+FAST_COMPILE = " --xla_cpu_use_fusion_emitters=false --xla_llvm_disable_expensive_passes=true"
+
+
+def _run(cmd, timeout=900):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONUNBUFFERED="1")
+    env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + FAST_COMPILE).strip()
+    return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _pos(x):
+    return isinstance(x, float) and math.isfinite(x) and x > 0
+
+
+def _check_environment(env):
+    assert isinstance(env["card"], str) and env["card"]
+    assert isinstance(env["device_count"], int) and env["device_count"] >= 1
+    assert env["devices_used"] == 1
+    assert set(env["versions"]) == set(bench.VERSION_PACKAGES)
+    assert all(isinstance(v, str) and v for v in env["versions"].values())
+    assert isinstance(env["git_commit"], str) and env["git_commit"]
+    assert env["git_dirty"] in (True, False, None)
+    datetime.datetime.fromisoformat(env["date"])
+
+
+def _check_physics(s):
+    rows = s["rows"]
+    assert {(r["model"], r["envs"]) for r in rows} == {
+        (m, n) for m in ("env", "reference") for n in (16, 64)}
+    for r in rows:
+        assert r["status"] == "ok", r
+        assert _pos(r["physics_steps_per_s"]) and _pos(r["env_steps_per_s"])
+        assert _pos(r["median_s"]) and _pos(r["compile_s"])
+        assert len(r["times_s"]) == 3 and all(_pos(t) for t in r["times_s"])
+        assert r["finite"] is True
+        # physics steps/s = envs * physics steps per call / median time
+        assert math.isclose(r["physics_steps_per_s"],
+                            r["envs"] * r["physics_steps_per_call"] / r["median_s"])
+        assert math.isclose(r["physics_steps_per_s"], 5 * r["env_steps_per_s"])
+    env_rows = [r for r in rows if r["model"] == "env"]
+    assert all(r["fell_fraction"] == 0.0 for r in env_rows)  # the LQR holds every robot
+    assert all(r["upright_fraction"] == 1.0 for r in rows if r["model"] == "reference")
+    ratio = s["summary"]["env_over_reference"]
+    assert set(ratio) == {"16", "64"} and all(_pos(v) for v in ratio.values())
+    assert abs(s["params"]["reference_total_mass_kg"] - 7.23) < 0.01
+
+
+def _check_updates(s):
+    rows = s["rows"]
+    assert {(r["members"], r["batch"]) for r in rows} == {(1, 32), (2, 32)}
+    for r in rows:
+        assert r["status"] == "ok" and r["finite"] is True
+        for k in ("updates_per_s", "member_updates_per_s", "samples_per_s", "s_per_update"):
+            assert _pos(r[k]), (k, r)
+        assert math.isclose(r["member_updates_per_s"], r["members"] * r["updates_per_s"])
+    ratio = s["summary"]["cost_ratio_max_over_min_members"]["32"]
+    assert ratio["members"] == [1, 2] and _pos(ratio["cost_ratio"])
+
+
+def _check_time_to_target(s):
+    su = s["summary"]
+    assert _pos(su["lqr_rmse_position"])
+    assert math.isclose(su["target_rmse_position"], 0.6 * su["lqr_rmse_position"])
+    assert _pos(su["best_rmse_position"]) and _pos(su["compile_s"])
+    assert isinstance(su["reached"], bool)
+    if not su["reached"]:  # a tiny budget: "not reached" is reported as such
+        assert su["seconds_to_target"] is None and su["env_steps_to_target"] is None
+    steps = [p["env_steps"] for p in s["rows"]]
+    assert steps[0] == 0 and steps == sorted(steps) and all(isinstance(x, int) for x in steps)
+    assert all(isinstance(p["wall_s"], float) for p in s["rows"])
+    assert su["stopped"] in ("target", "steps budget", "time budget", "section budget")
+
+
+def _check_peer(s):
+    su, rows = s["summary"], s["rows"]
+    assert {r["who"] for r in rows} == {"ours", "brax"}
+    for k in ("ours_max_return", "brax_max_return", "target_return"):
+        assert isinstance(su[k], float) and math.isfinite(su[k])
+    assert su["target_return"] == min(su["ours_max_return"], su["brax_max_return"])
+    assert su["ratio_brax_over_ours"] is None or _pos(su["ratio_brax_over_ours"])
+    assert su["brax_policy_conversion_error"] < 1e-4  # the same evaluation for both
+    assert s["params"]["unmatched"] and all(isinstance(u, str) for u in s["params"]["unmatched"])
+    kw = s["params"]["brax_kwargs"]
+    assert kw["learning_rate"] == 1e-3 and kw["discounting"] == 0.99
+    assert math.isclose(kw["tau"], 0.005) and kw["reward_scaling"] == 1.0
+    assert kw["num_envs"] == s["params"]["config"]["num_envs"]
+
+
+def _check_memory(s):
+    assert s["params"]["kind"] == "planned, not measured"
+    rows = {(r["envs"], r["buffer"]): r for r in s["rows"]}
+    assert set(rows) == {(8, 1000), (16, 1000), (8, 4000)}
+    for r in rows.values():
+        assert r["status"] == "ok" and r["peak_bytes"] is None
+        assert isinstance(r["planned_bytes"], int) and r["planned_bytes"] > 0
+        assert r["planned_bytes"] == sum(r["planned"].values())
+    assert rows[(16, 1000)]["planned_bytes"] > rows[(8, 1000)]["planned_bytes"]
+    assert rows[(8, 4000)]["planned_bytes"] > rows[(8, 1000)]["planned_bytes"]
+
+
+@pytest.mark.slow
+def test_quick_bench_writes_json_and_md_and_keeps_changes(tmp_path):
+    out = tmp_path / "bench"
+    r = _run([sys.executable, "-m", "hybrid_lmc_jax.cli", "bench", "--quick",
+              "--out-dir", str(out)])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "hlmc bench summary" in r.stdout
+    assert sorted(os.listdir(out)) == ["bench.json", "bench.md"]  # no temp files left
+    doc = json.loads((out / "bench.json").read_text())
+    assert doc["schema"] == bench.SCHEMA and doc["quick"] is True
+    _check_environment(doc["environment"])
+    names = [name for name, _ in bench.SECTIONS.values()]
+    assert sorted(doc["sections"]) == sorted(names)
+    for name in names:
+        s = doc["sections"][name]
+        assert s["status"] == "ok", (name, s.get("error"), s.get("traceback"))
+        assert s["carried_over"] is False and s["quick"] is True
+        assert isinstance(s["seconds"], float) and s["seconds"] >= 0
+    _check_physics(doc["sections"]["physics"])
+    _check_updates(doc["sections"]["updates"])
+    _check_time_to_target(doc["sections"]["time_to_target"])
+    _check_peer(doc["sections"]["peer"])
+    _check_memory(doc["sections"]["memory"])
+    assert len(doc["targets"]) == 4
+    assert all(t["pass"] in (True, False, None) and t["note"] for t in doc["targets"])
+
+    md = (out / "bench.md").read_text()
+    assert md.startswith("# hlmc bench\n") and "## Targets" in md
+    for n, (_, title) in bench.SECTIONS.items():
+        assert f"## {n}. {title}" in md
+    for header in ("| envs | env physics steps/s |", "| batch | M | updates/s |",
+                   "| target |", "|  | ours (sac, M=1) | brax sac |", "| envs | buffer |"):
+        assert header in md, header
+    assert md.rstrip().endswith(bench.CHANGES_DEFAULT.rstrip())
+
+    # the lead engineer's notes, then a second run of one section (through the script)
+    changes = ("## Changes\n\n- 2026-12-12, H100: fused the substep scan | env 0.61 -> 0.72"
+               "\n  (second line, kept as written)\n\n### sub-heading kept too\n")
+    (out / "bench.md").write_text(md[:md.index("## Changes")] + changes)
+    r = _run([sys.executable, os.path.join("experiments", "bench.py"), "--quick",
+              "--sections", "2", "--out-dir", str(out)])
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    md2 = (out / "bench.md").read_text()
+    assert md2.endswith(changes) and md2.count("## Changes") == 1
+    doc2 = json.loads((out / "bench.json").read_text())
+    assert doc2["sections"]["updates"]["carried_over"] is False
+    for name in ("physics", "time_to_target", "peer", "memory"):
+        s2 = doc2["sections"][name]
+        assert s2["carried_over"] is True
+        assert s2["rows"] == doc["sections"][name]["rows"]
+    assert "carried over from an earlier run" in md2
+    assert "| envs | env physics steps/s |" in md2  # carried sections are still rendered
+
+
+# ----------------------------------------------------------------------------- fast tests
+def test_parse_sections_and_overrides():
+    assert bench.parse_sections("3,1,3") == (1, 3)
+    assert bench.parse_sections("physics, 5") == (1, 5)
+    for bad in ("7", "", "1,x"):
+        with pytest.raises(bench.BenchError):
+            bench.parse_sections(bad)
+    ov = dict(bench.parse_train_overrides("num_envs=32,hidden=64x64,episode_time=2,"
+                                          "agent_selection=random_one,batch_size=1e3"))
+    assert ov == {"num_envs": 32, "hidden": (64, 64), "episode_time": 2.0,
+                  "agent_selection": "random_one", "batch_size": 1000}
+    for bad in ("nope=1", "num_envs=abc", "hidden=0x3", "num_envs"):
+        with pytest.raises(bench.BenchError):
+            bench.parse_train_overrides(bad)
+
+
+def test_quick_and_full_write_to_different_folders():
+    assert bench.options(quick=True).out != bench.options().out
+    assert bench.options(quick=True).out == bench.DEFAULT_OUT_QUICK
+    assert bench.options(out_dir="x", quick=True).out == "x"
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--sections", "9"], "unknown section"),
+    (["--devices", "99", "--sections", "2"], "only 1 device"),
+    (["--reps", "0"], "--reps"),
+    (["--train", "bogus=1"], "unknown key"),
+])
+def test_bad_options_are_one_line_errors(tmp_path, capsys, args, words):
+    rc = main(["bench", "--quick", "--out-dir", str(tmp_path / "o"), *args])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and words in err, err
+    assert not (tmp_path / "o" / "bench.json").exists()
+
+
+def test_changes_section_is_read_verbatim(tmp_path):
+    md = tmp_path / "bench.md"
+    assert bench.read_changes(str(md)).startswith("## Changes\n")
+    md.write_text("# old\n\n## 1. x\n\n| a |\n\n## Changes\n\nkeep  me\n| x |\n")
+    assert bench.read_changes(str(md)) == "## Changes\n\nkeep  me\n| x |\n"
+    md.write_text("# no changes here\n")
+    assert bench.read_changes(str(md)).startswith("## Changes\n")
+
+
+def _synthetic(ratio16k=0.7, m10=1.6, ttt=45.0, peer=2.5):
+    return {
+        "physics": {"summary": {"env_over_reference": {"16384": ratio16k}}},
+        "updates": {"rows": [{"members": 1, "batch": 256, "s_per_update": 1.0, "status": "ok"},
+                             {"members": 10, "batch": 256, "s_per_update": m10,
+                              "status": "ok"}]},
+        "time_to_target": {"summary": {"seconds_to_target": ttt, "stopped": "target"}},
+        "peer": {"summary": {"ratio_brax_over_ours": peer}},
+    }
+
+
+def test_targets_pass_miss_and_not_measured():
+    t = bench.evaluate_targets(_synthetic())
+    assert [x["pass"] for x in t] == [True, False, True, True]
+    assert "+8%" in t[0]["note"]  # 0.7 / 0.65 - 1
+    t = bench.evaluate_targets(_synthetic(ratio16k=0.6, m10=1.2, ttt=75.0, peer=1.5))
+    assert [x["pass"] for x in t] == [False, True, False, False]
+    assert "over by 15.0 s" in t[2]["note"]
+    none = bench.evaluate_targets({})
+    assert [x["pass"] for x in none] == [None, None, None, None]
+    missed = bench.evaluate_targets({"time_to_target": {"summary": {
+        "seconds_to_target": None, "stopped": "steps budget", "env_steps_run": 160,
+        "best_rmse_position": 0.2, "target_rmse_position": 0.1}}})
+    assert missed[2]["pass"] is False and "not reached" in missed[2]["note"]
+
+
+def test_markdown_renders_errors_and_non_finite_numbers():
+    doc = {"schema": bench.SCHEMA, "quick": False,
+           "environment": {"card": "H100", "platform": "gpu", "device_count": 1,
+                           "devices_used": 1, "versions": {"jax": "0.10"},
+                           "git_commit": "abc", "git_dirty": False, "date": "2026-01-01"},
+           "sections": {"physics": {"status": "error", "error": "XlaRuntimeError: OOM",
+                                    "rows": [], "summary": {}},
+                        "updates": {"status": "partial", "params": {"members": [1, 10]},
+                                    "rows": [{"members": 1, "batch": 256, "status": "ok",
+                                              "updates_per_s": float("nan"),
+                                              "s_per_update": 1e-3},
+                                             {"members": 10, "batch": 256,
+                                              "status": "skipped", "error": "budget"}]}}}
+    doc["targets"] = bench.evaluate_targets(doc["sections"])
+    clean = bench.clean_json(doc)
+    json.dumps(clean, allow_nan=False)
+    assert clean["sections"]["updates"]["rows"][0]["updates_per_s"] is None
+    md = bench.render_md(clean, "## Changes\n\nx\n")
+    assert "XlaRuntimeError: OOM" in md and "skipped: budget" in md
+    assert "## 3. Time to target" in md and "Not run yet." in md
+    assert md.endswith("## Changes\n\nx\n")
+
+
+def test_two_wheel_reference_model():
+    import mujoco
+
+    from hybrid_lmc_jax.robot import SimOptions
+
+    ref = bench.TwoWheelReference()
+    m = ref.mj_model
+    assert abs(ref.total_mass - 7.2297) < 1e-3
+    assert m.npair == 2 and m.nu == 2 and m.nq == 9
+    o = SimOptions()
+    assert m.opt.timestep == o.timestep and m.opt.iterations == o.iterations
+    assert m.opt.ls_iterations == o.ls_iterations
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert all(m.geom_contype == 0) and all(m.geom_conaffinity == 0)  # pairs only
+    wheels = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"wheel_{s}")
+              for s in ("left", "right")]
+    assert all(m.geom_size[g, 0] == 0.06 for g in wheels)
+    assert abs(m.body_pos[m.geom_bodyid[wheels[0]], 1] -
+               m.body_pos[m.geom_bodyid[wheels[1]], 1] - 0.22) < 1e-9
