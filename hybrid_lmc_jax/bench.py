@@ -1204,9 +1204,11 @@ def _memory_point(plan: Plan, envs: int, buffer: int, measure: bool) -> dict:
     except DoesNotFit as e:
         row.update(status="does not fit", error=str(e), peak_bytes=None)
         return row
+    # compile both before anything is allocated, so the peak is the run's, not the
+    # compiler's scratch on top of the live state
     init_c, _ = _compile(prog.init)
+    chunk_c, _ = _compile(prog.chunk, shapes)
     ts = _block(init_c())
-    chunk_c, _ = _compile(prog.chunk, ts)
     try:
         ma = chunk_c.memory_analysis()
         row["compiled_chunk"] = {k: int(getattr(ma, k)) for k in (
@@ -1218,6 +1220,7 @@ def _memory_point(plan: Plan, envs: int, buffer: int, measure: bool) -> dict:
     _block((ts, m))
     stats = jax.devices()[0].memory_stats() or {}
     row["peak_bytes"] = stats.get("peak_bytes_in_use")
+    row["bytes_in_use_after"] = stats.get("bytes_in_use")
     row["bytes_limit"] = stats.get("bytes_limit")
     return row
 
