@@ -16,5 +16,11 @@ case $stage in
             2>&1 | tee "$OUT/table2.log" ;;
   exp) name=$1; shift
        python3 "experiments/$name.py" "$@" --out-dir "$OUT" --work-dir /tmp/work 2>&1 | tee "$OUT/$name.log" ;;
+  combo) # bench sections 1-2 (short budgets), then Table II, in one call; ARGS go to table2
+       timeout 200 python3 -m hybrid_lmc_jax.cli bench --sections 1,2 --budget 60 --reps 3 \
+         --out-dir "$OUT" 2>&1 | tee "$OUT/bench.log"
+       timeout 400 python3 experiments/table2_benchmark.py "$@" --out-dir "$OUT" \
+         --work-dir /tmp/work --export-hybrid "$OUT/pretrained_hybrid_lmc.npz" 2>&1 \
+         | tee "$OUT/table2.log" ;;
   *) echo "unknown stage $stage"; exit 2 ;;
 esac

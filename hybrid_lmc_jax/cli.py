@@ -101,6 +101,9 @@ class TrainArgs:
     progress: bool | None = opt(None, "progress bar (default: on a terminal)")
     devices: int | None = opt(None, "devices to use (default: all): runs are split across "
                               "them, or each run's envs when the runs do not divide")
+    distributed: bool = opt(False, "join a multi-host JAX job first (jax.distributed."
+                            "initialize: SLURM / Open MPI / JAX_COORDINATOR_ADDRESS); run "
+                            "the same command on every host, process 0 writes the files")
 
 
 def cmd_train(a: TrainArgs) -> int:
@@ -151,6 +154,7 @@ class EvalArgs:
     plot: str | None = opt(None, "draw position, velocity and pitch (and yaw) against the "
                            "desired values for the first trial (like the paper's Fig. 5)",
                            metavar="PNG")
+    devices: int | None = opt(None, "devices to split the trials over (mjx engine; default: all)")
 
 
 def cmd_eval(a: EvalArgs) -> int:
@@ -196,6 +200,8 @@ class SweepArgs:
                           "friction, com, trials, rmse_*, fell, lasted)", metavar="CSV")
     plot: str | None = opt(None, "write the heatmaps here", metavar="PNG")
     json: bool = opt(False, "print one JSON object with every row")
+    devices: int | None = opt(None, "devices to split the grid points x trials over "
+                              "(default: all)")
 
 
 def cmd_sweep(a: SweepArgs) -> int:

@@ -131,11 +131,21 @@ def _setups(policies, method, task, episode_time, ensemble_only) -> list[_Setup]
 # ----------------------------------------------------------------------------- eval
 
 
+def _check_devices(devices) -> None:
+    from hybrid_lmc_jax.training.loop import resolve_devices
+
+    try:
+        resolve_devices(devices)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
 def eval_command(a) -> int:
     """``hlmc eval``: see :class:`hybrid_lmc_jax.cli.EvalArgs`."""
     from hybrid_lmc_jax.evaluation.evaluate import case_record, evaluate_policy
 
     _policy_source(a.policy, a.method)
+    _check_devices(a.devices)
     _check_counts(a.trials, a.episode_time)
     if a.engine not in ("mjx", "mujoco"):
         raise UserError(f"--engine must be mjx or mujoco, got {a.engine!r}")
@@ -163,7 +173,7 @@ def eval_command(a) -> int:
         res = evaluate_mujoco(setup.cfg, raw, [params], a.trials, a.seed, gains, record)
     else:
         res = evaluate_policy(setup.cfg, setup.apply, setup.params, [params], a.trials, a.seed,
-                              gains, record)
+                              gains, record, devices=a.devices)
     summary = res.summary(0)
     rec = case_record(params, summary)
     doc = {"method": setup.method, "task": res.task, "params": rec["params"],
@@ -212,6 +222,7 @@ def sweep_command(a) -> int:
 
     _policy_source(a.policy, a.method)
     _check_counts(a.trials, a.episode_time)
+    _check_devices(a.devices)
     base = PhysicalParams().as_tuple()
     lists = {name: (tuple(v) if v is not None else (d,))
              for name, v, d in zip(S.AXES, (a.mass, a.gear, a.friction, a.com), base,
@@ -235,7 +246,8 @@ def sweep_command(a) -> int:
     gains = None if a.lqr_gains is None else tuple(a.lqr_gains)
     all_rows, commands_yaw, task = [], False, setups[0].cfg.task
     for s in setups:
-        res = S.run_sweep(s.cfg, s.apply, s.params, points, a.trials, a.seed, gains)
+        res = S.run_sweep(s.cfg, s.apply, s.params, points, a.trials, a.seed, gains,
+                          devices=a.devices)
         commands_yaw = res.commands_yaw
         all_rows.extend(S.rows(s.label, s.method, res))
     # everything rendered first, then written: a failure leaves no output half done

@@ -117,6 +117,10 @@ def train_command(a) -> int:
     from hybrid_lmc_jax.training.loop import TrainingStopped, make_runs, train_loop
     from hybrid_lmc_jax.training.memory import DoesNotFit
 
+    if a.distributed:
+        from hybrid_lmc_jax.distributed import initialize
+
+        initialize()
     if a.resume:
         cfg, runs = _resume_config(a.resume)
         out = a.resume

@@ -41,7 +41,21 @@ def main():
         four, d4, ev4 = final(CFG, seeds, 4)
         out[name] = {"max_param_diff": diff(one, four), "devices": [d1, d4],
                      "eval_diff": float(np.max(np.abs(np.subtract(ev1, ev4))))}
+    out["sweep_rmse_diff"] = sweep_check()
     print(json.dumps(out))
+
+
+
+def sweep_check():
+    """A sweep on 4 devices equals the 1-device sweep (6 points x 2 trials: padded to 12)."""
+    from hybrid_lmc_jax.evaluation.rollout import lqr_policy
+    from hybrid_lmc_jax.evaluation.sweep import grid, run_sweep
+
+    cfg = EnvConfig(task="velocity", episode_time=1.0)
+    points = grid((4.05, 8.0, 12.0), (1.0, 1.3), (1.0,), (0.0,))
+    one = run_sweep(cfg, lqr_policy, None, points, trials=3, devices=1)
+    four = run_sweep(cfg, lqr_policy, None, points, trials=3, devices=4)
+    return float(np.max(np.abs(one.metrics.rmse - four.metrics.rmse)))
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.mark.slow
-def test_training_on_4_devices_equals_1_device():
+def test_training_and_sweep_on_4_devices_equal_1_device():
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4 "
            "--xla_backend_optimization_level=0", "JAX_PLATFORMS": "cpu"}
     out = subprocess.run([sys.executable, os.path.join(ROOT, "tests", "multidevice_check.py")],
@@ -25,3 +25,4 @@ def test_training_on_4_devices_equals_1_device():
         # float reassociation across devices only: parameters agree to 1e-4 after training
         assert res[name]["max_param_diff"] < 1e-4, res
         assert res[name]["eval_diff"] < 1e-2, res
+    assert res["sweep_rmse_diff"] < 1e-6, res  # trials are independent: no reassociation

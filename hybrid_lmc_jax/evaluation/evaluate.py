@@ -213,8 +213,28 @@ def case_gains(cfg: EnvConfig, gains, n_cases: int) -> np.ndarray:
     return np.array(g)
 
 
-def _run(cfg, apply, params, cases, trials, seed, gains, record, n_steps, task_ids):
-    """The one batched call over task_ids x cases x trials; per-task EvalResults."""
+def split_batch(tree, n_dev: int):
+    """Pad the leading (batch) axis of every leaf to a multiple of ``n_dev`` (repeating the
+    last entry) and lay it out across the first ``n_dev`` devices; (tree, padded size).
+    Trials are independent, so each device rolls out its share with no communication."""
+    b = jax.tree_util.tree_leaves(tree)[0].shape[0]
+    if n_dev <= 1:
+        return tree, b
+    pad = -b % n_dev
+
+    def grow(x):
+        x = jnp.asarray(x)
+        return jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+
+    mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:n_dev]), ("d",))
+    spec = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("d"))
+    return jax.device_put(jax.tree_util.tree_map(grow, tree), spec), b + pad
+
+
+def _run(cfg, apply, params, cases, trials, seed, gains, record, n_steps, task_ids,
+         devices=None):
+    """The one batched call over task_ids x cases x trials; per-task EvalResults, split
+    across ``devices`` devices (default: all)."""
     cases = tuple(cases)
     if not cases:
         raise ValueError("need at least one physical case")
@@ -230,8 +250,15 @@ def _run(cfg, apply, params, cases, trials, seed, gains, record, n_steps, task_i
     all_keys = jnp.tile(keys, (n_tasks * n_cases, 1))
     all_gains = jnp.asarray(np.tile(np.repeat(g, trials, axis=0), (n_tasks, 1)))
     task_id = jnp.asarray(np.repeat(np.asarray(task_ids, np.int32), per_task))
-    fn = _compiled(cfg, apply, steps, bool(record), n_tasks * per_task)
-    acc, traj = jax.device_get(fn(params, all_keys, phys, all_gains, task_id))
+    from hybrid_lmc_jax.training.loop import resolve_devices
+
+    n = n_tasks * per_task
+    batch, padded = split_batch((all_keys, phys, all_gains, task_id), resolve_devices(devices))
+    fn = _compiled(cfg, apply, steps, bool(record), padded)
+    acc, traj = jax.device_get(fn(params, *batch))
+    acc = jax.tree_util.tree_map(lambda x: x[:n], acc)
+    if record:
+        traj = {k: v[:, :n] for k, v in traj.items()}
     shape = (n_tasks, n_cases, trials)
     tm = finalize(acc, steps)
     tm = TrialMetrics(*(np.asarray(a).reshape(shape + np.shape(a)[1:]) for a in tm))
@@ -251,7 +278,8 @@ def _run(cfg, apply, params, cases, trials, seed, gains, record, n_steps, task_i
 
 def evaluate_policy(env_config: EnvConfig, policy_apply: Callable, params: Any,
                     cases: Sequence[PhysicalParams], trials: int = 5, seed: int = 0,
-                    gains=None, record: bool = False, n_steps: int | None = None) -> EvalResult:
+                    gains=None, record: bool = False, n_steps: int | None = None,
+                    devices: int | None = None) -> EvalResult:
     """All ``trials`` x ``cases`` in one jitted batched rollout; per-case summaries.
 
     env_config: the env (its ``params`` / ``randomize`` are ignored: ``cases`` are used);
@@ -261,17 +289,19 @@ def evaluate_policy(env_config: EnvConfig, policy_apply: Callable, params: Any,
     gains: LQR gain K (4,) for every case, (n_cases, 4), or None (the config's).
     record: also return the per-tick metrics (memory n_cases x trials x T x 11 floats).
     n_steps: ticks per trial (default: the config's episode).
+    devices: split the trials x cases across this many devices (default: all).
     """
     cfg = eval_env_config(env_config, tasks=())
     env = env_for(cfg)
     return _run(cfg, policy_apply, params, cases, trials, seed, gains, record, n_steps,
-                [env.task_index])[0]
+                [env.task_index], devices)[0]
 
 
 def evaluate_tasks(env_config: EnvConfig, policy_apply: Callable, params: Any,
                    tasks: Sequence[str], cases: Sequence[PhysicalParams], trials: int = 5,
                    seed: int = 0, gains=None, record: bool = False,
-                   n_steps: int | None = None) -> dict[str, EvalResult]:
+                   n_steps: int | None = None, devices: int | None = None
+                   ) -> dict[str, EvalResult]:
     """:func:`evaluate_policy` on several tasks in ONE batched call (tasks are data in a
     multi-task env); ``{task: EvalResult}``, each equal to that task's own evaluation."""
     tasks = tuple(dict.fromkeys(tasks))
@@ -279,7 +309,7 @@ def evaluate_tasks(env_config: EnvConfig, policy_apply: Callable, params: Any,
         raise ValueError("need at least one task")
     cfg = eval_env_config(env_config, task=tasks[0], tasks=tasks if len(tasks) > 1 else ())
     res = _run(cfg, policy_apply, params, cases, trials, seed, gains, record, n_steps,
-               list(range(len(tasks))))
+               list(range(len(tasks))), devices)
     return dict(zip(tasks, res, strict=True))
 
 

@@ -31,11 +31,13 @@ def grid(mass: Sequence[float], gear: Sequence[float], friction: Sequence[float]
 
 
 def run_sweep(env_config, policy_apply, params, points: Sequence[PhysicalParams],
-              trials: int = 5, seed: int = 0, gains=None, n_steps=None) -> EvalResult:
-    """All points x trials in one batched call (:func:`evaluate_policy`); the trials are
-    the same at every point (same keys), so points differ only in their physics."""
+              trials: int = 5, seed: int = 0, gains=None, n_steps=None,
+              devices: int | None = None) -> EvalResult:
+    """All points x trials in one batched call (:func:`evaluate_policy`), split across
+    ``devices`` devices (default: all); the trials are the same at every point (same
+    keys), so points differ only in their physics."""
     return evaluate_policy(env_config, policy_apply, params, points, trials, seed, gains,
-                           record=False, n_steps=n_steps)
+                           record=False, n_steps=n_steps, devices=devices)
 
 
 def columns(commands_yaw: bool) -> list[str]:

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hybrid_lmc_jax.distributed import host_value, is_primary
 from hybrid_lmc_jax.methods import get_method
 from hybrid_lmc_jax.robot import PhysicalParams
 from hybrid_lmc_jax.training.checkpoint import CheckpointManager, atomic_write_text, to_jsonable
@@ -286,7 +287,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
         ts, meta = restored
         ts = jax.device_put(ts, prog.sharding)
         log(f"resumed from iteration {meta['step']}")
-    else:
+    elif is_primary():
         save_config(out_dir, cfg, runs)
     sz = prog.trainer.sizes
     done_chunks = int(np.asarray(ts.iteration)[0]) // cfg.iters_per_chunk
@@ -315,22 +316,32 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
             wall = time.monotonic() - t0
             for rec in recs:
                 rec.update(chunk=c + 1, wall_s=wall)
+                if not is_primary():
+                    continue
                 jsonl.log(rec)
                 tb.log(int(rec["env_steps"]), {f"{rec['run']}/{k}": v for k, v in rec.items()
                                                if isinstance(v, float) and math.isfinite(v)})
             records.extend(recs)
             bar.update(per_chunk, **_show(recs, cfg.sigma_h2), devices=prog.devices)
             if (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks:
-                ckpt.save(int(np.asarray(ts.iteration)[0]), ts, {"chunk": c + 1})
+                _save(ckpt, ts, {"chunk": c + 1})
     except KeyboardInterrupt:
         interrupted = True
-        path = ckpt.save(int(np.asarray(ts.iteration)[0]), ts, {"interrupted": True})
+        path = _save(ckpt, ts, {"interrupted": True})
         bar.write(f"interrupted: checkpoint written to {path}; resume with --resume {out_dir}")
     finally:
         bar.close()
         jsonl.close()
         tb.close()
     return TrainResult(ts, prog, interrupted, records)
+
+
+def _save(ckpt: CheckpointManager, ts: TrainState, meta: dict) -> str | None:
+    """Checkpoint (every process gathers, process 0 writes)."""
+    host = host_value(ts)
+    if not is_primary():
+        return None
+    return ckpt.save(int(np.asarray(host.iteration)[0]), host, meta)
 
 
 def run_state(ts: TrainState, r: int) -> TrainState:
