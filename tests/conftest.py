@@ -1,14 +1,20 @@
 """Test-session settings: CPU, and cheaper XLA compilation.
 
 Compilation dominates this suite's time on a 2-core CPU (an MJX step takes seconds to
-compile, the programs run for milliseconds), so the backend's optimization level is
-lowered: results agree to float rounding, and nothing here measures speed.
+compile, the programs run for milliseconds), so the CPU backend compiles cheaply (no
+fusion emitters, no expensive LLVM passes, optimization level 0: the trainer's chunk
+compiles in 17 s instead of 31 s): results agree to float rounding, and nothing here
+measures speed.
 """
 
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
-if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                               " --xla_backend_optimization_level=0").strip()
+_FAST_COMPILE = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false",
+                 "--xla_llvm_disable_expensive_passes=true")
+_flags = os.environ.get("XLA_FLAGS", "")
+for _f in _FAST_COMPILE:
+    if _f.split("=")[0] not in _flags:
+        _flags += " " + _f
+os.environ["XLA_FLAGS"] = _flags.strip()
 os.environ.setdefault("MPLBACKEND", "Agg")
