@@ -17,8 +17,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# A deep XLA compilation can need more than the default 8 MiB of stack.
 test: $(STAMP)
-	$(PY) -m pytest -q tests $(ARGS)
+	ulimit -s unlimited 2>/dev/null || ulimit -s 65536 2>/dev/null || true; \
+	$(PY) -m pytest -q --durations=15 tests $(ARGS)
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" tests $(ARGS)

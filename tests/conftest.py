@@ -18,3 +18,28 @@ for _f in _FAST_COMPILE:
         _flags += " " + _f
 os.environ["XLA_FLAGS"] = _flags.strip()
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+import gc  # noqa: E402
+import sys  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Drop every compiled program after each test module: a whole-suite process would
+    otherwise keep hundreds of MJX executables alive (gigabytes on a 24 GiB machine)."""
+    yield
+    import jax
+
+    from hybrid_lmc_jax.evaluation import evaluate
+    from hybrid_lmc_jax.training import loop
+
+    loop._build_program.cache_clear()
+    evaluate._RUNS.clear()
+    common = sys.modules.get("common")  # experiments/common.py, when a test imported it
+    if common is not None and hasattr(common, "_eval_fn"):
+        common._eval_fn.cache_clear()
+    jax.clear_caches()
+    gc.collect()
