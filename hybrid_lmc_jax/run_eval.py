@@ -281,8 +281,7 @@ def sweep_command(a) -> int:
 
 
 def _read_training_dir(d: str):
-    from hybrid_lmc_jax.training.configio import train_config_from_dict
-    from hybrid_lmc_jax.training.loop import Run
+    from hybrid_lmc_jax.training.loop import load_config
 
     if not os.path.isdir(d):
         raise UserError(f"{d}: no such training directory")
@@ -290,12 +289,7 @@ def _read_training_dir(d: str):
     if not os.path.isfile(path):
         raise UserError(f"{d}: no config.json there (not a training directory of hlmc train)")
     try:
-        with open(path) as f:
-            doc = json.load(f)
-        cfg = train_config_from_dict(doc["train_config"])
-        runs = [Run(r["name"], int(r["seed"]), tuple(r["phys_lo"]), tuple(r["phys_hi"]),
-                    r.get("task", cfg.env.task), r.get("method", cfg.method))
-                for r in doc["runs"]]
+        cfg, runs = load_config(d)
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise UserError(f"{path}: unreadable training config ({' '.join(str(e).split())})"
                         ) from None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 
 from hybrid_lmc_jax.choices import check_method, check_task, physical_cases
@@ -43,17 +42,10 @@ def _config(a):
 
 
 def _resume_config(out: str):
-    from hybrid_lmc_jax.training.configio import train_config_from_dict
-    from hybrid_lmc_jax.training.loop import Run
+    from hybrid_lmc_jax.training.loop import load_config
 
-    path = os.path.join(out, "config.json")
     try:
-        with open(path) as f:
-            doc = json.load(f)
-        cfg = train_config_from_dict(doc["train_config"])
-        runs = [Run(r["name"], int(r["seed"]), tuple(r["phys_lo"]), tuple(r["phys_hi"]),
-                    r.get("task", cfg.env.task), r.get("method", cfg.method))
-                for r in doc["runs"]]
+        cfg, runs = load_config(out)
     except FileNotFoundError:
         raise UserError(f"--resume {out}: no config.json there") from None
     except (OSError, ValueError, KeyError, TypeError) as e:

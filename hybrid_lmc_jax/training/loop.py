@@ -260,6 +260,20 @@ def save_config(out_dir: str, cfg: TrainConfig, runs: list[Run]) -> None:
     atomic_write_text(os.path.join(out_dir, "config.json"), json.dumps(doc, indent=2) + "\n")
 
 
+def load_config(out_dir: str) -> tuple[TrainConfig, list[Run]]:
+    """The TrainConfig and runs of a training directory (its config.json). Raises
+    FileNotFoundError (no config.json) or ValueError/KeyError/TypeError (unreadable)."""
+    from hybrid_lmc_jax.training.configio import train_config_from_dict
+
+    with open(os.path.join(out_dir, "config.json")) as f:
+        doc = json.load(f)
+    cfg = train_config_from_dict(doc["train_config"])
+    runs = [Run(r["name"], int(r["seed"]), tuple(r["phys_lo"]), tuple(r["phys_hi"]),
+                r.get("task", cfg.env.task), r.get("method", cfg.method))
+            for r in doc["runs"]]
+    return cfg, runs
+
+
 class TrainResult(NamedTuple):
     state: TrainState
     program: Program
