@@ -151,6 +151,23 @@ def resolve_devices(devices: int | None) -> int:
     return int(devices)
 
 
+def layout_of(n_dev: int, n_runs: int, num_envs: int) -> str:
+    """``single`` (one device), ``runs`` (runs split across devices) or ``envs`` (each
+    run's envs and minibatches split across devices); see :func:`state_sharding`."""
+    if n_dev == 1:
+        return "single"
+    if n_runs % n_dev == 0:
+        return "runs"
+    if num_envs % n_dev:
+        raise ValueError(f"--devices {n_dev} must divide the number of runs ({n_runs}) or "
+                         f"of envs per run ({num_envs})")
+    return "envs"
+
+
+def _mesh(n_dev: int):
+    return jax.sharding.Mesh(np.asarray(jax.devices()[:n_dev]), ("d",))
+
+
 def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int):
     """How a TrainState (batched over runs) is laid out on ``n_dev`` devices.
 
@@ -161,17 +178,15 @@ def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int):
     shared replay buffer and the updates need data from every device, so the same global
     batch gives the same result on 1 or N devices (up to float reassociation).
     """
-    mesh = jax.sharding.Mesh(np.asarray(jax.devices()[:n_dev]), ("d",))
+    layout = layout_of(n_dev, n_runs, num_envs)
+    mesh = _mesh(n_dev)
     P = jax.sharding.PartitionSpec
 
     def named(spec):
         return jax.sharding.NamedSharding(mesh, spec)
 
-    if n_dev == 1 or n_runs % n_dev == 0:
+    if layout != "envs":
         return jax.tree_util.tree_map(lambda _: named(P("d") if n_dev > 1 else P()), shapes)
-    if num_envs % n_dev:
-        raise ValueError(f"--devices {n_dev} must divide the number of runs ({n_runs}) or "
-                         f"of envs per run ({num_envs})")
     rep = jax.tree_util.tree_map(lambda _: named(P()), shapes)
     per_env = named(P(None, "d"))
     return rep.replace(
@@ -182,7 +197,12 @@ def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int):
 @functools.lru_cache(maxsize=8)
 def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1) -> Program:
     check_runs(cfg, list(runs))
-    tr = make_train(cfg)
+    layout = layout_of(n_dev, len(runs), cfg.num_envs)
+    batch_sharding = None
+    if layout == "envs" and cfg.batch_size % n_dev == 0:
+        spec = jax.sharding.PartitionSpec(None, None, "d")
+        batch_sharding = jax.sharding.NamedSharding(_mesh(n_dev), spec)
+    tr = make_train(cfg, batch_sharding)
     keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in runs])
     lo = jnp.asarray([r.phys_lo for r in runs], jnp.float32)
     hi = jnp.asarray([r.phys_hi for r in runs], jnp.float32)

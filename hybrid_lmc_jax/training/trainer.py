@@ -108,7 +108,8 @@ class TrainConfig:
 
 
 class Sizes(NamedTuple):
-    """Sizes derived from a TrainConfig (never written back into it)."""
+    """Sizes derived from a TrainConfig (never written back into it), and the device
+    layout of the minibatches (see training.loop.state_sharding)."""
 
     members: int
     steps_per_iter: int
@@ -116,6 +117,10 @@ class Sizes(NamedTuple):
     chunks: int
     obs_dim: int
     act_dim: int
+    # sharding of the sampled minibatches (G, M, B, ...) when the envs are split across
+    # devices: the batch axis B is split too, so every device computes the gradients of
+    # its part of each member's minibatch and XLA all-reduces them (data parallelism)
+    batch_sharding: Any = None
 
 
 @struct.dataclass
@@ -266,6 +271,8 @@ def update_phase(cfg: TrainConfig, sz: Sizes, agent, buffer, key):
     """G gradient steps of every (or one randomly selected) member: a lax.scan."""
     k_batch, k_upd, k_sel = jax.random.split(key, 3)
     batches = buffer_sample_many(buffer, k_batch, cfg.grad_steps, sz.members, cfg.batch_size)
+    if sz.batch_sharding is not None:
+        batches = jax.lax.with_sharding_constraint(batches, sz.batch_sharding)
     keys = jax.random.split(k_upd, cfg.grad_steps * sz.members).reshape(
         cfg.grad_steps, sz.members, -1)
     if cfg.agent_selection == "random_one":
@@ -381,10 +388,11 @@ def phys_range(cfg: TrainConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
     return lo, hi
 
 
-def make_train(cfg: TrainConfig) -> Trainer:
-    """All pure functions of a configuration; ``train(key)`` runs the whole schedule."""
+def make_train(cfg: TrainConfig, batch_sharding=None) -> Trainer:
+    """All pure functions of a configuration; ``train(key)`` runs the whole schedule.
+    ``batch_sharding``: see :class:`Sizes` (multi-device data parallelism)."""
     env = env_for(cfg)
-    sz = sizes_of(cfg, env)
+    sz = sizes_of(cfg, env)._replace(batch_sharding=batch_sharding)
     spec = spec_for(cfg, env)
     init = functools.partial(init_state, cfg, env, sz)
     chunk_fn = functools.partial(chunk, cfg, sz, spec, env)
