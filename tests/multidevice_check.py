@@ -36,11 +36,13 @@ def diff(a, b):
 def main():
     assert len(jax.devices()) == 4, jax.devices()
     out = {}
-    for name, seeds in (("envs_split", 1), ("runs_split", 4)):
-        one, d1, ev1 = final(CFG, seeds, 1)
-        four, d4, ev4 = final(CFG, seeds, 4)
-        out[name] = {"max_param_diff": diff(one, four), "devices": [d1, d4],
-                     "eval_diff": float(np.max(np.abs(np.subtract(ev1, ev4))))}
+    one, d1, ev1 = final(CFG, 1, 1)  # the reference: seed 0 on one device
+    four, d4, ev4 = final(CFG, 1, 4)  # its envs and minibatches split over 4 devices
+    out["envs_split"] = {"max_param_diff": diff(one, four), "devices": [d1, d4],
+                         "eval_diff": float(np.max(np.abs(np.subtract(ev1, ev4))))}
+    runs, d4r, evr = final(CFG, 4, 4)  # 4 seeds, one a device; run 0 is seed 0
+    out["runs_split"] = {"max_param_diff": diff(one, [x[0] for x in runs]),
+                         "devices": [d1, d4r], "eval_diff": float(abs(ev1[-1] - evr[-4]))}
     out["sweep_rmse_diff"] = sweep_check()
     print(json.dumps(out))
 

@@ -14,8 +14,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 @pytest.mark.slow
 def test_training_and_sweep_on_4_devices_equal_1_device():
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4 "
-           "--xla_backend_optimization_level=0", "JAX_PLATFORMS": "cpu"}
+    flags = os.environ.get("XLA_FLAGS", "")  # conftest's cheap-compilation flags
+    env = {**os.environ, "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count=4",
+           "JAX_PLATFORMS": "cpu"}
     out = subprocess.run([sys.executable, os.path.join(ROOT, "tests", "multidevice_check.py")],
                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=1500)
     assert out.returncode == 0, out.stderr[-3000:]
