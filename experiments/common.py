@@ -77,9 +77,10 @@ def parse_args(description: str, argv=None, extra=()) -> argparse.Namespace:
 
 
 def train_config(method: str, tasks: tuple[str, ...], sz: Size, obs_mask: str = "full",
-                 members: int | None = None) -> object:
+                 members: int | None = None, obs_masks: tuple[str, ...] = ()) -> object:
     env = EnvConfig(task=tasks[0], tasks=tasks if len(tasks) > 1 else (),
-                    episode_time=sz.episode_time, obs_mask=obs_mask)
+                    episode_time=sz.episode_time, obs_mask=obs_masks[0] if obs_masks
+                    else obs_mask, obs_masks=obs_masks)
     over = dict(sz.overrides)
     return preset("fast", method=method, env=env, total_steps=sz.steps, members=members,
                   checkpoint_every=10**6, **over)
@@ -122,11 +123,12 @@ class Cells(NamedTuple):
 
 def evaluate_grid(env_config: EnvConfig, spec, actor_params, lqr_on, eval_tasks,
                   cases=CASE_NAMES, trials: int = 5, seed: int = 123, gains=None,
-                  lqr_only: bool = False) -> Cells:
+                  lqr_only: bool = False, mask_id=None) -> Cells:
     """Deterministic evaluation of P policies (actor params batched over P; lqr_on (P,))
     on tasks x cases x trials in one jitted call. ``gains`` (P, 4) tests other LQR gains
-    than the trained one. The same trial keys (initial lean, reference draw) serve every
-    policy and case, as the paper compares methods on the same 5 trials."""
+    than the trained one; ``mask_id`` (P,) the observation mask of each policy in a
+    multi-mask env. The same trial keys (initial lean, reference draw) serve every policy
+    and case, as the paper compares methods on the same 5 trials."""
     tasks = tuple(dict.fromkeys(tuple(env_config.tasks or (env_config.task,)) + tuple(eval_tasks)))
     env_cfg = dataclasses.replace(env_config, tasks=tasks, task=tasks[0], randomize=None)
     env, fn = _eval_fn(env_cfg, None if lqr_only else spec, len(eval_tasks) * len(cases),
@@ -142,7 +144,8 @@ def evaluate_grid(env_config: EnvConfig, spec, actor_params, lqr_on, eval_tasks,
     p = jnp.asarray(lqr_on, jnp.float32)
     g = jnp.broadcast_to(jnp.asarray(env_cfg.lqr_gains if gains is None else gains,
                                      jnp.float32), (p.shape[0], 4))
-    acc, traj = fn(actor_params, p, g, ks, ph, tid)
+    m = jnp.zeros(p.shape, jnp.int32) if mask_id is None else jnp.asarray(mask_id, jnp.int32)
+    acc, traj = fn(actor_params, p, g, m, ks, ph, tid)
     tm = finalize(jax.device_get(acc), env.episode_steps)
     shape = (p.shape[0], nt, nc, n)
     traj = {k: np.asarray(v) for k, v in jax.device_get(traj).items()}
@@ -157,12 +160,13 @@ def _eval_fn(env_cfg: EnvConfig, spec, n_cells: int, trials: int):
     run = make_rollout(env, lqr_policy if spec is None else policy_apply(spec), record=True)
     first = jnp.arange(n_cells) * trials  # trial 0 of every (task, case): kept for plots
 
-    def one(params, lqr, gain, ks, ph, tid):
+    def one(params, lqr, gain, mask, ks, ph, tid):
         gg = jnp.broadcast_to(gain, (ks.shape[0], 4))
-        acc, traj = run(params, ks, ph, None, gg, tid, jnp.full(tid.shape, lqr))
+        acc, traj = run(params, ks, ph, None, gg, tid, jnp.full(tid.shape, lqr),
+                        jnp.full(tid.shape, mask))
         return acc, jax.tree_util.tree_map(lambda x: x[:, first], traj)
 
-    return env, jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None, None, None)))
+    return env, jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None, None, None)))
 
 
 def keep_section(path: str, title: str, default: str) -> str:

@@ -212,8 +212,8 @@ def export_best_hybrid(res, path) -> str:
     score = d["cells"].rmse[d["idx"]][..., 0].mean(axis=(1, 2, 3))
     best = int(np.argmin(score))
     i, run, tr = d["idx"][best], d["runs"][best], d["trained"]
-    spec, env_cfg = run_spec_and_env(tr.program.trainer, run)
     params = jax.tree_util.tree_map(lambda x: x[i], tr.actor_params)
+    spec, env_cfg, params = run_spec_and_env(tr.program.trainer, run, params)
     info = {**to_dict(tr.program.trainer.config), "run": run._asdict(),
             "selected_by": "lowest mean position RMSE over Table II's 9 cells",
             "mean_position_rmse": float(score[best])}

@@ -3,7 +3,7 @@
 Hybrid LMC without the history of position errors and velocities, without the previous
 torques, without both, and with both (the full 15-entry observation), trained on the
 velocity task (case 1), evaluated on Tasks 1 (balance) and 2 (velocity), case 1.
-Each observation size is its own program (the network's input differs).
+All four train batched in one program (the env zeroes each run's dropped entries).
 
     python experiments/table3_ablation.py [--quick]
 """
@@ -31,21 +31,26 @@ EVAL_TASKS = ("balance", "velocity")
 
 
 def run(sz, work):
+    """All four observations x seeds in ONE program: the env zeroes each run's dropped
+    entries (EnvConfig.obs_masks), which a network computes the same as without them."""
+    masks = tuple(m for m, _ in ABLATIONS)
+    cfg = C.train_config("hybrid_lmc", ("velocity",), sz, obs_masks=masks)
+    runs = loop.make_runs(cfg, sz.seeds, masks=masks)
+    tr = C.train_group(cfg, runs, os.path.join(work, "hybrid_ablations"))
+    mask_id = [masks.index(r.obs_mask) for r in runs]
+    cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, [1.0] * len(runs),
+                            EVAL_TASKS, cases=("case1",), trials=sz.trials, mask_id=mask_id)
     results, records = {}, {}
-    for mask, _ in ABLATIONS:
-        cfg = C.train_config("hybrid_lmc", ("velocity",), sz, obs_mask=mask)
-        runs = loop.make_runs(cfg, sz.seeds)
-        tr = C.train_group(cfg, runs, os.path.join(work, f"hybrid_{mask}"))
-        cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, [1.0] * len(runs),
-                                EVAL_TASKS, cases=("case1",), trials=sz.trials)
-        per_seed = cells.rmse[:, :, 0].mean(axis=2)  # (seeds, tasks, 4)
+    for mask in masks:
+        idx = [i for i, r in enumerate(runs) if r.obs_mask == mask]
+        per_seed = cells.rmse[idx, :, 0].mean(axis=2)  # (seeds, tasks, 4)
         results[mask] = {t: {m: {"mean": float(per_seed[:, i, k].mean()),
                                  "std": float(per_seed[:, i, k].std()),
                                  "seeds": per_seed[:, i, k].tolist()}
                              for k, m in enumerate(C.METRICS)}
                          for i, t in enumerate(EVAL_TASKS)}
-        results[mask]["lasted"] = float(cells.lasted.mean())
-        records[mask] = tr.records
+        results[mask]["lasted"] = float(cells.lasted[idx].mean())
+        records[mask] = [r for r in tr.records if r.get("obs_mask") == mask]
     return results, records
 
 

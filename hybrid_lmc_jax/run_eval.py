@@ -338,7 +338,7 @@ def export_command(a) -> int:
         raise UserError(str(e)) from None
     run = runs[r]
     actor = jax.tree_util.tree_map(lambda x: x[r], ts.agent.actor_params)
-    spec, env_cfg = run_spec_and_env(prog.trainer, run)
+    spec, env_cfg, actor = run_spec_and_env(prog.trainer, run, actor)
     train_config = {**to_dict(prog.trainer.config), "run": run._asdict(),
                     "checkpoint": os.path.basename(latest), "step": meta.get("step")}
     try:

@@ -64,18 +64,35 @@ def _check_writable(out: str) -> None:
         raise UserError(f"cannot write to {out}: {e.strerror or e}") from None
 
 
-def run_spec_and_env(trainer, run):
-    """The PolicySpec and single-task EnvConfig of one run of a (batched) program."""
+def run_spec_and_env(trainer, run, actor_params=None):
+    """The PolicySpec and single-task, single-mask EnvConfig of one run of a (batched)
+    program, and (if given) the run's actor parameters for that env: a run of a
+    multi-mask program saw zeros in its dropped entries, so the rows of its first layer
+    for them are removed, which leaves the same function of the kept entries."""
+    import jax
+
+    from hybrid_lmc_jax.envs import mask_indices
     from hybrid_lmc_jax.methods import get_method
     from hybrid_lmc_jax.robot import PhysicalParams
 
     method = get_method(run.method or trainer.config.method)
+    mask = run.obs_mask or trainer.config.env.obs_mask
     env_cfg = dataclasses.replace(trainer.env.config, task=run.task or trainer.config.env.task,
-                                  tasks=(), lqr_in_loop=method.lqr_in_loop)
+                                  tasks=(), lqr_in_loop=method.lqr_in_loop, obs_mask=mask,
+                                  obs_masks=())
     if tuple(run.phys_lo) == tuple(run.phys_hi):
         env_cfg = dataclasses.replace(env_cfg, params=PhysicalParams(*run.phys_lo),
                                       randomize=None)
-    return dataclasses.replace(trainer.spec, method=method), env_cfg
+    spec = dataclasses.replace(trainer.spec, method=method)
+    if actor_params is None:
+        return spec, env_cfg
+    if trainer.config.env.obs_masks:
+        keep = mask_indices(mask)
+        layer0 = actor_params["params"]["Dense_0"]
+        sliced = {**layer0, "kernel": jax.numpy.take(layer0["kernel"], keep, axis=-2)}
+        actor_params = {**actor_params,
+                        "params": {**actor_params["params"], "Dense_0": sliced}}
+    return spec, env_cfg, actor_params
 
 
 def finish_outputs(result, out: str) -> list[str]:
@@ -92,9 +109,8 @@ def finish_outputs(result, out: str) -> list[str]:
         d = os.path.join(out, run.name) if many else out
         os.makedirs(d, exist_ok=True)
         ts = run_state(result.state, r)
-        spec, env_cfg = run_spec_and_env(tr, run)
-        paths.append(export_policy(os.path.join(d, "policy.npz"), spec,
-                                   ts.agent.actor_params, env_cfg,
+        spec, env_cfg, params = run_spec_and_env(tr, run, ts.agent.actor_params)
+        paths.append(export_policy(os.path.join(d, "policy.npz"), spec, params, env_cfg,
                                    {**to_dict(tr.config), "run": run._asdict()}))
     metrics = os.path.join(out, "metrics.jsonl")
     if os.path.exists(metrics) and os.path.getsize(metrics) > 0:

@@ -193,3 +193,17 @@ def test_brax_sac_trains_on_the_env():
         progress_fn=lambda s, m: seen.append((s, float(m["eval/episode_reward"]))))
     assert len(seen) == 2 and all(np.isfinite(r) for _, r in seen)
     assert seen[-1][0] >= 400
+
+
+def test_several_masks_in_one_env_zero_the_dropped_entries():
+    env = SatyrrEnv(task="balance", obs_masks=("full", "no_history", "no_both"))
+    full = SatyrrEnv(task="balance")
+    assert env.observation_size == 15
+    key = jax.random.PRNGKey(4)
+    phys = env.phys_batch([CASES["case1"]])
+    ref = jax.vmap(full.reset_with)(key[None], phys).obs[0]
+    for mask_id, name in enumerate(("full", "no_history", "no_both")):
+        st = jax.vmap(lambda k, p, m=mask_id: env.reset_with(k, p, mask_id=m))(key[None], phys)
+        keep = np.zeros(15)
+        keep[list(MASKS[name])] = 1
+        np.testing.assert_allclose(np.asarray(st.obs[0]), np.asarray(ref) * keep, atol=1e-6)

@@ -31,7 +31,7 @@ def test_two_scanned_iterations_equal_a_python_loop():
     cfg = dataclasses.replace(TINY, iters_per_chunk=2)
     tr = make_train(cfg)
     lo, hi = phys_range(cfg)
-    ts0 = jax.jit(tr.init)(jax.random.PRNGKey(0), lo, hi, 0, 1.0)
+    ts0 = jax.jit(tr.init)(jax.random.PRNGKey(0), lo, hi, 0, 1.0, 0)
     scanned, _ = jax.jit(tr.chunk)(ts0)
     one = jax.jit(functools.partial(iteration, cfg, tr.sizes, tr.spec, tr.env))
     ts = ts0
@@ -115,3 +115,29 @@ def test_short_hybrid_lmc_run_improves_and_does_not_recompile(tmp_path):
     assert end > start, (start, end)
     assert prog.chunk._cache_size() == 1  # one compilation for all chunks
     assert prog.evaluate._cache_size() == 1
+
+
+def test_a_run_of_a_multi_mask_program_exports_an_equivalent_smaller_network():
+    from hybrid_lmc_jax.agents import GaussianActor, ensemble_init, sac_init
+    from hybrid_lmc_jax.envs import mask_indices
+    from hybrid_lmc_jax.run_train import run_spec_and_env
+
+    cfg = dataclasses.replace(TINY, env=EnvConfig(task="velocity", obs_mask="full",
+                                                  obs_masks=("full", "no_torques")))
+    tr = make_train(cfg)
+    run = loop.make_runs(cfg, masks=("no_torques",))[0]
+    params = ensemble_init(lambda k: sac_init(cfg.sac, k, 15, 1), jax.random.PRNGKey(1),
+                           3).actor_params
+    spec, env_cfg, small = run_spec_and_env(tr, run, params)
+    keep = mask_indices("no_torques")
+    assert env_cfg.obs_mask == "no_torques" and env_cfg.obs_masks == ()
+    assert small["params"]["Dense_0"]["kernel"].shape == (3, len(keep), 16)
+    obs = jax.random.normal(jax.random.PRNGKey(2), (15,))
+    zeroed = obs * jnp.zeros(15).at[keep].set(1.0)
+    actor = GaussianActor(1, cfg.sac.hidden)
+    for m in range(3):
+        pm = jax.tree_util.tree_map(lambda x, m=m: x[m], params)
+        sm = jax.tree_util.tree_map(lambda x, m=m: x[m], small)
+        a = actor.apply(pm, zeroed)
+        b = actor.apply(sm, obs[keep])
+        np.testing.assert_allclose(np.asarray(a[0]), np.asarray(b[0]), rtol=1e-5, atol=1e-6)

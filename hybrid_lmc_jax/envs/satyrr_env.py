@@ -80,6 +80,12 @@ class EnvConfig:
     lqr_in_loop: bool = True  # residual: execute tau_LQR + tau_phi
     lqr_gains: tuple[float, float, float, float] = PAPER_K
     obs_mask: str = "full"  # full | no_history | no_torques | no_both (Table III)
+    # Several observation masks in one env (Table III's ablations batched in one
+    # program): the observation keeps all 15 entries and zeroes the dropped ones, the
+    # mask chosen per instance by info["mask_id"], an index into ``obs_masks``. A network
+    # on zeroed inputs computes what one without them does (their first-layer weights
+    # get no gradient), up to the first layer's initialization scale (fan-in 15).
+    obs_masks: tuple[str, ...] = ()
     params: PhysicalParams = PhysicalParams()  # used when randomize is None
     randomize: ParamRanges | None = None
     init_pitch: float = 0.05  # rad, initial lean drawn from U(-init_pitch, init_pitch)
@@ -124,6 +130,17 @@ class SatyrrEnv(Env):
         self.task_index = names.index(cfg.task)
         self.multi_task = len(self.tasks) > 1
         self.obs_index = mask_indices(cfg.obs_mask)
+        self.multi_mask = len(cfg.obs_masks) > 0
+        if self.multi_mask:
+            if cfg.obs_mask not in cfg.obs_masks:
+                raise ValueError(f"obs_mask {cfg.obs_mask!r} must be one of obs_masks "
+                                 f"{cfg.obs_masks}")
+            keep = np.zeros((len(cfg.obs_masks), 15), np.float32)
+            for i, name in enumerate(cfg.obs_masks):
+                keep[i, mask_indices(name)] = 1.0
+            self._keep = keep
+            self.obs_index = np.arange(15, dtype=np.int32)
+        self.mask_index = cfg.obs_masks.index(cfg.obs_mask) if self.multi_mask else 0
         self.n_substeps = cfg.n_substeps
         self.episode_steps = cfg.episode_steps
         base = default_gains(cfg.lqr_gains)
@@ -163,15 +180,17 @@ class SatyrrEnv(Env):
         return self.reset_with(k_rest, phys)
 
     def reset_with(self, rng: jax.Array, phys: ParamBatch, ref_params=None, gains=None,
-                   task_id=None, lqr_on=None) -> State:
+                   task_id=None, lqr_on=None, mask_id=None) -> State:
         """Reset with given physical parameters (scalars), and optionally given reference
-        parameters, LQR gains K (4,), task index (into ``config.tasks``) and whether the
-        LQR torque is executed (``lqr_on``, default ``config.lqr_in_loop``); what is not
-        given is drawn / the configured one."""
+        parameters, LQR gains K (4,), task index (into ``config.tasks``), whether the
+        LQR torque is executed (``lqr_on``, default ``config.lqr_in_loop``) and the
+        observation mask index (into ``config.obs_masks``); what is not given is drawn /
+        the configured one."""
         k_ref, k_pitch = jax.random.split(rng)
         ref = self._sample_refs(k_ref) if ref_params is None else ref_params
         K = jnp.asarray(self.config.lqr_gains if gains is None else gains, jnp.float32)
         task_id = jnp.asarray(self.task_index if task_id is None else task_id, jnp.int32)
+        mask_id = jnp.asarray(self.mask_index if mask_id is None else mask_id, jnp.int32)
         lqr_on = jnp.asarray(self.config.lqr_in_loop if lqr_on is None else lqr_on,
                              jnp.float32)
         pitch0 = self.config.init_pitch * jax.random.uniform(k_pitch, (), minval=-1.0, maxval=1.0)
@@ -186,6 +205,7 @@ class SatyrrEnv(Env):
             "ref": ref,
             "K": K,
             "task_id": task_id,
+            "mask_id": mask_id,
             "lqr_on": lqr_on,
             "t": jnp.zeros((), jnp.int32),
             "prev_tau": jnp.zeros(3, jnp.float32),
@@ -260,6 +280,8 @@ class SatyrrEnv(Env):
     def _observe(self, meas, des: Desired, info) -> jax.Array:
         s = full_observation(meas.q, info["prev_tau"], des.q[0], info["x_err_hist"],
                              info["xdot_hist"])
+        if self.multi_mask:
+            return s * jnp.asarray(self._keep)[info["mask_id"]]
         return s[self.obs_index]
 
     def _fell(self, data, meas, des: Desired) -> jax.Array:

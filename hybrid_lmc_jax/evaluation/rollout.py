@@ -41,16 +41,18 @@ def make_rollout(env, policy_apply: PolicyApply, n_steps: int | None = None,
     phys: ParamBatch of (B,) arrays; ref_params: batched reference parameters or None;
     gains: (B, 4) LQR gains or None (the env's); task_id: (B,) task indices into the env's
     ``tasks`` or None; lqr_on: (B,) whether tau_LQR is executed, or None (the env's
-    config). Returns (RunningErrors of shape (B,),
+    config); mask_id: (B,) observation-mask indices into the env's ``obs_masks`` or None.
+    Returns (RunningErrors of shape (B,),
     per-tick metrics stacked (T, B) if ``record`` else None). Not jitted: wrap it.
     """
     steps = env.episode_steps if n_steps is None else n_steps
 
-    def run(params, keys, phys, ref_params=None, gains=None, task_id=None, lqr_on=None):
+    def run(params, keys, phys, ref_params=None, gains=None, task_id=None, lqr_on=None,
+            mask_id=None):
         b = keys.shape[0]
         reset = jax.vmap(env.reset_with)
         k_reset, k_act = jax.vmap(lambda k: tuple(jax.random.split(k)))(keys)
-        state = reset(k_reset, phys, ref_params, gains, task_id, lqr_on)
+        state = reset(k_reset, phys, ref_params, gains, task_id, lqr_on, mask_id)
         act = jax.vmap(policy_apply, in_axes=(None, 0, 0, 0))
 
         def tick(carry, _):

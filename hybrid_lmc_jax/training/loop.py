@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import json
 import math
 import os
@@ -64,11 +65,13 @@ class Run(NamedTuple):
     phys_hi: tuple[float, float, float, float]
     task: str = ""  # "" -> cfg.env.task
     method: str = ""  # "" -> cfg.method
+    obs_mask: str = ""  # "" -> cfg.env.obs_mask (one of cfg.env.obs_masks when given)
 
 
 def make_runs(cfg: TrainConfig, seeds: int = 1,
               cases: list[tuple[str, PhysicalParams]] | None = None,
-              tasks: tuple[str, ...] = (), methods: tuple[str, ...] = ()) -> list[Run]:
+              tasks: tuple[str, ...] = (), methods: tuple[str, ...] = (),
+              masks: tuple[str, ...] = ()) -> list[Run]:
     """Runs for ``seeds`` seeds (cfg.seed, cfg.seed+1, ...) x ``cases`` (default: the
     config's own case or randomization range) x ``tasks`` x ``methods`` (defaults: the
     config's)."""
@@ -80,15 +83,15 @@ def make_runs(cfg: TrainConfig, seeds: int = 1,
         lo, hi = phys_range(cfg)
         grid = [("", tuple(map(float, lo)), tuple(map(float, hi)))]
     runs = []
-    for method in methods or ("",):
-        for task in tasks or ("",):
-            for name, lo, hi in grid:
-                for s in range(seeds):
-                    seed = cfg.seed + s
-                    parts = (method, task, name, f"seed{seed}" if seeds > 1 else "")
-                    label = "_".join(x for x in parts if x) or "run"
-                    runs.append(Run(label, seed, lo, hi, task or cfg.env.task,
-                                    method or cfg.method))
+    for method, task, mask in itertools.product(methods or ("",), tasks or ("",),
+                                                masks or ("",)):
+        for name, lo, hi in grid:
+            for s in range(seeds):
+                seed = cfg.seed + s
+                parts = (method, task, mask, name, f"seed{seed}" if seeds > 1 else "")
+                label = "_".join(x for x in parts if x) or "run"
+                runs.append(Run(label, seed, lo, hi, task or cfg.env.task,
+                                method or cfg.method, mask or cfg.env.obs_mask))
     return runs
 
 
@@ -105,14 +108,21 @@ def check_runs(cfg: TrainConfig, runs: list[Run]) -> None:
         if (r.task or cfg.env.task) not in tasks:
             raise ValueError(f"run {r.name}: task {r.task!r} is not one of the env's tasks "
                              f"{tasks}")
+        masks = cfg.env.obs_masks or (cfg.env.obs_mask,)
+        if (r.obs_mask or cfg.env.obs_mask) not in masks:
+            raise ValueError(f"run {r.name}: observation mask {r.obs_mask!r} is not one of "
+                             f"the env's {masks}")
 
 
 def run_arrays(cfg: TrainConfig, runs: list[Run]):
-    """(task_id (R,), lqr_on (R,)) of the runs."""
+    """(task_id (R,), lqr_on (R,), mask_id (R,)) of the runs."""
     tasks = cfg.env.tasks or (cfg.env.task,)
+    masks = cfg.env.obs_masks or (cfg.env.obs_mask,)
     task_id = [tasks.index(r.task or cfg.env.task) for r in runs]
     lqr_on = [float(get_method(r.method or cfg.method).lqr_in_loop) for r in runs]
-    return jnp.asarray(task_id, jnp.int32), jnp.asarray(lqr_on, jnp.float32)
+    mask_id = [masks.index(r.obs_mask or cfg.env.obs_mask) for r in runs]
+    return (jnp.asarray(task_id, jnp.int32), jnp.asarray(lqr_on, jnp.float32),
+            jnp.asarray(mask_id, jnp.int32))
 
 
 class Program(NamedTuple):
@@ -206,10 +216,11 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1) -> P
     keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in runs])
     lo = jnp.asarray([r.phys_lo for r in runs], jnp.float32)
     hi = jnp.asarray([r.phys_hi for r in runs], jnp.float32)
-    task_id, lqr_on = run_arrays(cfg, list(runs))
+    task_id, lqr_on, mask_id = run_arrays(cfg, list(runs))
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
+
     def init_fn():
-        return jax.vmap(tr.init)(keys, lo, hi, task_id, lqr_on)
+        return jax.vmap(tr.init)(keys, lo, hi, task_id, lqr_on, mask_id)
 
     sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs)
     init = jax.jit(init_fn, out_shardings=sharding)
@@ -217,7 +228,8 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1) -> P
                     out_shardings=(sharding, None))
     ev = jax.vmap(tr.evaluate)
     evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi,
-                                     ts.task_id, ts.lqr_on, eval_keys), in_shardings=(sharding,))
+                                     ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
+                       in_shardings=(sharding,))
     return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding)
 
 
@@ -246,7 +258,7 @@ def _records(m: dict, runs: list[Run], extra: list[dict]) -> list[dict]:
     out = []
     for r, run in enumerate(runs):
         rec = {"run": run.name, "seed": run.seed, "task": run.task,
-               "method": run.method}
+               "method": run.method, "obs_mask": run.obs_mask}
         rec.update({k: float(np.asarray(v)[r]) for k, v in m.items()})
         eps = rec.get("episodes", 0.0)
         rec["episode_return"] = rec["ended_return"] / eps if eps > 0 else float("nan")
@@ -289,7 +301,8 @@ def load_config(out_dir: str) -> tuple[TrainConfig, list[Run]]:
         doc = json.load(f)
     cfg = train_config_from_dict(doc["train_config"])
     runs = [Run(r["name"], int(r["seed"]), tuple(r["phys_lo"]), tuple(r["phys_hi"]),
-                r.get("task", cfg.env.task), r.get("method", cfg.method))
+                r.get("task", cfg.env.task), r.get("method", cfg.method),
+                r.get("obs_mask", cfg.env.obs_mask))
             for r in doc["runs"]]
     return cfg, runs
 

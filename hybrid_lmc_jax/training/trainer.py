@@ -137,6 +137,7 @@ class TrainState:
     phys_hi: jax.Array  # (4,)
     task_id: jax.Array  # int32: the run's task, an index into the env's tasks
     lqr_on: jax.Array  # float32: does the run's method execute tau_LQR (sac vs sac_lqr)
+    mask_id: jax.Array  # int32: the run's observation mask, an index into env obs_masks
 
 
 class Trainer(NamedTuple):
@@ -147,9 +148,9 @@ class Trainer(NamedTuple):
     method: Method
     spec: PolicySpec
     env: SatyrrEnv
-    init: Any  # (key, phys_lo, phys_hi, task_id, lqr_on) -> TrainState
+    init: Any  # (key, phys_lo, phys_hi, task_id, lqr_on, mask_id) -> TrainState
     chunk: Any  # TrainState -> (TrainState, metrics)
-    evaluate: Any  # (actor_params, phys_lo, phys_hi, task_id, lqr_on, key) -> RunningErrors
+    evaluate: Any  # (params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key) -> RunningErrors
     train: Any  # key -> (TrainState, per-chunk metrics): the whole run, pure
 
 
@@ -195,25 +196,26 @@ def _draw_phys(key, lo, hi, n) -> ParamBatch:
     return ParamBatch(p[:, 0], p[:, 1], p[:, 2], p[:, 3])
 
 
-def _reset_pool(env, key, lo, hi, n, task_id, lqr_on):
+def _reset_pool(env, key, lo, hi, n, task_id, lqr_on, mask_id):
     k_phys, k_reset = jax.random.split(key)
 
     def reset(k, p):
-        return env.reset_with(k, p, None, None, task_id, lqr_on)
+        return env.reset_with(k, p, None, None, task_id, lqr_on, mask_id)
 
     return jax.vmap(reset)(jax.random.split(k_reset, n), _draw_phys(k_phys, lo, hi, n))
 
 
 def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi, task_id,
-               lqr_on) -> TrainState:
+               lqr_on, mask_id=0) -> TrainState:
     k_agent, k_env, k_run = jax.random.split(key, 3)
     lo, hi = jnp.asarray(phys_lo, jnp.float32), jnp.asarray(phys_hi, jnp.float32)
     task_id, lqr_on = jnp.asarray(task_id, jnp.int32), jnp.asarray(lqr_on, jnp.float32)
+    mask_id = jnp.asarray(mask_id, jnp.int32)
     n = cfg.num_envs
     return TrainState(
         agent=_agent_init(cfg, sz, k_agent),
         buffer=buffer_init(_example_transition(sz), cfg.buffer_size),
-        env_state=_reset_pool(env, k_env, lo, hi, n, task_id, lqr_on),
+        env_state=_reset_pool(env, k_env, lo, hi, n, task_id, lqr_on, mask_id),
         key=k_run,
         iteration=jnp.zeros((), jnp.int32),
         env_steps=jnp.zeros((), jnp.int32),
@@ -223,6 +225,7 @@ def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi, task_id,
         phys_hi=hi,
         task_id=task_id,
         lqr_on=lqr_on,
+        mask_id=mask_id,
     )
 
 
@@ -298,7 +301,7 @@ def _zero_update_metrics(cfg, sz, agent, buffer, key):
 def iteration(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState, _):
     key, k_pool, k_collect, k_upd = jax.random.split(ts.key, 4)
     pool = _reset_pool(env, k_pool, ts.phys_lo, ts.phys_hi, cfg.num_envs, ts.task_id,
-                       ts.lqr_on)
+                       ts.lqr_on, ts.mask_id)
     tick = functools.partial(collect_tick, spec, env, ts.agent.actor_params, pool)
     carry = (ts.env_state, ts.ep_return, ts.ep_length)
     (env_state, ep_ret, ep_len), ticks = jax.lax.scan(
@@ -354,12 +357,13 @@ def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec):
     (the same trials at every evaluation, so curves are comparable)."""
     run = make_rollout(env, policy_apply(spec))
 
-    def evaluate(actor_params, phys_lo, phys_hi, task_id, lqr_on, key):
+    def evaluate(actor_params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key):
         n = cfg.eval_trials
         k_phys, k_trials = jax.random.split(key)
         phys = _draw_phys(k_phys, phys_lo, phys_hi, n)
         acc, _ = run(actor_params, jax.random.split(k_trials, n), phys, None, None,
-                     jnp.full((n,), task_id, jnp.int32), jnp.full((n,), lqr_on, jnp.float32))
+                     jnp.full((n,), task_id, jnp.int32), jnp.full((n,), lqr_on, jnp.float32),
+                     jnp.full((n,), mask_id, jnp.int32))
         return acc
 
     return evaluate
@@ -400,7 +404,7 @@ def make_train(cfg: TrainConfig, batch_sharding=None) -> Trainer:
     task_id, lqr_on = env.task_index, float(get_method(cfg.method).lqr_in_loop)
 
     def train(key):
-        ts = init(key, lo, hi, task_id, lqr_on)
+        ts = init(key, lo, hi, task_id, lqr_on, env.mask_index)
         return jax.lax.scan(lambda s, _: chunk_fn(s), ts, None, length=sz.chunks)
 
     return Trainer(cfg, sz, get_method(cfg.method), spec, env, init, chunk_fn,
