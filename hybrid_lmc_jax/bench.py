@@ -109,6 +109,7 @@ SECTIONS: dict[int, tuple[str, str]] = {
     3: ("time_to_target", "Time to target (hybrid_lmc, velocity, case 1)"),
     4: ("peer", "Peer: brax SAC vs our SAC"),
     5: ("memory", "Peak device memory of training"),
+    6: ("scaling", "Scaling over devices (--devices N)"),
 }
 DEFAULT_OUT = os.path.join("experiments", "results")
 DEFAULT_OUT_QUICK = os.path.join("experiments", "results", "quick")
@@ -292,7 +293,7 @@ def make_plan(o: BenchOptions) -> Plan:
                     tuple(train.items()), steps, 60.0, steps, 60.0, 3,
                     ((8, 1_000), (16, 1_000), (8, 4_000)), 2, tuple(budgets.items()))
     else:
-        budgets = {1: 480.0, 2: 180.0, 3: 420.0, 4: 540.0, 5: 300.0}
+        budgets = {1: 480.0, 2: 180.0, 3: 420.0, 4: 540.0, 5: 300.0, 6: 420.0}
         plan = Plan(False, o.reps, (1_024, 4_096, 16_384, 65_536), 200, (1, 2, 5, 10),
                     (256, 4_096), (256, 256), 200, 100_000, o.train,
                     o.steps or 5_000_000, 300.0, o.steps or 2_000_000, 150.0, 16,
@@ -1267,6 +1268,100 @@ def _plan_from_json(d: dict) -> Plan:
     return Plan(**{k: tup(v) for k, v in d.items()})
 
 
+def _device_counts(n: int) -> list[int]:
+    counts, d = [], 1
+    while d <= n:
+        counts.append(d)
+        d *= 2
+    return counts + ([n] if counts[-1] != n else [])
+
+
+def _scaling_rows(what, unit, work, counts, run, budget, reps) -> list[dict]:
+    """Time ``run(d) -> (compiled call)`` for every device count d; rate = work / median."""
+    rows, base = [], None
+    for d in counts:
+        if budget.left < 10:
+            rows.append({"what": what, "devices": d, "status": "skipped (budget)"})
+            continue
+        try:
+            call = run(d)
+            _, times, _ = _timed(call, reps)
+            med = _median(times)
+            rate = work / med
+            base = rate if d == 1 else base
+            eff = rate / (d * base) if base else None
+            rows.append({"what": what, "devices": d, "rate": rate, "unit": unit,
+                         "median_s": med, "times_s": times, "efficiency": eff,
+                         "status": "ok"})
+            _log(f"6 scaling: {what} on {d} device(s): {rate:,.0f} {unit}")
+        except Exception as e:  # noqa: BLE001 - record and go on
+            rows.append({"what": what, "devices": d, "status": "error", "error": _err(e)})
+    return rows
+
+
+def section_scaling(plan: Plan, budget: Budget) -> dict:
+    """Env physics (envs split), multi-seed training (runs split) and an LQR sweep (grid
+    points x trials split) on 1, 2, 4, ... of the first ``--devices`` devices."""
+    import jax
+    import numpy as np
+
+    from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv
+    from hybrid_lmc_jax.evaluation.evaluate import split_batch
+    from hybrid_lmc_jax.evaluation.rollout import lqr_policy
+    from hybrid_lmc_jax.evaluation.sweep import grid, run_sweep
+    from hybrid_lmc_jax.robot import get_case
+    from hybrid_lmc_jax.training import loop
+
+    n_dev = plan.devices if plan.devices > 1 else len(jax.devices())
+    counts = _device_counts(n_dev)
+    n_envs, ticks = (64, 5) if plan.quick else (16_384, 100)
+    env = SatyrrEnv(EnvConfig(task="velocity", params=get_case("case1")))
+    prog_env = _env_program(env, ticks)
+    reset = jax.jit(jax.vmap(env.reset_with))
+    state0 = reset(jax.random.split(jax.random.PRNGKey(0), n_envs),
+                   env.phys_batch([get_case("case1")] * n_envs))
+
+    def env_run(d):
+        st, _ = split_batch(state0, d)
+        compiled = prog_env.lower(st).compile()
+        return lambda: compiled(st)
+
+    rows = _scaling_rows(f"env, {n_envs:,} envs", "physics steps/s",
+                         n_envs * ticks * env.n_substeps, counts, env_run, budget, plan.reps)
+    seeds = 2 * n_dev if plan.quick else 4 * n_dev
+    cfg = train_config(plan, "hybrid_lmc")
+    runs = loop.make_runs(cfg, seeds)
+
+    def train_run(d):
+        prog = loop.build_program(cfg, runs, devices=d)
+        ts = prog.init()
+        compiled = prog.chunk.lower(ts).compile()
+        return lambda: compiled(ts)
+
+    per_chunk = cfg.iters_per_chunk * cfg.num_envs * cfg.collect_steps * seeds
+    rows += _scaling_rows(f"training, {seeds} seeds of hybrid_lmc", "env steps/s", per_chunk,
+                          counts, train_run, budget, plan.reps)
+    points = grid((4.05, 8.05, 14.05), (0.9, 1.0, 1.3), (1.0,), (0.0,)) if plan.quick else \
+        grid(tuple(np.linspace(3, 15, 10)), tuple(np.linspace(0.8, 1.4, 10)), (1.0, 1.3),
+             (0.0,))
+    sweep_cfg = EnvConfig(task="velocity", episode_time=2.0 if plan.quick else 10.0)
+    trials = 2 if plan.quick else 5
+
+    def sweep_run(d):
+        run_sweep(sweep_cfg, lqr_policy, None, points, trials, devices=d)  # compile
+        return lambda: run_sweep(sweep_cfg, lqr_policy, None, points, trials, devices=d)
+
+    rows += _scaling_rows(f"LQR sweep, {len(points)} points x {trials} trials",
+                          "trials/s", len(points) * trials, counts, sweep_run, budget,
+                          plan.reps)
+    top = {r["what"]: r.get("efficiency") for r in rows
+           if r.get("devices") == counts[-1] and r.get("status") == "ok"}
+    return {"params": {"available": len(jax.devices()), "device_counts": counts,
+                       "what": "Training splits the runs (seeds) across devices; the env "
+                       "rollout splits its envs; the sweep its points x trials."},
+            "rows": rows, "summary": {"devices": counts[-1], "efficiency_at_max": top}}
+
+
 def section_memory(plan: Plan, budget: Budget) -> dict:
     points = list(plan.memory_grid)
     rows: list[dict] = []
@@ -1554,8 +1649,21 @@ def _md_memory(s: dict) -> str:
                          "status"], body)
 
 
+def _md_scaling(s: dict) -> str:
+    p = s.get("params", {})
+    body = [[r["what"], str(r["devices"]), _rate(r.get("rate")), r.get("unit", ""),
+             _fmt(r.get("median_s"), 4), _fmt(r.get("efficiency"), 3),
+             r.get("status", "") + (f": {r['error']}" if r.get("error") else "")]
+            for r in s.get("rows", [])]
+    txt = (f"Strong scaling: the same global work on 1, 2, 4, ... devices (of "
+           f"{p.get('available')} available); efficiency = rate(d) / (d x rate(1)). "
+           f"{p.get('what', '')}\n\n")
+    return txt + _table(["what", "devices", "rate", "unit", "median s", "efficiency",
+                         "status"], body)
+
+
 _MD = {"physics": _md_physics, "updates": _md_updates, "time_to_target": _md_ttt,
-       "peer": _md_peer, "memory": _md_memory}
+       "peer": _md_peer, "memory": _md_memory, "scaling": _md_scaling}
 
 
 def render_md(doc: dict, changes: str) -> str:
@@ -1608,7 +1716,8 @@ def read_changes(md_path: str) -> str:
 # ============================================================================ orchestration
 _RUNNERS: dict[str, Callable[[Plan, Budget], dict]] = {
     "physics": section_physics, "updates": section_updates,
-    "time_to_target": section_time_to_target, "peer": section_peer, "memory": section_memory}
+    "time_to_target": section_time_to_target, "peer": section_peer, "memory": section_memory,
+    "scaling": section_scaling}
 
 
 def _load_previous(path: str) -> dict:
@@ -1684,6 +1793,9 @@ def _summary_lines(doc: dict) -> list[str]:
                    f"{_fmt(g(name, 'seconds_to_target'))}")
         elif name == "peer":
             key = f"brax/ours {_fmt(g(name, 'ratio_brax_over_ours'))}"
+        elif name == "scaling":
+            key = f"efficiency on {g(name, 'devices')} devices: " + ", ".join(
+                f"{k} {_fmt(v, 3)}" for k, v in (g(name, "efficiency_at_max") or {}).items())
         else:
             key = f"{g(name, 'kind')}: " + ", ".join(
                 f"{r['envs']}x{r['buffer']} peak {_bytes(r.get('peak_bytes'))} planned "

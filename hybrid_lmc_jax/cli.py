@@ -261,7 +261,8 @@ class BenchArgs:
     quick: bool = opt(False, "tiny sizes (a CPU smoke run); default folder "
                       "experiments/results/quick")
     sections: str = opt("1,2,3,4,5", "sections to run: 1 physics, 2 updates, 3 time to "
-                        "target, 4 brax peer, 5 memory", metavar="LIST")
+                        "target, 4 brax peer, 5 memory, 6 scaling over --devices (run it "
+                        "on a several-GPU machine)", metavar="LIST")
     out_dir: str | None = opt(None, "output folder (default experiments/results)",
                               metavar="DIR")
     reps: int = opt(3, "timed repetitions per measurement (the median is reported)")

@@ -128,8 +128,8 @@ def test_quick_bench_writes_json_and_md_and_keeps_changes(tmp_path):
     doc = json.loads((out / "bench.json").read_text())
     assert doc["schema"] == bench.SCHEMA and doc["quick"] is True
     _check_environment(doc["environment"])
-    names = [name for name, _ in bench.SECTIONS.values()]
-    assert sorted(doc["sections"]) == sorted(names)
+    names = [bench.SECTIONS[n][0] for n in (1, 2, 3, 4, 5)]  # the default sections
+    assert sorted(doc["sections"]) == sorted(names)  # 6 (scaling) runs on request only
     for name in names:
         s = doc["sections"][name]
         assert s["status"] == "ok", (name, s.get("error"), s.get("traceback"))
