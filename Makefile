@@ -6,6 +6,9 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 WHEELS ?= wheelhouse
 ARGS   ?=
+# pytest workers (pytest-xdist); each test file stays on one worker, so every jitted
+# function still compiles once per module. CI's machine has 2 cores.
+TEST_WORKERS ?= 2
 
 .PHONY: install test test-fast train lint wheelhouse reproduce bench clean
 
@@ -20,7 +23,7 @@ install: $(STAMP)
 # A deep XLA compilation can need more than the default 8 MiB of stack.
 test: $(STAMP)
 	ulimit -s unlimited 2>/dev/null || ulimit -s 65536 2>/dev/null || true; \
-	$(PY) -m pytest -q --durations=15 tests $(ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15 tests $(ARGS)
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" tests $(ARGS)

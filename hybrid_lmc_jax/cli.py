@@ -101,6 +101,9 @@ class TrainArgs:
     progress: bool | None = opt(None, "progress bar (default: on a terminal)")
     devices: int | None = opt(None, "devices to use (default: all): runs are split across "
                               "them, or each run's envs when the runs do not divide")
+    layout: str = opt("auto", "how the runs use the devices: auto (runs, else envs), runs, "
+                      "envs, or members (each run's ensemble members on different devices)",
+                      choices=("auto", "runs", "envs", "members"))
     distributed: bool = opt(False, "join a multi-host JAX job first (jax.distributed."
                             "initialize: SLURM / Open MPI / JAX_COORDINATOR_ADDRESS); run "
                             "the same command on every host, process 0 writes the files")

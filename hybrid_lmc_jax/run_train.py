@@ -122,7 +122,14 @@ def finish_outputs(result, out: str) -> list[str]:
 
 
 def train_command(a) -> int:
-    from hybrid_lmc_jax.training.loop import TrainingStopped, make_runs, train_loop
+    from hybrid_lmc_jax.training.loop import (
+        TrainingStopped,
+        layout_of,
+        make_runs,
+        resolve_devices,
+        resolved_members,
+        train_loop,
+    )
     from hybrid_lmc_jax.training.memory import DoesNotFit
 
     if a.distributed:
@@ -139,10 +146,15 @@ def train_command(a) -> int:
         except ValueError as e:
             raise UserError(str(e)) from None
         out = a.out
+    try:  # device count and layout checked before anything is compiled or written
+        layout_of(resolve_devices(a.devices), len(runs), cfg.num_envs, resolved_members(cfg),
+                  a.layout)
+    except ValueError as e:
+        raise UserError(str(e)) from None
     _check_writable(out)
     try:
         result = train_loop(cfg, runs, out, resume=bool(a.resume), progress=a.progress,
-                            devices=a.devices)
+                            devices=a.devices, layout=a.layout)
     except DoesNotFit as e:
         raise UserError(str(e)) from None
     except TrainingStopped as e:

@@ -20,13 +20,14 @@ CFG = TrainConfig(
     checkpoint_every=100, sac=SACConfig(hidden=(16, 16)))
 
 
-def final(cfg, seeds, devices):
+def final(cfg, seeds, devices, layout="auto"):
     runs = loop.make_runs(cfg, seeds)
     with tempfile.TemporaryDirectory() as d:
         res = loop.train_loop(cfg, runs, d, progress=False, log=lambda s: None,
-                              devices=devices)
+                              devices=devices, layout=layout)
     leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(res.state.agent)]
-    return leaves, res.program.devices, [r["eval_return"] for r in res.records]
+    placed = {tuple(x.sharding.spec) for x in jax.tree_util.tree_leaves(res.state.agent)}
+    return leaves, res.program.devices, [r["eval_return"] for r in res.records], placed
 
 
 def diff(a, b):
@@ -36,13 +37,18 @@ def diff(a, b):
 def main():
     assert len(jax.devices()) == 4, jax.devices()
     out = {}
-    one, d1, ev1 = final(CFG, 1, 1)  # the reference: seed 0 on one device
-    four, d4, ev4 = final(CFG, 1, 4)  # its envs and minibatches split over 4 devices
+    one, d1, ev1, _ = final(CFG, 1, 1)  # the reference: seed 0 on one device
+    four, d4, ev4, _ = final(CFG, 1, 4)  # its envs and minibatches split over 4 devices
     out["envs_split"] = {"max_param_diff": diff(one, four), "devices": [d1, d4],
                          "eval_diff": float(np.max(np.abs(np.subtract(ev1, ev4))))}
-    runs, d4r, evr = final(CFG, 4, 4)  # 4 seeds, one a device; run 0 is seed 0
+    runs, d4r, evr, _ = final(CFG, 4, 4)  # 4 seeds, one a device; run 0 is seed 0
     out["runs_split"] = {"max_param_diff": diff(one, [x[0] for x in runs]),
                          "devices": [d1, d4r], "eval_diff": float(abs(ev1[-1] - evr[-4]))}
+    # the M = 2 members of seed 0 on 2 devices, one member each (envs split too)
+    two, d2, ev2, placed = final(CFG, 1, 2, layout="members")
+    out["members_split"] = {"max_param_diff": diff(one, two), "devices": [d1, d2],
+                            "eval_diff": float(np.max(np.abs(np.subtract(ev1, ev2)))),
+                            "agent_specs": sorted(placed, key=str)}
     out["sweep_rmse_diff"] = sweep_check()
     print(json.dumps(out))
 

@@ -1,6 +1,6 @@
 """Issue: past one GPU. On 4 simulated CPU devices a short training equals the 1-device
-run with the same global batch (envs split along the env axis, or runs split across
-devices)."""
+run with the same global batch (envs split along the env axis, runs split across
+devices, or the ensemble's members placed on different devices)."""
 
 import json
 import os
@@ -26,4 +26,9 @@ def test_training_and_sweep_on_4_devices_equal_1_device():
         # float reassociation across devices only: parameters agree to 1e-4 after training
         assert res[name]["max_param_diff"] < 1e-4, res
         assert res[name]["eval_diff"] < 1e-2, res
+    members = res["members_split"]
+    assert members["devices"] == [1, 2]
+    assert members["agent_specs"] == [[None, "d"]], res  # every agent leaf split by member
+    assert members["max_param_diff"] < 1e-4, res
+    assert members["eval_diff"] < 1e-2, res
     assert res["sweep_rmse_diff"] < 1e-6, res  # trials are independent: no reassociation

@@ -88,7 +88,7 @@ def test_non_finite_loss_stops_training_and_keeps_last_good_checkpoint(tmp_path,
 
     prog = loop.build_program(TINY, runs)
     monkeypatch.setattr(loop, "build_program",
-                        lambda cfg, r, devices=None: prog._replace(chunk=poisoned_chunk))
+                        lambda cfg, r, *device_args: prog._replace(chunk=poisoned_chunk))
     with pytest.raises(loop.TrainingStopped, match=r"non-finite critic_loss in iterations 7-9"):
         loop.train_loop(TINY, runs, out, resume=True, progress=False, log=lambda s: None)
     assert sorted(os.listdir(os.path.join(out, "checkpoints"))) == ckpts

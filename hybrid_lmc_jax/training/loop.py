@@ -133,6 +133,7 @@ class Program(NamedTuple):
     evaluate: object  # jitted: TrainState -> eval RunningErrors batched over runs
     devices: int = 1
     sharding: object = None  # the TrainState's shardings (see state_sharding)
+    layout: str = "single"  # single, runs, envs or members (see layout_of)
 
 
 # Fields that only the host loop reads: programs differing in them compile the same.
@@ -140,11 +141,13 @@ _HOST_ONLY = {"total_steps": 1, "eval_every": 1, "checkpoint_every": 1,
               "checkpoint_buffer": True}
 
 
-def build_program(cfg: TrainConfig, runs: list[Run], devices: int | None = None) -> Program:
+def build_program(cfg: TrainConfig, runs: list[Run], devices: int | None = None,
+                  layout: str = "auto") -> Program:
     """The jitted program of ``runs`` (cached: same device config -> same compilation),
-    on the first ``devices`` devices (default: all, see :func:`state_sharding`)."""
+    on the first ``devices`` devices (default: all) laid out as ``layout`` (see
+    :func:`state_sharding`)."""
     key = dataclasses.replace(cfg, **_HOST_ONLY)
-    prog = _build_program(key, tuple(runs), resolve_devices(devices))
+    prog = _build_program(key, tuple(runs), resolve_devices(devices), layout)
     # the cached trainer's whole-run ``train`` was built for the normalized total_steps:
     # the host loop drives chunks itself, so it is dropped here rather than left wrong
     trainer = prog.trainer._replace(config=cfg, sizes=sizes_of(cfg, prog.trainer.env),
@@ -161,24 +164,41 @@ def resolve_devices(devices: int | None) -> int:
     return int(devices)
 
 
-def layout_of(n_dev: int, n_runs: int, num_envs: int) -> str:
-    """``single`` (one device), ``runs`` (runs split across devices) or ``envs`` (each
-    run's envs and minibatches split across devices); see :func:`state_sharding`."""
+LAYOUTS = ("auto", "runs", "envs", "members")
+
+
+def layout_of(n_dev: int, n_runs: int, num_envs: int, members: int = 1,
+              layout: str = "auto") -> str:
+    """``single`` (one device), ``runs`` (runs split across devices), ``envs`` (each
+    run's envs and minibatches split across devices) or ``members`` (each run's ensemble
+    members split across devices); ``auto`` picks runs, else envs. See
+    :func:`state_sharding`. ValueError (one line) when ``n_dev`` does not divide the axis."""
+    if layout not in LAYOUTS + ("single",):
+        raise ValueError(f"--layout {layout!r}: choose one of {', '.join(LAYOUTS)}")
     if n_dev == 1:
         return "single"
-    if n_runs % n_dev == 0:
-        return "runs"
-    if num_envs % n_dev:
-        raise ValueError(f"--devices {n_dev} must divide the number of runs ({n_runs}) or "
-                         f"of envs per run ({num_envs})")
-    return "envs"
+    sizes = {"runs": ("runs", n_runs), "envs": ("envs per run", num_envs),
+             "members": ("ensemble members", members)}
+    if layout == "auto":
+        if n_runs % n_dev == 0:
+            return "runs"
+        if num_envs % n_dev:
+            raise ValueError(f"--devices {n_dev} must divide the number of runs ({n_runs}) "
+                             f"or of envs per run ({num_envs})")
+        return "envs"
+    what, n = sizes[layout]
+    if n % n_dev:
+        raise ValueError(f"--layout {layout}: --devices {n_dev} must divide the number of "
+                         f"{what} ({n})")
+    return layout
 
 
 def _mesh(n_dev: int):
     return jax.sharding.Mesh(np.asarray(jax.devices()[:n_dev]), ("d",))
 
 
-def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int):
+def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int,
+                   members: int = 1, layout: str = "auto"):
     """How a TrainState (batched over runs) is laid out on ``n_dev`` devices.
 
     Runs (seeds x cases x tasks) are independent: when ``n_dev`` divides their number,
@@ -187,32 +207,62 @@ def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int):
     everything else is replicated; XLA's partitioner inserts the collectives where the
     shared replay buffer and the updates need data from every device, so the same global
     batch gives the same result on 1 or N devices (up to float reassociation).
+
+    ``members`` (asked for, never automatic) places each run's ensemble members on
+    different devices: every agent leaf with the member axis (parameters, optimizer
+    states, temperatures) is split along it, so each device updates its members on their
+    own minibatches; envs are split as in ``envs`` when ``n_dev`` divides their number;
+    the replay buffer is replicated. The fusion of eqs. (3)-(5) needs every member's
+    output, and XLA gathers it across devices.
     """
-    layout = layout_of(n_dev, n_runs, num_envs)
+    layout = layout_of(n_dev, n_runs, num_envs, members, layout)
     mesh = _mesh(n_dev)
     P = jax.sharding.PartitionSpec
 
     def named(spec):
         return jax.sharding.NamedSharding(mesh, spec)
 
-    if layout != "envs":
+    if layout in ("single", "runs"):
         return jax.tree_util.tree_map(lambda _: named(P("d") if n_dev > 1 else P()), shapes)
     rep = jax.tree_util.tree_map(lambda _: named(P()), shapes)
     per_env = named(P(None, "d"))
+    if layout == "members" and num_envs % n_dev:
+        per_env = named(P())
+
+    def per_member(leaf):
+        on_axis = leaf.ndim >= 2 and leaf.shape[1] == members
+        return named(P(None, "d") if on_axis else P())
+
+    agent = (jax.tree_util.tree_map(per_member, shapes.agent) if layout == "members"
+             else rep.agent)
     return rep.replace(
-        env_state=jax.tree_util.tree_map(lambda _: per_env, shapes.env_state),
+        agent=agent, env_state=jax.tree_util.tree_map(lambda _: per_env, shapes.env_state),
         ep_return=per_env, ep_length=per_env)
 
 
+def resolved_members(cfg: TrainConfig) -> int:
+    """The ensemble size M of ``cfg`` (its ``members``, else the method's default)."""
+    return cfg.members or max(get_method(cfg.method).members, 1)
+
+
+def _batch_sharding(layout: str, n_dev: int, batch_size: int):
+    """Sharding of the sampled minibatches (G, M, B, ...): along B when the envs are split
+    (data parallelism), along M when the members are; None otherwise."""
+    P = jax.sharding.PartitionSpec
+    if layout == "envs" and batch_size % n_dev == 0:
+        return jax.sharding.NamedSharding(_mesh(n_dev), P(None, None, "d"))
+    if layout == "members":
+        return jax.sharding.NamedSharding(_mesh(n_dev), P(None, "d"))
+    return None
+
+
 @functools.lru_cache(maxsize=8)
-def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1) -> Program:
+def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
+                   layout: str = "auto") -> Program:
     check_runs(cfg, list(runs))
-    layout = layout_of(n_dev, len(runs), cfg.num_envs)
-    batch_sharding = None
-    if layout == "envs" and cfg.batch_size % n_dev == 0:
-        spec = jax.sharding.PartitionSpec(None, None, "d")
-        batch_sharding = jax.sharding.NamedSharding(_mesh(n_dev), spec)
-    tr = make_train(cfg, batch_sharding)
+    members = resolved_members(cfg)
+    layout = layout_of(n_dev, len(runs), cfg.num_envs, members, layout)
+    tr = make_train(cfg, _batch_sharding(layout, n_dev, cfg.batch_size))
     keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in runs])
     lo = jnp.asarray([r.phys_lo for r in runs], jnp.float32)
     hi = jnp.asarray([r.phys_hi for r in runs], jnp.float32)
@@ -222,7 +272,8 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1) -> P
     def init_fn():
         return jax.vmap(tr.init)(keys, lo, hi, task_id, lqr_on, mask_id)
 
-    sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs)
+    sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs,
+                              members, layout)
     init = jax.jit(init_fn, out_shardings=sharding)
     chunk = jax.jit(jax.vmap(tr.chunk), in_shardings=(sharding,),
                     out_shardings=(sharding, None))
@@ -230,7 +281,7 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1) -> P
     evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi,
                                      ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
                        in_shardings=(sharding,))
-    return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding)
+    return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout)
 
 
 def memory_plan(prog: Program) -> str:
@@ -316,13 +367,14 @@ class TrainResult(NamedTuple):
 
 def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = False,
                progress: bool | None = None, max_chunks: int | None = None,
-               log=print, devices: int | None = None) -> TrainResult:
+               log=print, devices: int | None = None, layout: str = "auto") -> TrainResult:
     """Train all ``runs`` to ``cfg.total_steps`` (or ``max_chunks`` more chunks) on
-    ``devices`` devices (default: all)."""
+    ``devices`` devices (default: all), laid out as ``layout`` (see :func:`layout_of`)."""
     os.makedirs(out_dir, exist_ok=True)
-    prog = build_program(cfg, runs, devices)
+    prog = build_program(cfg, runs, devices, layout)
     log(f"memory: {memory_plan(prog)}")
-    log(f"devices: {prog.devices} x {jax.devices()[0].device_kind}; runs: {len(runs)}; "
+    log(f"devices: {prog.devices} x {jax.devices()[0].device_kind} (layout {prog.layout}); "
+        f"runs: {len(runs)}; "
         f"method {cfg.method}, M={prog.trainer.sizes.members}, {cfg.num_envs} envs")
     ckpt = CheckpointManager(os.path.join(out_dir, "checkpoints"), keep=3,
                              exclude=() if cfg.checkpoint_buffer else ("buffer",))
