@@ -198,7 +198,14 @@ def git_commit() -> str:
 
 def header(title: str, sz: Size, quick: bool, wall_s: float) -> str:
     dev = jax.devices()[0]
-    mode = "QUICK (reduced size on CPU: a smoke run, not a result)" if quick else "full size"
+    full = size(False)
+    if quick:
+        mode = "QUICK (reduced size on CPU: a smoke run, not a result)"
+    elif (sz.seeds, sz.steps) == (full.seeds, full.steps):
+        mode = "full size"
+    else:
+        mode = (f"REDUCED size ({sz.seeds} seeds x {sz.steps:,} env steps per run; full size "
+                f"is {full.seeds} x {full.steps:,})")
     return (f"# {title}\n\n"
             f"- mode: {mode}\n- device: {len(jax.devices())} x {dev.device_kind} "
             f"({jax.default_backend()}), host {platform.node() or 'unknown'}\n"
