@@ -14,6 +14,7 @@ import datetime
 import functools
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -34,6 +35,7 @@ from hybrid_lmc_jax.evaluation.rollout import lqr_policy, make_rollout  # noqa: 
 from hybrid_lmc_jax.robot import CASES, ParamBatch  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
 from hybrid_lmc_jax.training.checkpoint import atomic_write_text  # noqa: E402
+from hybrid_lmc_jax.training.logs import read_jsonl  # noqa: E402
 from hybrid_lmc_jax.training.presets import preset  # noqa: E402
 
 TASKS = ("balance", "velocity", "position")  # Tasks 1, 2, 3
@@ -97,11 +99,25 @@ class Trained(NamedTuple):
 
 
 def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
-    """One batched program for ``runs`` (methods sharing a learner x tasks x seeds)."""
+    """One batched program for ``runs`` (methods sharing a learner x tasks x seeds).
+
+    A ``work_dir`` that already holds a checkpointed training of the same config and runs
+    is resumed (and not retrained when it is finished): table4_lqr_gains.py and
+    human_commands.py share one Hybrid LMC training this way. Its records then come from
+    its metrics.jsonl."""
     t0 = time.monotonic()
-    res = loop.train_loop(cfg, runs, work_dir, progress=False, log=log)
+    reuse = loop.has_training(work_dir) and loop.same_config(work_dir, cfg, runs)
+    if reuse:
+        log(f"reusing the training in {work_dir} (same config and runs)")
+    elif os.path.isdir(work_dir):  # an older training of another config: retrain from scratch
+        log(f"retraining in {work_dir}: its config differs")
+        shutil.rmtree(work_dir)
+    res = loop.train_loop(cfg, runs, work_dir, resume=reuse, progress=False, log=log)
+    records = res.records
+    if reuse:
+        records = read_jsonl(os.path.join(work_dir, "metrics.jsonl"))
     wall = time.monotonic() - t0
-    return Trained(runs, res.state.agent.actor_params, res.records, res.program.trainer.spec,
+    return Trained(runs, res.state.agent.actor_params, records, res.program.trainer.spec,
                    res.program.trainer.env.config, wall, res.program)
 
 

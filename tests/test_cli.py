@@ -159,6 +159,7 @@ BAD = [  # (arguments, a fragment of the one-line message); {d} is the inputs fo
     (["export", "{d}/two_runs", "--out", "{d}/p.npz", "--run", "nope"], "--run nope: no such"),
     (["export", "{d}/one_run", "--out", "{d}/no/such/dir/p.npz"], "does not exist"),
     (["export", "{d}/one_run"], "give --out NPZ"),
+    (["train", "--out", "{d}/one_run"], "already holds a training (checkpoints/): resume it"),
 ]
 
 

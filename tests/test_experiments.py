@@ -57,9 +57,16 @@ def test_table4_and_human_quick_share_one_training(out):
 
     work = os.path.join(out, "runs", "hybrid_velocity")
     _quick(table4_lqr_gains, out, work)
-    ckpts = sorted(os.listdir(os.path.join(work, "hybrid", "checkpoints")))
+    ckpt_dir = os.path.join(work, "hybrid", "checkpoints")
+
+    def written():  # name -> modification time: a retraining rewrites the checkpoints
+        return {n: os.stat(os.path.join(ckpt_dir, n)).st_mtime_ns for n in os.listdir(ckpt_dir)}
+
+    ckpts = written()
+    log_lines = open(os.path.join(work, "hybrid", "metrics.jsonl")).read().count("\n")
     _quick(human_commands, out, work)
-    assert sorted(os.listdir(os.path.join(work, "hybrid", "checkpoints"))) == ckpts
+    assert written() == ckpts  # the training was reused, not repeated
+    assert open(os.path.join(work, "hybrid", "metrics.jsonl")).read().count("\n") == log_lines
     md4 = open(os.path.join(out, "table4_lqr_gains.md")).read()
     assert "[-150, -350, -50, -50]" in md4 and "[0.1]" in md4
     mdh = open(os.path.join(out, "human_commands.md")).read()

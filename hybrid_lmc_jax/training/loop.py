@@ -337,10 +337,31 @@ def _show(records: list[dict], sigma_h2: float) -> dict:
     return fields
 
 
+def config_doc(cfg: TrainConfig, runs: list[Run]) -> dict:
+    """The JSON document of config.json for ``cfg`` and ``runs``."""
+    return {"train_config": to_jsonable(dataclasses.asdict(cfg)),
+            "runs": [r._asdict() for r in runs]}
+
+
 def save_config(out_dir: str, cfg: TrainConfig, runs: list[Run]) -> None:
-    doc = {"train_config": to_jsonable(dataclasses.asdict(cfg)),
-           "runs": [r._asdict() for r in runs]}
+    doc = config_doc(cfg, runs)
     atomic_write_text(os.path.join(out_dir, "config.json"), json.dumps(doc, indent=2) + "\n")
+
+
+def has_training(out_dir: str) -> bool:
+    """Does ``out_dir`` hold checkpoints of a training?"""
+    ckpts = os.path.join(out_dir, "checkpoints")
+    return os.path.isdir(ckpts) and any(n.endswith(".npz") for n in os.listdir(ckpts))
+
+
+def same_config(out_dir: str, cfg: TrainConfig, runs: list[Run]) -> bool:
+    """Does ``out_dir`` hold a training of exactly ``cfg`` and ``runs`` (its config.json)?"""
+    try:
+        with open(os.path.join(out_dir, "config.json")) as f:
+            have = json.load(f)
+    except (OSError, ValueError):
+        return False
+    return have == json.loads(json.dumps(config_doc(cfg, runs)))
 
 
 def load_config(out_dir: str) -> tuple[TrainConfig, list[Run]]:
@@ -371,6 +392,9 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
     """Train all ``runs`` to ``cfg.total_steps`` (or ``max_chunks`` more chunks) on
     ``devices`` devices (default: all), laid out as ``layout`` (see :func:`layout_of`)."""
     os.makedirs(out_dir, exist_ok=True)
+    if not resume and has_training(out_dir):
+        raise FileExistsError(f"{out_dir} already holds a training (checkpoints/): resume it "
+                              f"with --resume {out_dir} or choose another --out")
     prog = build_program(cfg, runs, devices, layout)
     log(f"memory: {memory_plan(prog)}")
     log(f"devices: {prog.devices} x {jax.devices()[0].device_kind} (layout {prog.layout}); "
