@@ -84,6 +84,16 @@ def test_progress_non_tty_prints_throttled_summaries(monkeypatch):
     assert lines[1].startswith("train: 750k/1M steps (75%)") and "ret=20" in lines[1]
 
 
+def test_progress_of_a_resumed_run_counts_only_its_own_steps_in_the_rate(monkeypatch):
+    monkeypatch.delenv("CI", raising=False)
+    out = io.StringIO()
+    p = Progress(1_000, desc="train", interval=3600.0, file=out, initial=600)
+    t0 = p._t0
+    p.update(100)
+    line = p.summary(now=t0 + 10.0)  # 100 steps in 10 s, not 700
+    assert line.startswith("train: 700/1k steps (70%) 10 steps/s eta 30.0s"), line
+
+
 def test_progress_interval_zero_and_ci(monkeypatch):
     monkeypatch.setenv("CI", "true")
 

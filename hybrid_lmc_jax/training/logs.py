@@ -194,13 +194,14 @@ class Progress:
         disable: bool | None = None,
         interval: float = 30.0,
         file=None,
+        initial: int = 0,
     ):
         self.total = int(total_steps)
         self.desc = desc
         self.interval = float(interval)
         self.file = sys.stdout if file is None else file
         self.disable = _default_disable(self.file) if disable is None else bool(disable)
-        self.steps = 0
+        self.steps = self.initial = int(initial)  # a resumed run starts at ``initial``
         self.fields: dict[str, Any] = {}
         self._t0 = time.monotonic()
         self._last_print: float | None = None
@@ -211,6 +212,7 @@ class Progress:
 
             self._bar = tqdm(
                 total=self.total,
+                initial=self.initial,
                 desc=desc,
                 unit="step",
                 unit_scale=True,
@@ -234,7 +236,7 @@ class Progress:
         """The one-line summary used in non-TTY mode."""
         now = time.monotonic() if now is None else now
         elapsed = max(now - self._t0, 1e-9)
-        rate = self.steps / elapsed
+        rate = (self.steps - self.initial) / elapsed  # steps of this process, not resumed ones
         pct = 100.0 * self.steps / self.total if self.total else 100.0
         left = max(self.total - self.steps, 0)
         eta = f"eta {left / rate:.1f}s" if rate > 0 and left else f"took {elapsed:.1f}s"

@@ -421,8 +421,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
     tb = TensorBoardLogger(os.path.join(out_dir, "tb"))
     per_chunk = cfg.iters_per_chunk * sz.steps_per_iter * len(runs)
     bar = Progress(sz.chunks * per_chunk, desc=f"{cfg.method}", disable=(
-        None if progress is None else not progress))
-    bar.update(done_chunks * per_chunk)
+        None if progress is None else not progress), initial=done_chunks * per_chunk)
     t0, interrupted = time.monotonic(), False
     try:
         for c in range(done_chunks, done_chunks + todo):
