@@ -20,6 +20,9 @@ CFG = TrainConfig(
     checkpoint_every=100, sac=SACConfig(hidden=(16, 16)))
 
 
+FINAL_BUFFER_SPECS = {}  # (devices, layout) -> PartitionSpecs of the replay data's leaves
+
+
 def final(cfg, seeds, devices, layout="auto"):
     runs = loop.make_runs(cfg, seeds)
     with tempfile.TemporaryDirectory() as d:
@@ -27,6 +30,8 @@ def final(cfg, seeds, devices, layout="auto"):
                               devices=devices, layout=layout)
     leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(res.state.agent)]
     placed = {tuple(x.sharding.spec) for x in jax.tree_util.tree_leaves(res.state.agent)}
+    slots = {tuple(x.sharding.spec) for x in jax.tree_util.tree_leaves(res.state.buffer.data)}
+    FINAL_BUFFER_SPECS[devices, layout] = sorted(slots, key=str)
     return leaves, res.program.devices, [r["eval_return"] for r in res.records], placed
 
 
@@ -38,9 +43,10 @@ def main():
     assert len(jax.devices()) == 4, jax.devices()
     out = {}
     one, d1, ev1, _ = final(CFG, 1, 1)  # the reference: seed 0 on one device
-    four, d4, ev4, _ = final(CFG, 1, 4)  # its envs and minibatches split over 4 devices
+    four, d4, ev4, _ = final(CFG, 1, 4)  # its envs, replay data and minibatches split
     out["envs_split"] = {"max_param_diff": diff(one, four), "devices": [d1, d4],
-                         "eval_diff": float(np.max(np.abs(np.subtract(ev1, ev4))))}
+                         "eval_diff": float(np.max(np.abs(np.subtract(ev1, ev4)))),
+                         "buffer_specs": FINAL_BUFFER_SPECS[4, "auto"]}
     runs, d4r, evr, _ = final(CFG, 4, 4)  # 4 seeds, one a device; run 0 is seed 0
     out["runs_split"] = {"max_param_diff": diff(one, [x[0] for x in runs]),
                          "devices": [d1, d4r], "eval_diff": float(abs(ev1[-1] - evr[-4]))}

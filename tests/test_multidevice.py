@@ -26,6 +26,7 @@ def test_training_and_sweep_on_4_devices_equal_1_device():
         # float reassociation across devices only: parameters agree to 1e-4 after training
         assert res[name]["max_param_diff"] < 1e-4, res
         assert res[name]["eval_diff"] < 1e-2, res
+    assert res["envs_split"]["buffer_specs"] == [[None, "d"]], res  # replay slots split
     members = res["members_split"]
     assert members["devices"] == [1, 2]
     assert members["agent_specs"] == [[None, "d"]], res  # every agent leaf split by member

@@ -42,6 +42,11 @@ class BufferState:
         """Static capacity, read from the leading axis of the stored leaves."""
         return int(jax.tree.leaves(self.data)[0].shape[0])
 
+    @property
+    def capacity_of_runs(self) -> int:
+        """Capacity of a buffer batched over runs (the stored leaves' second axis)."""
+        return int(jax.tree.leaves(self.data)[0].shape[1])
+
 
 def _spec(x) -> jax.ShapeDtypeStruct:
     """Shape and dtype of an array, a ShapeDtypeStruct or a Python/numpy scalar."""

@@ -203,8 +203,8 @@ def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int,
 
     Runs (seeds x cases x tasks) are independent: when ``n_dev`` divides their number,
     each device trains its share of runs and no data crosses devices. Otherwise the envs
-    of every run are split along the env axis (``n_dev`` must divide ``num_envs``) and
-    everything else is replicated; XLA's partitioner inserts the collectives where the
+    of every run are split along the env axis (``n_dev`` must divide ``num_envs``), the
+    replay buffer along its slots, and everything else is replicated; XLA's partitioner inserts the collectives where the
     shared replay buffer and the updates need data from every device, so the same global
     batch gives the same result on 1 or N devices (up to float reassociation).
 
@@ -212,8 +212,12 @@ def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int,
     different devices: every agent leaf with the member axis (parameters, optimizer
     states, temperatures) is split along it, so each device updates its members on their
     own minibatches; envs are split as in ``envs`` when ``n_dev`` divides their number;
-    the replay buffer is replicated. The fusion of eqs. (3)-(5) needs every member's
+    the replay buffer as in ``envs``. The fusion of eqs. (3)-(5) needs every member's
     output, and XLA gathers it across devices.
+
+    In ``envs`` and ``members`` the replay buffer's slots are split across the devices
+    (when ``n_dev`` divides its capacity), so each device holds 1/n_dev of the replay
+    data; a minibatch gathers its rows from every device.
     """
     layout = layout_of(n_dev, n_runs, num_envs, members, layout)
     mesh = _mesh(n_dev)
@@ -235,8 +239,13 @@ def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int,
 
     agent = (jax.tree_util.tree_map(per_member, shapes.agent) if layout == "members"
              else rep.agent)
+    capacity = shapes.buffer.capacity_of_runs
+    per_slot = named(P(None, "d") if capacity % n_dev == 0 else P())
+    buffer = rep.buffer.replace(data=jax.tree_util.tree_map(lambda _: per_slot,
+                                                            shapes.buffer.data))
     return rep.replace(
-        agent=agent, env_state=jax.tree_util.tree_map(lambda _: per_env, shapes.env_state),
+        agent=agent, buffer=buffer,
+        env_state=jax.tree_util.tree_map(lambda _: per_env, shapes.env_state),
         ep_return=per_env, ep_length=per_env)
 
 
