@@ -124,7 +124,6 @@ def finish_outputs(result, out: str) -> list[str]:
 def train_command(a) -> int:
     from hybrid_lmc_jax.training.loop import (
         TrainingStopped,
-        has_training,
         layout_of,
         make_runs,
         resolve_devices,
@@ -153,13 +152,10 @@ def train_command(a) -> int:
     except ValueError as e:
         raise UserError(str(e)) from None
     _check_writable(out)
-    if not a.resume and has_training(out):
-        raise UserError(f"{out} already holds a training (checkpoints/): resume it with "
-                        f"--resume {out} or choose another --out")
     try:
         result = train_loop(cfg, runs, out, resume=bool(a.resume), progress=a.progress,
                             devices=a.devices, layout=a.layout)
-    except DoesNotFit as e:
+    except (DoesNotFit, FileExistsError) as e:  # FileExistsError: --out holds a training
         raise UserError(str(e)) from None
     except TrainingStopped as e:
         print(str(e))
