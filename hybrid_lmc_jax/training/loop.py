@@ -45,6 +45,7 @@ from hybrid_lmc_jax.training.trainer import (
     eval_summary,
     make_train,
     phys_range,
+    resolved_members,
     sizes_of,
 )
 
@@ -204,20 +205,18 @@ def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int,
     Runs (seeds x cases x tasks) are independent: when ``n_dev`` divides their number,
     each device trains its share of runs and no data crosses devices. Otherwise the envs
     of every run are split along the env axis (``n_dev`` must divide ``num_envs``), the
-    replay buffer along its slots, and everything else is replicated; XLA's partitioner inserts the collectives where the
-    shared replay buffer and the updates need data from every device, so the same global
-    batch gives the same result on 1 or N devices (up to float reassociation).
+    replay buffer's slots too when ``n_dev`` divides its capacity (each device holds
+    1/n_dev of the replay data), and everything else is replicated; XLA's partitioner
+    inserts the collectives where sampling and the updates need data from every device,
+    so the same global batch gives the same result on 1 or N devices (up to float
+    reassociation).
 
     ``members`` (asked for, never automatic) places each run's ensemble members on
     different devices: every agent leaf with the member axis (parameters, optimizer
     states, temperatures) is split along it, so each device updates its members on their
-    own minibatches; envs are split as in ``envs`` when ``n_dev`` divides their number;
-    the replay buffer as in ``envs``. The fusion of eqs. (3)-(5) needs every member's
-    output, and XLA gathers it across devices.
-
-    In ``envs`` and ``members`` the replay buffer's slots are split across the devices
-    (when ``n_dev`` divides its capacity), so each device holds 1/n_dev of the replay
-    data; a minibatch gathers its rows from every device.
+    own minibatches; envs (when ``n_dev`` divides them) and the replay buffer are split
+    as in ``envs``. The fusion of eqs. (3)-(5) needs every member's output, and XLA
+    gathers it across devices.
     """
     layout = layout_of(n_dev, n_runs, num_envs, members, layout)
     mesh = _mesh(n_dev)
@@ -247,11 +246,6 @@ def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int,
         agent=agent, buffer=buffer,
         env_state=jax.tree_util.tree_map(lambda _: per_env, shapes.env_state),
         ep_return=per_env, ep_length=per_env)
-
-
-def resolved_members(cfg: TrainConfig) -> int:
-    """The ensemble size M of ``cfg`` (its ``members``, else the method's default)."""
-    return cfg.members or max(get_method(cfg.method).members, 1)
 
 
 def _batch_sharding(layout: str, n_dev: int, batch_size: int):

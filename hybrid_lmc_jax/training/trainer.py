@@ -154,9 +154,13 @@ class Trainer(NamedTuple):
     train: Any  # key -> (TrainState, per-chunk metrics): the whole run, pure
 
 
+def resolved_members(cfg: TrainConfig) -> int:
+    """The ensemble size M of ``cfg`` (its ``members``, else the method's default)."""
+    return cfg.members or max(get_method(cfg.method).members, 1)
+
+
 def sizes_of(cfg: TrainConfig, env: SatyrrEnv) -> Sizes:
-    m = get_method(cfg.method)
-    members = cfg.members or max(m.members, 1)
+    members = resolved_members(cfg)
     per_iter = cfg.num_envs * cfg.collect_steps
     iterations = max(1, -(-cfg.total_steps // per_iter))
     chunks = max(1, -(-iterations // cfg.iters_per_chunk))
