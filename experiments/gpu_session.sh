@@ -3,7 +3,9 @@
 # stages, separated by ';;' as one argument. Each stage writes to /tmp/res/<stage>/ and
 # its log there; after every stage everything is packed into $OUT/results.tgz (the
 # device returns at most 8 files), so a call stopped at its limit still brings back
-# the finished stages.
+# the finished stages. A packer in the background also packs every 60 s (training logs
+# of /tmp/work included), and every stage is stopped at DEADLINE seconds after the start
+# (default 575, under the device's 600 s call limit), so the last pack always happens.
 #   bench   ARGS -> hlmc bench ARGS
 #   table2  ARGS -> experiments/table2_benchmark.py ARGS
 #   exp     NAME ARGS -> experiments/NAME.py ARGS
@@ -14,17 +16,26 @@ ls wheelhouse/*.whl | grep -v hybrid_lmc_jax | xargs python3 -m pip install -q -
 export PYTHONPATH=$PWD:/tmp/site PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 RES=/tmp/res; mkdir -p $RES
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee $RES/gpu.txt
-pack() { tar czf "$OUT/results.tgz.part" -C $RES . && mv "$OUT/results.tgz.part" "$OUT/results.tgz"; }
+DEADLINE=${DEADLINE:-575}; START=$(date +%s)
+pack() {
+  mkdir -p $RES/work && (cd /tmp/work 2>/dev/null && find . \( -name metrics.jsonl -o -name config.json \) \
+    -exec cp --parents {} $RES/work/ \; 2>/dev/null)
+  local part="$OUT/.results.$BASHPID"
+  tar czf "$part" -C $RES . && mv "$part" "$OUT/results.tgz"
+}
+( while sleep 60; do pack; done ) & PACKER=$!
 run_stage() {
   local stage=$1; shift
+  local left=$((DEADLINE - ($(date +%s) - START)))
+  [ $left -gt 10 ] || { echo "no time left for stage $stage"; return 124; }
   case $stage in
     bench) mkdir -p $RES/bench
-           python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench 2>&1 | tee $RES/bench/log ;;
+           timeout -s INT $left python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench 2>&1 | tee $RES/bench/log ;;
     table2) mkdir -p $RES/table2
-            python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 --work-dir /tmp/work \
+            timeout -s INT $left python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 --work-dir /tmp/work \
               2>&1 | tee $RES/table2/log ;;
     exp) local name=$1; shift; mkdir -p $RES/$name
-         python3 "experiments/$name.py" "$@" --out-dir $RES/$name --work-dir /tmp/work 2>&1 \
+         timeout -s INT $left python3 "experiments/$name.py" "$@" --out-dir $RES/$name --work-dir /tmp/work 2>&1 \
            | tee $RES/$name/log ;;
     *) echo "unknown stage $stage"; return 2 ;;
   esac
@@ -32,8 +43,9 @@ run_stage() {
 args=()
 for a in "$@" ';;'; do
   if [ "$a" = ';;' ]; then
-    [ ${#args[@]} -gt 0 ] && { SECONDS=0; run_stage "${args[@]}"; echo "stage ${args[0]} rc=$? ${SECONDS}s"; pack; }
+    [ ${#args[@]} -gt 0 ] && { t0=$(date +%s); run_stage "${args[@]}"; echo "stage ${args[0]} rc=$? $(($(date +%s) - t0))s"; pack; }
     args=()
   else args+=("$a"); fi
 done
+kill $PACKER 2>/dev/null; pack
 ls -la $RES/*
