@@ -5,9 +5,12 @@
   steps (1,000 gradient steps of batch 64, Spinning Up's ``update_every`` convention),
   buffer 1e6, 500 epochs (2e6 steps), 1,000 warm-up steps, 256x256 networks, M = 10.
 * ``fast`` (default): many envs, bigger batches and fewer, larger updates, for wall-clock
-  to a good policy on one GPU; on a CPU the same shape with few envs. The numbers are
-  tuned on an H100 (see experiments/results/bench.md: time to target); the ratio of
-  gradient steps to collected transitions is what governs sample efficiency here.
+  to a good policy on one GPU; on a CPU the same shape with few envs. The accelerator
+  numbers are reasoned from DESIGN.md's measured H100 update throughput, not yet tuned by
+  a measurement (no GPU run has happened); ``hlmc bench --sections 3 --train ...`` (time
+  to target) is the tool to tune them. The ratio of gradient steps to collected
+  transitions (replay ratio) is what governs sample efficiency here. The CPU numbers were
+  picked on this project's 2-core CI machine so that 100,000 env steps take ~10 minutes.
 """
 
 from __future__ import annotations
