@@ -9,8 +9,9 @@
   numbers are reasoned from DESIGN.md's measured H100 update throughput, not yet tuned by
   a measurement (no GPU run has happened); ``hlmc bench --sections 3 --train ...`` (time
   to target) is the tool to tune them. The ratio of gradient steps to collected
-  transitions (replay ratio) is what governs sample efficiency here. The CPU numbers were
-  picked on this project's 2-core CI machine so that 100,000 env steps take ~10 minutes.
+  transitions (replay ratio) is what governs sample efficiency here. The CPU numbers keep
+  a 100,000-step run on a 2-core machine within minutes to half an hour (the CPU Table IV
+  run: one 10-member Hybrid LMC training plus its evaluations took 1,505 s in all).
 """
 
 from __future__ import annotations
