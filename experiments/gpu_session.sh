@@ -15,7 +15,7 @@ ls wheelhouse/*.whl | grep -v hybrid_lmc_jax | xargs python3 -m pip install -q -
   --no-deps --no-compile --no-cache-dir --target /tmp/site || exit 1
 export PYTHONPATH=$PWD:/tmp/site PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 RES=/tmp/res; mkdir -p $RES
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee $RES/gpu.txt
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $RES/gpu.txt
 DEADLINE=${DEADLINE:-575}; START=$(date +%s)
 pack() {
   mkdir -p $RES/work && (cd /tmp/work 2>/dev/null && find . \( -name metrics.jsonl -o -name config.json \) \
@@ -30,13 +30,13 @@ run_stage() {
   [ $left -gt 10 ] || { echo "no time left for stage $stage"; return 124; }
   case $stage in
     bench) mkdir -p $RES/bench
-           timeout -s INT $left python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench 2>&1 | tee $RES/bench/log ;;
+           timeout -s INT $left python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench 2>&1 | tee -a $RES/bench/log ;;
     table2) mkdir -p $RES/table2
             timeout -s INT $left python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 --work-dir /tmp/work \
-              2>&1 | tee $RES/table2/log ;;
+              2>&1 | tee -a $RES/table2/log ;;
     exp) local name=$1; shift; mkdir -p $RES/$name
          timeout -s INT $left python3 "experiments/$name.py" "$@" --out-dir $RES/$name --work-dir /tmp/work 2>&1 \
-           | tee $RES/$name/log ;;
+           | tee -a $RES/$name/log ;;
     *) echo "unknown stage $stage"; return 2 ;;
   esac
 }
