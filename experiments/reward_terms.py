@@ -1,0 +1,152 @@
+"""Diagnostic: where eq. (6)'s reward comes from, per controller.
+
+Eq. (6) (hybrid_lmc_jax/envs/reward.py) is the sum of three terms per 100 Hz tick:
+
+    tracking  -|| diag(K) e ||_2,                  K = [0.1, 0.1]
+    in_band   1(|err x| < 1) 1(|err theta| < 0.35)
+    improving 1(|err x| < |err' x|) 1(|err theta| < |err' theta|)
+
+This script rolls out the LQR alone and any exported policies (``--policy NPZ ...``) on
+one task and case, records every tick, recomputes the three terms from the recorded
+trajectory (checked against the env's own reward), and reports per controller: the mean
+of each term per tick, the fraction of ticks on which ``improving`` fires, the episode
+return and the position RMSE. It answers whether a higher return means better tracking
+under eq. (6), or whether return is earned by the indicators.
+
+    python experiments/reward_terms.py --policy runs/x/policy.npz [--task velocity]
+        [--case case1] [--trials 5] [--out-dir experiments/results]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TERMS = ("tracking", "in_band", "improving")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--policy", nargs="*", default=[], metavar="NPZ",
+                   help="exported policies to compare with the LQR ('pretrained' allowed)")
+    p.add_argument("--task", default="velocity", help="task (default velocity)")
+    p.add_argument("--case", default="case1", help="physical case (default case1)")
+    p.add_argument("--trials", type=int, default=5, help="trials per controller (default 5)")
+    p.add_argument("--out-dir", default=os.path.join(ROOT, "experiments", "results"),
+                   help="where reward_terms.md / .json go")
+    return p.parse_args(argv)
+
+
+def terms_of(traj: dict, alive: np.ndarray) -> dict:
+    """Mean per tick of the three terms of eq. (6), from recorded trajectories (trials, T).
+
+    Ticks 1..T-1 that count (``alive``): tick 0's err' needs the reset state, which the
+    trajectory does not hold. Also returns the largest difference between the terms' sum
+    and the env's own reward on those ticks (a check of this reconstruction)."""
+    from hybrid_lmc_jax.envs.reward import PITCH_BAND, POSITION_BAND, REWARD_K
+
+    x, th, xd = (np.asarray(traj[k], np.float64) for k in ("x", "theta", "x_des"))
+    ex, eth = (xd - x)[:, 1:], -th[:, 1:]
+    ex_p, eth_p = (xd[:, 1:] - x[:, :-1]), -th[:, :-1]
+    per_tick = {
+        "tracking": -np.sqrt((REWARD_K[0] * ex) ** 2 + (REWARD_K[1] * eth) ** 2),
+        "in_band": ((np.abs(ex) < POSITION_BAND) & (np.abs(eth) < PITCH_BAND)).astype(float),
+        "improving": ((np.abs(ex) < np.abs(ex_p)) & (np.abs(eth) < np.abs(eth_p))).astype(float),
+    }
+    mask = alive[:, 1:]
+    n = max(int(mask.sum()), 1)
+    out = {k: float((v * mask).sum() / n) for k, v in per_tick.items()}
+    diff = (sum(per_tick.values()) - np.asarray(traj["reward"], np.float64)[:, 1:])[mask]
+    out["max_abs_diff_to_env_reward"] = float(np.max(np.abs(diff), initial=0.0))
+    out["return_per_trial"] = float((np.asarray(traj["reward"]) * alive).sum() / len(x))
+    return out
+
+
+def controllers(args) -> list[tuple[str, tuple]]:
+    from hybrid_lmc_jax.evaluation.evaluate import exported_setup, lqr_setup
+    from hybrid_lmc_jax.export import load_policy, pretrained_path
+
+    out = [("LQR", lqr_setup(task=args.task))]
+    for path in args.policy:
+        real = pretrained_path() if path == "pretrained" else path
+        loaded = load_policy(real)
+        cfg, apply, params, spec = exported_setup(loaded, task=args.task)
+        out.append((f"{spec.method.name} ({os.path.basename(real)})", (cfg, apply, params)))
+    return out
+
+
+def measure(args) -> dict:
+    from hybrid_lmc_jax.evaluation.evaluate import evaluate_policy
+    from hybrid_lmc_jax.robot.params import get_case
+
+    case = get_case(args.case)
+    rows = {}
+    for name, (cfg, apply, params) in controllers(args):
+        res = evaluate_policy(cfg, apply, params, [case], trials=args.trials, record=True)
+        traj = {k: np.asarray(v)[0] for k, v in res.traj.items()}
+        row = terms_of(traj, res.alive_mask()[0])
+        s = res.summary(0)
+        row.update(position_rmse=s["rmse"]["position"], pitch_rmse=s["rmse"]["pitch"],
+                   fell=s["fell"], lasted=s["lasted"])
+        rows[name] = row
+    return rows
+
+
+def render(args, rows: dict) -> str:
+    head = ["controller", "tracking / tick", "in_band / tick", "improving / tick",
+            "return / trial", "position RMSE (m)", "pitch RMSE (rad)", "fell"]
+    import datetime
+
+    import jax
+
+    from common import git_commit
+
+    dev = jax.devices()[0]
+    lines = ["# Where eq. (6)'s reward comes from", "",
+             f"- task: {args.task}, {args.case}, {args.trials} trials",
+             f"- device: {dev.platform} ({getattr(dev, 'device_kind', '?')}), commit: "
+             f"{git_commit()}, date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
+             "- policies: " + (", ".join(args.policy) or "none (LQR only)"),
+             "- written by `experiments/reward_terms.py` (its docstring says how)", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, r in rows.items():
+        lines.append(f"| {name} | {r['tracking']:.4f} | {r['in_band']:.3f} | "
+                     f"{r['improving']:.3f} | {r['return_per_trial']:.1f} | "
+                     f"{r['position_rmse']:.3f} | {r['pitch_rmse']:.3f} | {r['fell']:g} |")
+    diff = max(r["max_abs_diff_to_env_reward"] for r in rows.values())
+    lines += ["", f"The terms recomputed from the trajectories match the env's reward to "
+              f"{diff:.2g} per tick (ticks 1..T-1; tick 0 needs the reset state).", ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.trials < 1:
+        print("reward_terms: --trials must be >= 1", file=sys.stderr)
+        return 2
+    sys.path.insert(0, ROOT)
+    sys.path.insert(0, os.path.join(ROOT, "experiments"))
+    try:
+        rows = measure(args)
+    except (ValueError, FileNotFoundError, OSError) as e:
+        print(f"reward_terms: {e}", file=sys.stderr)
+        return 2
+    os.makedirs(args.out_dir, exist_ok=True)
+    md = os.path.join(args.out_dir, "reward_terms.md")
+    js = os.path.join(args.out_dir, "reward_terms.json")
+    text = render(args, rows)
+    for path, body in ((md, text), (js, json.dumps(rows, indent=2))):
+        with open(path + ".tmp", "w", encoding="utf-8") as f:
+            f.write(body)
+        os.replace(path + ".tmp", path)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

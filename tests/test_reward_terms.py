@@ -1,0 +1,60 @@
+"""experiments/reward_terms.py: eq. (6) split into its three terms (no rollout compiled)."""
+
+import os
+import sys
+
+import numpy as np
+
+from hybrid_lmc_jax.envs.reward import reward_eq6
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "experiments"))
+
+import reward_terms  # noqa: E402
+
+
+def _traj(rng, trials=3, ticks=50):
+    x_des = np.cumsum(rng.uniform(0.0, 0.01, (trials, ticks)), axis=1)
+    x = x_des + rng.normal(0.0, 0.3, (trials, ticks))
+    theta = rng.normal(0.0, 0.2, (trials, ticks))
+    reward = np.zeros((trials, ticks), np.float32)
+    reward[:, 1:] = np.asarray(reward_eq6(x_des[:, 1:], x[:, 1:], theta[:, 1:],
+                                          x[:, :-1], theta[:, :-1]))
+    return {"x": x, "x_des": x_des, "theta": theta, "reward": reward}
+
+
+def test_terms_sum_to_the_env_reward_and_match_hand_counts():
+    rng = np.random.default_rng(0)
+    traj = _traj(rng)
+    alive = np.ones(traj["x"].shape, bool)
+    alive[2, 30:] = False  # a trial that fell at tick 30
+    out = reward_terms.terms_of(traj, alive)
+    assert out["max_abs_diff_to_env_reward"] < 1e-5
+    ex, eth = traj["x_des"] - traj["x"], -traj["theta"]
+    m = alive[:, 1:]
+    improving = (np.abs(ex[:, 1:]) < np.abs(traj["x_des"][:, 1:] - traj["x"][:, :-1])) & (
+        np.abs(eth[:, 1:]) < np.abs(eth[:, :-1]))
+    in_band = (np.abs(ex[:, 1:]) < 1.0) & (np.abs(eth[:, 1:]) < 0.35)
+    assert np.isclose(out["improving"], improving[m].mean())
+    assert np.isclose(out["in_band"], in_band[m].mean())
+    assert 0.0 < out["improving"] < 1.0 and out["in_band"] < 1.0
+    assert np.isclose(out["return_per_trial"], (traj["reward"] * alive).sum() / 3)
+
+
+def test_a_corrupted_reward_is_reported():
+    traj = _traj(np.random.default_rng(1))
+    traj["reward"][0, 5] += 0.5
+    out = reward_terms.terms_of(traj, np.ones(traj["x"].shape, bool))
+    assert abs(out["max_abs_diff_to_env_reward"] - 0.5) < 1e-5
+
+
+def test_missing_policy_is_one_line_and_exit_2(tmp_path, capsys):
+    rc = reward_terms.main(["--policy", str(tmp_path / "nope.npz"), "--out-dir", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("reward_terms:") and "\n" not in err
+    assert not os.path.exists(tmp_path / "reward_terms.md")
+
+
+def test_bad_trials_is_refused(tmp_path, capsys):
+    assert reward_terms.main(["--trials", "0", "--out-dir", str(tmp_path)]) == 2
+    assert "--trials" in capsys.readouterr().err
