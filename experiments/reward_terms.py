@@ -97,7 +97,7 @@ def measure(args) -> dict:
     return rows
 
 
-def render(args, rows: dict) -> str:
+def render(args, rows: dict, discussion: str = "(to be written)\n") -> str:
     head = ["controller", "tracking / tick", "in_band / tick", "improving / tick",
             "return / trial", "position RMSE (m)", "pitch RMSE (rad)", "fell"]
     import datetime
@@ -120,7 +120,8 @@ def render(args, rows: dict) -> str:
                      f"{r['position_rmse']:.3f} | {r['pitch_rmse']:.3f} | {r['fell']:g} |")
     diff = max(r["max_abs_diff_to_env_reward"] for r in rows.values())
     lines += ["", f"The terms recomputed from the trajectories match the env's reward to "
-              f"{diff:.2g} per tick (ticks 1..T-1; tick 0 needs the reset state).", ""]
+              f"{diff:.2g} per tick (ticks 1..T-1; tick 0 needs the reset state).", "",
+              "## Discussion", "", discussion]
     return "\n".join(lines)
 
 
@@ -139,7 +140,9 @@ def main(argv=None) -> int:
     os.makedirs(args.out_dir, exist_ok=True)
     md = os.path.join(args.out_dir, "reward_terms.md")
     js = os.path.join(args.out_dir, "reward_terms.json")
-    text = render(args, rows)
+    from common import keep_section
+
+    text = render(args, rows, keep_section(md, "Discussion", "(to be written)\n"))
     for path, body in ((md, text), (js, json.dumps(rows, indent=2))):
         with open(path + ".tmp", "w", encoding="utf-8") as f:
             f.write(body)

@@ -58,3 +58,17 @@ def test_missing_policy_is_one_line_and_exit_2(tmp_path, capsys):
 def test_bad_trials_is_refused(tmp_path, capsys):
     assert reward_terms.main(["--trials", "0", "--out-dir", str(tmp_path)]) == 2
     assert "--trials" in capsys.readouterr().err
+
+
+def test_render_keeps_a_written_discussion(tmp_path):
+    import common
+
+    row = dict(tracking=-0.01, in_band=1.0, improving=0.4, return_per_trial=1390.0,
+               position_rmse=0.1, pitch_rmse=0.05, fell=0.0, max_abs_diff_to_env_reward=0.0)
+    args = reward_terms.parse_args(["--out-dir", str(tmp_path)])
+    md = tmp_path / "reward_terms.md"
+    md.write_text(reward_terms.render(args, {"LQR": row}, "Measured by hand.\n"))
+    text = reward_terms.render(args, {"LQR": row},
+                               common.keep_section(str(md), "Discussion", "(to be written)\n"))
+    assert "## Discussion\n\nMeasured by hand." in text
+    assert "| LQR | -0.0100 | 1.000 | 0.400 | 1390.0 | 0.100 | 0.050 | 0 |" in text
