@@ -91,6 +91,10 @@ class TrainArgs:
     lqr_gains: tuple[float, ...] | None = opt(None, "LQR gain K1,K2,K3,K4 (default: the paper's)",
                                               parse=parse_floats(4, "--lqr-gains"),
                                               metavar="K1,K2,K3,K4")
+    reward_k: tuple[float, ...] | None = opt(None, "eq. (6)'s tracking weights K_x,K_theta "
+                                             "(default: the paper's 0.1,0.1)",
+                                             parse=parse_floats(2, "--reward-k"),
+                                             metavar="KX,KTHETA")
     agent_selection: str = opt("all", "all (every member updates) or random_one (Algorithm 1, "
                                "one random member per iteration)")
     episode_time: float = opt(10.0, "episode length in s")

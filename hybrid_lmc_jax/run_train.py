@@ -25,6 +25,11 @@ def _config(a):
     env_kw = dict(task=a.task, episode_time=a.episode_time, obs_mask=a.obs_mask)
     if a.lqr_gains is not None:
         env_kw["lqr_gains"] = tuple(a.lqr_gains)
+    if a.reward_k is not None:
+        if min(a.reward_k) < 0:
+            raise UserError(f"--reward-k must be >= 0 (eq. (6) subtracts K ||e||), got "
+                            f"{','.join(f'{k:g}' for k in a.reward_k)}")
+        env_kw["reward_k"] = tuple(a.reward_k)
     if a.randomize:
         env_kw["randomize"] = ParamRanges()
     if len(cases) == 1:

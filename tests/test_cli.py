@@ -160,7 +160,21 @@ BAD = [  # (arguments, a fragment of the one-line message); {d} is the inputs fo
     (["export", "{d}/one_run", "--out", "{d}/no/such/dir/p.npz"], "does not exist"),
     (["export", "{d}/one_run"], "give --out NPZ"),
     (["train", "--out", "{d}/one_run"], "already holds a training (checkpoints/): resume it"),
+    (["train", "--reward-k", "1,-1", "--out", "{d}/rk"], "--reward-k must be >= 0"),
+    (["train", "--reward-k", "1", "--out", "{d}/rk"], "--reward-k needs 2 comma-separated"),
 ]
+
+
+def test_reward_k_reaches_the_env_config_and_survives_config_json(tmp_path):
+    from hybrid_lmc_jax import run_train
+    from hybrid_lmc_jax.cli import TrainArgs
+
+    cfg, _ = run_train._config(TrainArgs(reward_k=(1.0, 2.5), steps=1000))
+    assert cfg.env.reward_k == (1.0, 2.5)
+    assert run_train._config(TrainArgs())[0].env.reward_k == (0.1, 0.1)
+    runs = loop.make_runs(cfg, 1)
+    loop.save_config(str(tmp_path), cfg, runs)
+    assert loop.load_config(str(tmp_path))[0].env.reward_k == (1.0, 2.5)
 
 
 @pytest.mark.parametrize("args,message", BAD, ids=[" ".join(a[:3]) for a, _ in BAD])
