@@ -114,6 +114,12 @@ def position_cuts(table) -> dict:
             for t in C.TASKS}
 
 
+def best_method(cell: dict) -> str:
+    """The method of lowest mean RMSE in ``cell`` ({method: {"mean", "fell_trials"}}),
+    methods without fallen trials first."""
+    return min(METHOD_ORDER, key=lambda m: (cell[m]["fell_trials"] > 0, cell[m]["mean"]))
+
+
 def facts(table) -> str:
     cuts = position_cuts(table)
     lines = ["Hybrid LMC's position-RMSE cut against the LQR (paper: 48 % on average; our "
@@ -128,9 +134,10 @@ def facts(table) -> str:
     best = []
     for t in C.TASKS:
         for c in C.CASE_NAMES:
-            ranked = sorted(METHOD_ORDER, key=lambda m: table[t][c]["position"][m]["mean"])
-            best.append(f"{t}/{c}: {NAMES[ranked[0]]}")
-    lines += ["", "Lowest position RMSE per cell: " + "; ".join(best) + "."]
+            best.append(f"{t}/{c}: {NAMES[best_method(table[t][c]['position'])]}")
+    lines += ["", "Lowest position RMSE per cell (a method with fallen trials ranks after "
+              "every method without; its RMSE covers only the ticks before the fall): "
+              + "; ".join(best) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -203,19 +210,22 @@ def _save(fig, path):
 
 
 def export_best_hybrid(res, path) -> str:
-    """Export the Hybrid LMC seed with the lowest mean position RMSE over the 9 cells."""
+    """Export the Hybrid LMC seed that lasted longest (mean over the 9 cells), and of
+    those the one with the lowest mean position RMSE."""
     from hybrid_lmc_jax.export import export_policy
     from hybrid_lmc_jax.run_train import run_spec_and_env
     from hybrid_lmc_jax.training.configio import to_dict
 
     d = res["hybrid_lmc"]
     score = d["cells"].rmse[d["idx"]][..., 0].mean(axis=(1, 2, 3))
-    best = int(np.argmin(score))
+    lasted = d["cells"].lasted[d["idx"]].mean(axis=(1, 2, 3))
+    best = int(np.lexsort((score, -lasted))[0])  # longest lasted first, then lowest RMSE
     i, run, tr = d["idx"][best], d["runs"][best], d["trained"]
     params = jax.tree_util.tree_map(lambda x: x[i], tr.actor_params)
     spec, env_cfg, params = run_spec_and_env(tr.program.trainer, run, params)
     info = {**to_dict(tr.program.trainer.config), "run": run._asdict(),
-            "selected_by": "lowest mean position RMSE over Table II's 9 cells",
+            "selected_by": "longest mean fraction lasted, then lowest mean position RMSE, "
+                           "over Table II's 9 cells",
             "mean_position_rmse": float(score[best])}
     return export_policy(path, spec, params, env_cfg, info)
 

@@ -73,3 +73,17 @@ def test_table4_and_human_quick_share_one_training(out):
     assert "| yaw |" in mdh and "0.2419" in mdh
     data = json.load(open(os.path.join(out, "human_commands.json")))
     assert data["results"]["yaw"]["lqr"] > 0
+
+
+def test_table2_best_method_ranks_fallen_methods_last():
+    import table2_benchmark as T2
+    from paper_values import METHOD_ORDER
+
+    cell = {m: {"mean": 0.2 + 0.01 * i, "fell_trials": 0} for i, m in enumerate(METHOD_ORDER)}
+    cell["ddpg"] = {"mean": 0.05, "fell_trials": 5}  # fell at once: a short, small RMSE
+    assert T2.best_method(cell) == METHOD_ORDER[0]
+    cell["hybrid_lmc"]["mean"] = 0.1
+    assert T2.best_method(cell) == "hybrid_lmc"
+    for m in METHOD_ORDER:
+        cell[m]["fell_trials"] = 1
+    assert T2.best_method(cell) == "ddpg"  # all fell: the lowest RMSE
