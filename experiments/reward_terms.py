@@ -11,7 +11,8 @@ one task and case, records every tick, recomputes the three terms from the recor
 trajectory (checked against the env's own reward), and reports per controller: the mean
 of each term per tick, the fraction of ticks on which ``improving`` fires, the episode
 return and the position RMSE. It answers whether a higher return means better tracking
-under eq. (6), or whether return is earned by the indicators.
+under eq. (6), or whether return is earned by the indicators. Every controller is scored
+with the paper's K = [0.1, 0.1], also a policy trained with another ``--reward-k``.
 
     python experiments/reward_terms.py --policy runs/x/policy.npz [--task velocity]
         [--case case1] [--trials 5] [--out-dir experiments/results]
@@ -68,14 +69,16 @@ def terms_of(traj: dict, alive: np.ndarray) -> dict:
 
 
 def controllers(args) -> list[tuple[str, tuple]]:
+    from hybrid_lmc_jax.envs.reward import REWARD_K
     from hybrid_lmc_jax.evaluation.evaluate import exported_setup, lqr_setup
     from hybrid_lmc_jax.export import load_policy, pretrained_path
 
-    out = [("LQR", lqr_setup(task=args.task))]
+    out = [("LQR", lqr_setup(task=args.task, reward_k=REWARD_K))]
     for path in args.policy:
         real = pretrained_path() if path == "pretrained" else path
         loaded = load_policy(real)
-        cfg, apply, params, spec = exported_setup(loaded, task=args.task)
+        # scored with the paper's eq. (6) whatever --reward-k the policy was trained with
+        cfg, apply, params, spec = exported_setup(loaded, task=args.task, reward_k=REWARD_K)
         out.append((f"{spec.method.name} ({os.path.basename(real)})", (cfg, apply, params)))
     return out
 
