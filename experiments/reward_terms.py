@@ -122,8 +122,9 @@ def render(args, rows: dict, discussion: str = "(to be written)\n") -> str:
                      f"{r['improving']:.3f} | {r['return_per_trial']:.1f} | "
                      f"{r['position_rmse']:.3f} | {r['pitch_rmse']:.3f} | {r['fell']:g} |")
     diff = max(r["max_abs_diff_to_env_reward"] for r in rows.values())
-    lines += ["", f"The terms recomputed from the trajectories match the env's reward to "
-              f"{diff:.2g} per tick (ticks 1..T-1; tick 0 needs the reset state).", "",
+    lines += ["", f"The terms recomputed from the trajectories differ from the env's reward "
+              f"by at most {diff:.2g} per tick (ticks 1..T-1; tick 0 needs the reset state).",
+              "",
               "## Discussion", "", discussion]
     return "\n".join(lines)
 
@@ -140,16 +141,20 @@ def main(argv=None) -> int:
     except (ValueError, FileNotFoundError, OSError) as e:
         print(f"reward_terms: {e}", file=sys.stderr)
         return 2
-    os.makedirs(args.out_dir, exist_ok=True)
-    md = os.path.join(args.out_dir, "reward_terms.md")
-    js = os.path.join(args.out_dir, "reward_terms.json")
     from common import keep_section
 
+    md = os.path.join(args.out_dir, "reward_terms.md")
+    js = os.path.join(args.out_dir, "reward_terms.json")
     text = render(args, rows, keep_section(md, "Discussion", "(to be written)\n"))
-    for path, body in ((md, text), (js, json.dumps(rows, indent=2))):
-        with open(path + ".tmp", "w", encoding="utf-8") as f:
-            f.write(body)
-        os.replace(path + ".tmp", path)
+    try:
+        os.makedirs(args.out_dir, exist_ok=True)
+        for path, body in ((md, text), (js, json.dumps(rows, indent=2))):
+            with open(path + ".tmp", "w", encoding="utf-8") as f:
+                f.write(body)
+            os.replace(path + ".tmp", path)
+    except OSError as e:
+        print(f"reward_terms: cannot write to --out-dir {args.out_dir}: {e}", file=sys.stderr)
+        return 2
     print(text)
     return 0
 
