@@ -30,12 +30,12 @@ run_stage() {
   [ $left -gt 10 ] || { echo "no time left for stage $stage"; return 124; }
   case $stage in
     bench) mkdir -p $RES/bench
-           timeout -s INT $left python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench 2>&1 | tee -a $RES/bench/log ;;
+           timeout -s INT -k 30 $left python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench 2>&1 | tee -a $RES/bench/log ;;
     table2) mkdir -p $RES/table2
-            timeout -s INT $left python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 --work-dir /tmp/work \
+            timeout -s INT -k 30 $left python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 --work-dir /tmp/work \
               2>&1 | tee -a $RES/table2/log ;;
     exp) local name=$1; shift; mkdir -p $RES/$name
-         timeout -s INT $left python3 "experiments/$name.py" "$@" --out-dir $RES/$name --work-dir /tmp/work 2>&1 \
+         timeout -s INT -k 30 $left python3 "experiments/$name.py" "$@" --out-dir $RES/$name --work-dir /tmp/work 2>&1 \
            | tee -a $RES/$name/log ;;
     *) echo "unknown stage $stage"; return 2 ;;
   esac
