@@ -5,7 +5,7 @@
 # device returns at most 8 files), so a call stopped at its limit still brings back
 # the finished stages. A packer in the background also packs every 60 s (training logs
 # of /tmp/work included), and every stage is stopped at DEADLINE seconds after the start
-# (default 575, under the device's 600 s call limit), so the last pack always happens.
+# (default 560, so that with the 30 s grace before a kill it ends under a 600 s call limit), so the last pack always happens.
 #   bench   ARGS -> hlmc bench ARGS
 #   table2  ARGS -> experiments/table2_benchmark.py ARGS
 #   exp     NAME ARGS -> experiments/NAME.py ARGS
@@ -16,7 +16,7 @@ ls wheelhouse/*.whl | grep -v hybrid_lmc_jax | xargs python3 -m pip install -q -
 export PYTHONPATH=$PWD:/tmp/site PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 RES=/tmp/res; mkdir -p $RES
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $RES/gpu.txt
-DEADLINE=${DEADLINE:-575}; START=$(date +%s)
+DEADLINE=${DEADLINE:-560}; START=$(date +%s)
 pack() {
   mkdir -p $RES/work && (cd /tmp/work 2>/dev/null && find . \( -name metrics.jsonl -o -name config.json \) \
     -exec cp --parents {} $RES/work/ \; 2>/dev/null)
