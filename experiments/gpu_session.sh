@@ -4,8 +4,9 @@
 # its log there; after every stage everything is packed into $OUT/results.tgz (the
 # device returns at most 8 files), so a call stopped at its limit still brings back
 # the finished stages. A packer in the background also packs every 60 s (training logs
-# of /tmp/work included), and every stage is stopped at DEADLINE seconds after the start
-# (default 560, so that with the 30 s grace before a kill it ends under a 600 s call limit), so the last pack always happens.
+# of /tmp/work included), and every stage is stopped (SIGINT, then a kill 30 s later) at
+# DEADLINE seconds after the start (default 560: under a 600 s call limit), so the last
+# pack always happens.
 #   bench   ARGS -> hlmc bench ARGS
 #   table2  ARGS -> experiments/table2_benchmark.py ARGS
 #   exp     NAME ARGS -> experiments/NAME.py ARGS
