@@ -25,19 +25,20 @@ pack() {
   tar czf "$part" -C $RES . && mv "$part" "$OUT/results.tgz"
 }
 ( while sleep 60; do pack; done ) & PACKER=$!
+go() {  # go DIR CMD...: CMD, stopped at the deadline ($left, set by run_stage), logged to DIR/log
+  local dir=$RES/$1; shift; mkdir -p $dir
+  timeout -s INT -k 30 $left "$@" 2>&1 | tee -a $dir/log
+}
 run_stage() {
   local stage=$1; shift
   local left=$((DEADLINE - ($(date +%s) - START)))
   [ $left -gt 10 ] || { echo "no time left for stage $stage"; return 124; }
   case $stage in
-    bench) mkdir -p $RES/bench
-           timeout -s INT -k 30 $left python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench 2>&1 | tee -a $RES/bench/log ;;
-    table2) mkdir -p $RES/table2
-            timeout -s INT -k 30 $left python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 --work-dir /tmp/work \
-              2>&1 | tee -a $RES/table2/log ;;
-    exp) local name=$1; shift; mkdir -p $RES/$name
-         timeout -s INT -k 30 $left python3 "experiments/$name.py" "$@" --out-dir $RES/$name --work-dir /tmp/work 2>&1 \
-           | tee -a $RES/$name/log ;;
+    bench) go bench python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench ;;
+    table2) go table2 python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 \
+              --work-dir /tmp/work ;;
+    exp) local name=$1; shift
+         go $name python3 "experiments/$name.py" "$@" --out-dir $RES/$name --work-dir /tmp/work ;;
     *) echo "unknown stage $stage"; return 2 ;;
   esac
 }

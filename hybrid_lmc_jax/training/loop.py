@@ -35,7 +35,12 @@ import numpy as np
 from hybrid_lmc_jax.distributed import host_value, is_primary
 from hybrid_lmc_jax.methods import get_method
 from hybrid_lmc_jax.robot import PhysicalParams
-from hybrid_lmc_jax.training.checkpoint import CheckpointManager, atomic_write_text, to_jsonable
+from hybrid_lmc_jax.training.checkpoint import (
+    CheckpointManager,
+    atomic_write_text,
+    latest_checkpoint,
+    to_jsonable,
+)
 from hybrid_lmc_jax.training.logs import JsonlLogger, Progress, TensorBoardLogger
 from hybrid_lmc_jax.training.memory import check_fits, tree_bytes
 from hybrid_lmc_jax.training.trainer import (
@@ -353,8 +358,7 @@ def save_config(out_dir: str, cfg: TrainConfig, runs: list[Run]) -> None:
 
 def has_training(out_dir: str) -> bool:
     """Does ``out_dir`` hold checkpoints of a training?"""
-    ckpts = os.path.join(out_dir, "checkpoints")
-    return os.path.isdir(ckpts) and any(n.endswith(".npz") for n in os.listdir(ckpts))
+    return latest_checkpoint(os.path.join(out_dir, "checkpoints")) is not None
 
 
 def same_config(out_dir: str, cfg: TrainConfig, runs: list[Run]) -> bool:
