@@ -141,3 +141,12 @@ def test_a_run_of_a_multi_mask_program_exports_an_equivalent_smaller_network():
         a = actor.apply(pm, zeroed)
         b = actor.apply(sm, obs[keep])
         np.testing.assert_allclose(np.asarray(a[0]), np.asarray(b[0]), rtol=1e-5, atol=1e-6)
+
+
+def test_progress_fields_leave_out_return_when_no_episode_ended():
+    ended = {"reward": 1.5, "episode_return": 600.0, "alpha": 0.2, "var_pi": 0.3}
+    running = dict(ended, episode_return=float("nan"), reward=2.5)
+    assert loop._show([ended, running], 0.4) == {
+        "rew": 2.0, "ret": 600.0, "alpha": 0.2, "var_pi": 0.3, "var_h": 0.4}
+    shown = loop._show([running], 0.4)
+    assert "ret" not in shown and shown["rew"] == 2.5

@@ -337,8 +337,12 @@ def _show(records: list[dict], sigma_h2: float) -> dict:
         vals = [r[k] for r in records if k in r and math.isfinite(r[k])]
         return float(np.mean(vals)) if vals else float("nan")
 
-    fields = {"ret": mean("episode_return"), "alpha": mean("alpha"),
-              "var_pi": mean("var_pi"), "var_h": sigma_h2}
+    # ret: mean return of the episodes that ended in this chunk; left out when none ended
+    # (a run shorter than one episode per env never ends one), so the bar keeps the last.
+    fields = {"rew": mean("reward")}
+    if math.isfinite(ret := mean("episode_return")):
+        fields["ret"] = ret
+    fields.update({"alpha": mean("alpha"), "var_pi": mean("var_pi"), "var_h": sigma_h2})
     if "eval_rmse_position" in records[0]:
         fields["eval_ret"] = mean("eval_return")
         fields["rmse_x"] = mean("eval_rmse_position")
