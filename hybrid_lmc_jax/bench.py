@@ -1034,10 +1034,16 @@ class _OurEvaluator:
                 "eval/fell": rec["eval_fell"], **dict(training_metrics)}
 
 
+class _BudgetSpent(Exception):
+    """Raised from brax's progress_fn when the section budget is spent."""
+
+
 def run_brax_sac(cfg, steps: int, num_evals: int, evaluate_ours, template,
-                 devices: int = 1) -> dict:
+                 devices: int = 1, budget: Budget | None = None) -> dict:
     """brax's SAC on our ``sac`` env, hyperparameters matched where its API allows;
-    ``evaluate_ours(actor_params) -> eval record`` evaluates its policy."""
+    ``evaluate_ours(actor_params) -> eval record`` evaluates its policy. When ``budget``
+    is spent at one of brax's evaluations, its run stops there and the curve so far is
+    returned with ``stopped_by = "section budget"``."""
     from hybrid_lmc_jax.brax_compat import ensure_brax_trainers_run
     from hybrid_lmc_jax.training.trainer import env_for
 
@@ -1090,14 +1096,23 @@ def run_brax_sac(cfg, steps: int, num_evals: int, evaluate_ours, template,
         curve.append(p)
         _log(f"4 peer: brax {p['env_steps']:,} env steps, {wall:.1f} s, return "
              f"{p['eval_return']:.2f}")
+        if budget is not None and budget.left <= 0 and step < steps:
+            raise _BudgetSpent
 
+    stopped_by = None
     with _brax_evaluator(factory):
-        brax_sac.train(environment=env, progress_fn=progress,
-                       network_factory=functools.partial(
-                           sac_networks.make_sac_networks,
-                           hidden_layer_sizes=tuple(cfg.sac.hidden)), **kw)
+        try:
+            brax_sac.train(environment=env, progress_fn=progress,
+                           network_factory=functools.partial(
+                               sac_networks.make_sac_networks,
+                               hidden_layer_sizes=tuple(cfg.sac.hidden)), **kw)
+        except _BudgetSpent:
+            stopped_by = "section budget"
+            _log(f"4 peer: brax stopped by the section budget at "
+                 f"{curve[-1]['env_steps']:,} of {steps:,} env steps")
     ev = _OurEvaluator.last
     return {"curve": curve, "kwargs": dict(kw), "unmatched": unmatched,
+            "stopped_by": stopped_by,
             "total_s": time.monotonic() - t0, "eval_s": ev.elapsed if ev else None,
             "conversion_error": ev.conversion_error if ev else None}
 
@@ -1134,10 +1149,11 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
     gc.collect()
     try:
         brax = run_brax_sac(cfg, steps, plan.peer_evals, evaluate_ours, template,
-                            plan.devices)
+                            plan.devices, budget)
     except Exception as e:  # noqa: BLE001 - keep our curve; the section is "partial"
         _log(f"4 peer: brax's SAC failed: {_err(e)}")
         brax = {"curve": [], "kwargs": {}, "unmatched": [], "total_s": None, "eval_s": None,
+                "stopped_by": None,
                 "conversion_error": None, "error": _err(e),
                 "traceback": traceback.format_exc()[-3000:]}
     ours.state = ours.evaluate = None
@@ -1159,7 +1175,8 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
                "brax_env_steps_to_target": b_hit["env_steps"] if b_hit else None,
                "ratio_brax_over_ours": ratio, "ours_compile_s": ours["compile_s"]["training"],
                "brax_total_s": brax["total_s"], "brax_eval_s": brax["eval_s"],
-               "brax_policy_conversion_error": brax["conversion_error"], "env_steps": steps}
+               "brax_policy_conversion_error": brax["conversion_error"], "env_steps": steps,
+               "brax_stopped_by": brax["stopped_by"]}
     params = {"config": _config_record(cfg), "steps_budget": plan.peer_steps,
               "ours_seconds_budget": plan.peer_seconds, "brax_kwargs": brax["kwargs"],
               "unmatched": brax["unmatched"],
@@ -1172,6 +1189,8 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
                              "the first evaluation at or above it"}
     rows = [{"who": "ours", "status": "ok", **p} for p in oc]
     rows += [{"who": "brax", "status": "ok", **p} for p in bc]
+    if brax["stopped_by"]:  # the section is "partial": brax did not reach ours' env steps
+        rows.append({"who": "brax", "status": f"stopped: {brax['stopped_by']}"})
     if brax.get("error"):
         rows.append({"who": "brax", "status": "error", "error": brax["error"]})
         params["brax_traceback"] = brax["traceback"]
@@ -1620,6 +1639,9 @@ def _md_peer(s: dict) -> str:
     txt = (f"Target return {_fmt(su.get('target_return'), 4)} (the best both reached); "
            f"brax / ours = **{_fmt(su.get('ratio_brax_over_ours'))}x**; run to "
            f"{_fmt(su.get('env_steps'))} env steps. {p.get('clocks', '')}.\n\n")
+    if su.get("brax_stopped_by"):
+        txt += (f"brax was stopped by the {su['brax_stopped_by']} before it reached those "
+                "env steps: its numbers are a lower bound on its time.\n\n")
     txt += _table(["", "ours (sac, M=1)", "brax sac"], body)
     rows = [r for r in s.get("rows", []) if r.get("status", "ok") == "ok"]
     ours = [r for r in rows if r.get("who") == "ours"]

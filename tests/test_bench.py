@@ -283,3 +283,26 @@ def test_two_wheel_reference_model():
     assert all(m.geom_size[g, 0] == 0.06 for g in wheels)
     assert abs(m.body_pos[m.geom_bodyid[wheels[0]], 1] -
                m.body_pos[m.geom_bodyid[wheels[1]], 1] - 0.22) < 1e-9
+
+
+def test_brax_run_stops_at_a_spent_section_budget_and_keeps_its_curve(monkeypatch):
+    """brax's train is replaced by a fake that reports 4 evaluations: a spent budget stops it
+    after the first, and the curve so far comes back, marked."""
+    import brax.training.agents.sac.train as brax_train
+
+    calls = []
+
+    def fake_train(environment, progress_fn, num_timesteps, **kw):
+        for i in range(4):
+            calls.append(i)
+            progress_fn(i * num_timesteps // 3, {"eval/episode_reward": float(i)})
+
+    monkeypatch.setattr(brax_train, "train", fake_train)
+    cfg = bench.train_config(bench.make_plan(bench.options(quick=True)), "sac")
+    spent, ample = bench.Budget(0.0), bench.Budget(1e6)
+    out = bench.run_brax_sac(cfg, 300, 4, None, None, budget=spent)
+    assert calls == [0] and out["stopped_by"] == "section budget"
+    assert [p["eval_return"] for p in out["curve"]] == [0.0]
+    calls.clear()
+    out = bench.run_brax_sac(cfg, 300, 4, None, None, budget=ample)
+    assert calls == [0, 1, 2, 3] and out["stopped_by"] is None and len(out["curve"]) == 4
