@@ -8,7 +8,8 @@ robot, then at every control tick (``control_dt``, 10 ms by default)::
                                    x_des=..., xdot_des=..., yaw_des=..., yawdot_des=...)
 
 and, at the physics/servo rate, the torso height servo ``ctl.height_force(h, hdot)``.
-``python deploy.py policy.npz --selftest`` recomputes the golden vectors that JAX stored in
+``python deploy.py policy.npz --selftest`` (or ``pretrained`` for the policy shipped in the
+package's ``assets/``) recomputes the golden vectors that JAX stored in
 the file with this numpy code and fails (exit 1) if any differs by more than 1e-5.
 
 What one tick computes (the training env's ``SatyrrEnv.step`` exactly):
@@ -199,6 +200,16 @@ def _validate_golden(raw, path) -> None:
     act = (g.shape[0], int(raw["act_dim"]))
     if raw["golden_tau_lqr"].shape != (g.shape[0],) or raw["golden_action"].shape != act:
         raise _fail(path, "golden_tau_lqr / golden_action shapes do not match golden_obs")
+
+
+PRETRAINED = "pretrained"  # the policy name that means the shipped pretrained Hybrid LMC
+
+
+def pretrained_path() -> str:
+    """The shipped pretrained Hybrid LMC: ``assets/pretrained_hybrid_lmc.npz`` beside this
+    file (in the package, or beside a copied deploy.py); it may be absent."""
+    here = os.path.dirname(os.path.abspath(__file__))
+    return os.path.join(here, "assets", "pretrained_hybrid_lmc.npz")
 
 
 def read_policy(path) -> dict[str, np.ndarray]:
@@ -397,12 +408,14 @@ def _summary(ctl: Controller) -> str:
 def main(argv=None) -> int:
     """``deploy.py POLICY.npz [--selftest]``: 0 ok, 1 selftest mismatch, 2 unusable file."""
     ap = argparse.ArgumentParser(prog="deploy.py", description=__doc__.splitlines()[0])
-    ap.add_argument("policy", help="policy .npz written by hybrid_lmc_jax.export")
+    ap.add_argument("policy", help="policy .npz written by hybrid_lmc_jax.export, or "
+                    f"'{PRETRAINED}' (the shipped one: {pretrained_path()})")
     ap.add_argument("--selftest", action="store_true",
                     help="recompute the stored golden actions with numpy (tolerance 1e-5)")
     args = ap.parse_args(argv)
     try:
-        ctl = Controller.load(args.policy)
+        path = pretrained_path() if args.policy == PRETRAINED else args.policy
+        ctl = Controller.load(path)
     except PolicyFileError as e:
         print(f"deploy.py: error: {e}", file=sys.stderr)
         return 2

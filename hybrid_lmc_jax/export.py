@@ -137,7 +137,10 @@ def golden_vectors(spec: PolicySpec, actor_params, obs_mean, obs_std, obs_index,
     tau = jax.random.normal(k_tau, (n,), jnp.float32)
     norm = (obs - jnp.asarray(obs_mean)) / jnp.asarray(obs_std)
     one = lambda o, t, k: act(spec, actor_params, o, t, k, deterministic=True)[0]  # noqa: E731
-    actions = jax.jit(jax.vmap(one))(norm, tau, jax.random.split(k_act, n))
+    # full float32 matmuls: a GPU's default (TF32 on an H100) differs from deploy.py's
+    # float64 numpy by ~1e-4, over the self-test's 1e-5 tolerance
+    with jax.default_matmul_precision("highest"):
+        actions = jax.jit(jax.vmap(one))(norm, tau, jax.random.split(k_act, n))
     return {"golden_obs": np.asarray(obs, np.float32), "golden_tau_lqr": np.asarray(tau),
             "golden_action": np.asarray(actions, np.float32).reshape(n, spec.act_dim)}
 
@@ -309,7 +312,7 @@ def check_layout(loaded: LoadedPolicy, expected) -> None:
 
 def pretrained_path() -> str:
     """Where the shipped pretrained Hybrid LMC policy lives (it may be absent)."""
-    return os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", PRETRAINED_NAME)
+    return deploy.pretrained_path()
 
 
 def resolve_policy_path(name_or_path) -> str:

@@ -3,6 +3,7 @@ its network path against the JAX policies, its torques against the JAX env's ove
 closed-loop rollout, and its --selftest exit codes."""
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -235,3 +236,17 @@ def test_selftest_exit_codes(params, robot_dir, tmp_path):
         assert r.returncode == 2 and r.stdout == "", (r.returncode, r.stdout)
         assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr and str(bad) in r.stderr
     assert json.loads(str(raw["obs_names"])) == list(OBS_NAMES)
+
+
+def test_the_shipped_pretrained_policy_passes_the_numpy_selftest(robot_dir):
+    """The package's pretrained Hybrid LMC: `deploy.py pretrained` finds it beside deploy.py
+    (here: the package's own deploy.py, run jax-free) and its golden actions hold; a copied
+    deploy.py without assets/ says so in one line."""
+    assert os.path.isfile(deploy.pretrained_path())
+    r = _run(robot_dir.parent, "pretrained", "--selftest", script=deploy.__file__)
+    assert r.returncode == 0 and r.stdout.startswith("selftest OK: 16 golden vectors"), r
+    with np.load(deploy.pretrained_path()) as z:
+        assert str(z["method"]) == "hybrid_lmc" and int(z["members"]) == 10
+    r = _run(robot_dir, "pretrained", "--selftest", script="deploy.py")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r
+    assert "assets/pretrained_hybrid_lmc.npz: no such policy file" in r.stderr
