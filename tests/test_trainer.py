@@ -150,3 +150,31 @@ def test_progress_fields_leave_out_return_when_no_episode_ended():
         "rew": 2.0, "ret": 600.0, "alpha": 0.2, "var_pi": 0.3, "var_h": 0.4}
     shown = loop._show([running], 0.4)
     assert "ret" not in shown and shown["rew"] == 2.5
+
+
+@pytest.mark.parametrize("stagger", [True, False])
+def test_staggered_first_episodes_break_the_lockstep(stagger):
+    """LQR (no learning), 16 envs, 20-tick episodes, one iteration of 25 ticks: with stagger
+    each env's first episode is cut at its own tick c in [1, 20] (then runs whole episodes),
+    so the envs end out of phase, and only whole episodes are counted; without it every
+    env ends its one 20-tick episode on the same tick."""
+    cfg = TrainConfig(method="lqr", env=EnvConfig(task="balance", episode_time=0.2),
+                      num_envs=16, total_steps=16 * 25, collect_steps=25, grad_steps=1,
+                      batch_size=8, buffer_size=1_000, warmup_steps=0, iters_per_chunk=1,
+                      eval_trials=1, stagger=stagger, sac=SACConfig(hidden=(8, 8)))
+    tr = make_train(cfg)
+    lo, hi = phys_range(cfg)
+    ts0 = jax.jit(tr.init)(jax.random.PRNGKey(3), lo, hi, 0, 1.0, 0)
+    c = np.asarray(ts0.first_cut)
+    ts, m = jax.jit(functools.partial(iteration, cfg, tr.sizes, tr.spec, tr.env))(ts0, None)
+    t = np.asarray(ts.env_state.info["t"])
+    assert np.all(np.asarray(ts.first_cut) == 0) and float(m["falls"]) == 0
+    if stagger:
+        assert c.min() >= 1 and c.max() <= 20 and len(set(c.tolist())) > 4
+        np.testing.assert_array_equal(t, np.where(c <= 5, 5 - c, 25 - c))
+        # whole episodes only: the second one of envs cut by tick 5, and a cut at tick 20
+        # (the time limit itself)
+        assert float(m["episodes"]) == np.sum(c <= 5) + np.sum(c == 20)
+    else:
+        assert np.all(c == 0) and np.all(t == 5) and float(m["episodes"]) == 16
+    assert np.all(np.asarray(ts.buffer.data.discount)[:16 * 25] == 1.0)  # cuts bootstrap
