@@ -12,9 +12,13 @@
 #   exp     NAME ARGS -> experiments/NAME.py ARGS
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
 set -o pipefail
-ls wheelhouse/*.whl | grep -v hybrid_lmc_jax | xargs python3 -m pip install -q --no-index \
-  --no-deps --no-compile --no-cache-dir --target /tmp/site || exit 1
+# a warm machine (a call within idle_release_s of the last) keeps /tmp: the wheels, the
+# training work dirs (a stopped table resumes its checkpoints) and the compilation cache
+[ -f /tmp/site/.installed ] || { ls wheelhouse/*.whl | grep -v hybrid_lmc_jax | xargs \
+  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site \
+  && touch /tmp/site/.installed; } || exit 1
 export PYTHONPATH=$PWD:/tmp/site PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
+export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache  # a resumed program skips its compile
 RES=/tmp/res; mkdir -p $RES
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $RES/gpu.txt
 DEADLINE=${DEADLINE:-560}; START=$(date +%s)
@@ -34,7 +38,8 @@ run_stage() {
   local left=$((DEADLINE - ($(date +%s) - START)))
   [ $left -gt 10 ] || { echo "no time left for stage $stage"; return 124; }
   case $stage in
-    bench) go bench python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench ;;
+    bench) go bench env -u JAX_COMPILATION_CACHE_DIR \
+             python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench ;;  # real compiles
     table2) go table2 python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 \
               --work-dir /tmp/work ;;
     exp) local name=$1; shift

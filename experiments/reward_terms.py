@@ -106,14 +106,13 @@ def render(args, rows: dict, discussion: str = "(to be written)\n") -> str:
     import datetime
 
     import jax
-
     from common import git_commit
 
     dev = jax.devices()[0]
     lines = ["# Where eq. (6)'s reward comes from", "",
              f"- task: {args.task}, {args.case}, {args.trials} trials",
              f"- device: {dev.platform} ({getattr(dev, 'device_kind', '?')}), commit: "
-             f"{git_commit()}, date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
+             f"{git_commit()}, date: {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC",
              "- policies: " + (", ".join(args.policy) or "none (LQR only)"),
              "- written by `experiments/reward_terms.py` (its docstring says how)", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

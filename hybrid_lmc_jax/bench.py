@@ -52,7 +52,7 @@ JSON layout (``schema`` = ``hlmc-bench/1``)::
     {"schema", "quick", "options",
      "environment": {card, platform, device_count, devices_used, versions{jax, jaxlib,
        mujoco, mujoco-mjx, brax, flax, optax}, git_commit, git_dirty, date, python,
-       xla_flags, jax_platforms},
+       xla_flags, jax_platforms, compilation_cache (JAX_COMPILATION_CACHE_DIR or null)},
      "sections": {NAME: {"number", "title", "status": ok|partial|error|interrupted,
        "error", "traceback"?, "seconds", "budget_s", "measured_at", "card", "commit",
        "quick", "carried_over", "params": {...}, "rows": [...], "summary": {...}}},
@@ -439,7 +439,9 @@ def environment_record(info: dict, devices: int | None) -> dict:
             "versions": versions(), "git_commit": commit, "git_dirty": dirty,
             "date": _now_iso(), "python": _platform.python_version(),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
-            "jax_platforms": os.environ.get("JAX_PLATFORMS", "")}
+            "jax_platforms": os.environ.get("JAX_PLATFORMS", ""),
+            # a persistent compilation cache turns compile times into cache loads
+            "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR") or None}
 
 
 # ============================================================================ section 1
@@ -1700,6 +1702,8 @@ def render_md(doc: dict, changes: str) -> str:
              f"- date: {env.get('date')}",
              "- versions: " + ", ".join(f"{k} {x}" for k, x in v.items()),
              f"- mode: {'--quick (tiny sizes: the numbers mean nothing)' if doc.get('quick') else 'full'}",
+             *([f"- persistent compilation cache: `{env['compilation_cache']}` (compile "
+                "times below may be cache loads)"] if env.get("compilation_cache") else []),
              "", "Written by `hlmc bench` (`hybrid_lmc_jax/bench.py`; its docstring says how "
              "every number is measured).", "", "## Targets", ""]
     trows = [[t["name"], "PASS" if t["pass"] else "MISS" if t["pass"] is False else "n/a",

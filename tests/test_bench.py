@@ -262,6 +262,9 @@ def test_markdown_renders_errors_and_non_finite_numbers():
     assert "XlaRuntimeError: OOM" in md and "skipped: budget" in md
     assert "## 3. Time to target" in md and "Not run yet." in md
     assert md.endswith("## Changes\n\nx\n")
+    assert "compilation cache" not in md
+    clean["environment"]["compilation_cache"] = "/tmp/jax_cache"
+    assert "- persistent compilation cache: `/tmp/jax_cache`" in bench.render_md(clean, "")
 
 
 def test_two_wheel_reference_model():
