@@ -94,8 +94,24 @@ class Trained(NamedTuple):
     records: list[dict]
     spec: object
     env_config: EnvConfig
-    wall_s: float
+    wall_s: float  # this invocation
     program: object  # loop.Program
+    train_s: float = 0.0  # the training's chunks over all invocations (training_seconds)
+
+
+def training_seconds(records: list[dict]) -> float:
+    """Wall-clock of a training's chunks summed over the invocations that ran them, from its
+    metrics.jsonl records: each invocation (its ``started`` time; without one, a drop of
+    ``wall_s``) counts its last ``wall_s``. The runs of one program share the clock (the
+    largest run total is returned). Compilation is in each invocation's first chunk."""
+    segs: dict = {}
+    for r in records:
+        w = float(r.get("wall_s", 0.0))
+        seg = segs.setdefault(r.get("run"), [[None, 0.0]])
+        if r.get("started", seg[-1][0]) != seg[-1][0] or w < seg[-1][1]:
+            seg.append([r.get("started"), 0.0])
+        seg[-1] = [r.get("started"), w]
+    return max((sum(w for _, w in seg) for seg in segs.values()), default=0.0)
 
 
 def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
@@ -117,8 +133,10 @@ def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
     if reuse:
         records = read_jsonl(os.path.join(work_dir, "metrics.jsonl"))
     wall = time.monotonic() - t0
+    path = os.path.join(work_dir, "metrics.jsonl")
+    train_s = training_seconds(read_jsonl(path)) if os.path.isfile(path) else 0.0
     return Trained(runs, res.state.agent.actor_params, records, res.program.trainer.spec,
-                   res.program.trainer.env.config, wall, res.program)
+                   res.program.trainer.env.config, wall, res.program, train_s)
 
 
 def case_batch(names=CASE_NAMES) -> ParamBatch:
@@ -212,7 +230,9 @@ def git_commit() -> str:
         return "unknown"
 
 
-def header(title: str, sz: Size, quick: bool, wall_s: float) -> str:
+def header(title: str, sz: Size, quick: bool, wall_s: float, train_s: float = 0.0) -> str:
+    """``train_s``: the trainings' chunks over all invocations (Trained.train_s, summed),
+    which differs from ``wall_s`` when finished or stopped trainings were reused."""
     dev = jax.devices()[0]
     full = size(False)
     if quick:
@@ -229,7 +249,9 @@ def header(title: str, sz: Size, quick: bool, wall_s: float) -> str:
             f"- date: {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}\n"
             f"- seeds: {sz.seeds}; env steps per run: {sz.steps:,}; evaluation trials: "
             f"{sz.trials}; episode: {sz.episode_time:g} s\n"
-            f"- wall-clock: {wall_s:.0f} s (training, compilation and evaluation)\n")
+            f"- wall-clock: {wall_s:.0f} s in this invocation (training, compilation and "
+            f"evaluation); the trainings' chunks took {train_s:.0f} s over all invocations "
+            f"(their metrics.jsonl)\n")
 
 
 def write(out_dir: str, name: str, text: str) -> str:

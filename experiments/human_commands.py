@@ -37,7 +37,7 @@ def run(sz, work):
            for k, c in enumerate(CH)}
     out["hybrid_lasted"] = float(hyb.lasted.mean())
     out["lqr_lasted"] = float(lqr.lasted.mean())
-    return out, hyb, lqr
+    return out, hyb, lqr, tr.train_s
 
 
 def plot(hyb, lqr, path):
@@ -67,7 +67,7 @@ def main(argv=None) -> int:
     sz = C.size(a.quick, a.seeds, a.steps)
     work = a.work_dir or os.path.join(a.out_dir, "runs", "hybrid_velocity")
     t0 = time.monotonic()
-    out, hyb, lqr = run(sz, work)
+    out, hyb, lqr, train_s = run(sz, work)
     os.makedirs(a.out_dir, exist_ok=True)
     plot(hyb, lqr, os.path.join(a.out_dir, "fig7_human_commands.png"))
     wall = time.monotonic() - t0
@@ -78,7 +78,8 @@ def main(argv=None) -> int:
         hyb_cell = C.fmt_cell(np.asarray(out[c]["hybrid_seeds"]), np.asarray([out["hybrid_lasted"]]))
         lines.append(f"| {c} | {out[c]['lqr']:.3f} | {hyb_cell} | {HUMAN[c]} |")
     text = "\n".join([
-        C.header("Irregular, teleoperation-like commands (Section IV-B)", sz, a.quick, wall),
+        C.header("Irregular, teleoperation-like commands (Section IV-B)", sz, a.quick, wall,
+                 train_s),
         "The paper replays recorded HMI commands; we draw irregular commands (holds, "
         "reversals, changing speeds, turns) from the `human` task. Trained on velocity "
         "profiles only (case 1); evaluated on case 1.\n", "\n".join(lines) + "\n",

@@ -42,14 +42,16 @@ GROUPS = (  # (program method, [(method, training tasks)])
 
 
 def train_and_evaluate(sz, work):
-    """{method: {"train_task": [...], "cells": Cells (policy, task, case, trial)}} + curves."""
-    out, records = {}, []
+    """{method: {"train_task": [...], "cells": Cells (policy, task, case, trial)}}, the
+    curves, and the trainings' seconds over all invocations."""
+    out, records, train_s = {}, [], 0.0
     for prog_method, members in GROUPS:
         cfg = C.train_config(prog_method, C.TASKS, sz)
         runs = [r for m, tasks in members for r in loop.make_runs(cfg, sz.seeds, tasks=tasks,
                                                                   methods=(m,))]
         tr = C.train_group(cfg, runs, os.path.join(work, prog_method))
         records += tr.records
+        train_s += tr.train_s
         lqr_on = [float(r.method in ("sac_lqr", "ddpg_lqr", "hybrid_lmc")) for r in runs]
         cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, lqr_on, C.TASKS,
                                 trials=sz.trials)
@@ -63,7 +65,7 @@ def train_and_evaluate(sz, work):
     lqr = C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
                           lqr_only=True)
     out["lqr"] = {"idx": [0], "train_task": [None], "cells": lqr}
-    return out, records
+    return out, records, train_s
 
 
 def cell_values(res, method, task, case):
@@ -240,7 +242,7 @@ def main(argv=None) -> int:
     sz = C.size(a.quick, a.seeds, a.steps)
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table2")
     t0 = time.monotonic()
-    res, records = train_and_evaluate(sz, work)
+    res, records, train_s = train_and_evaluate(sz, work)
     table = summarize(res)
     dt = res["lqr"]["cells"].dt
     os.makedirs(a.out_dir, exist_ok=True)
@@ -249,7 +251,7 @@ def main(argv=None) -> int:
     wall = time.monotonic() - t0
     md_path = os.path.join(a.out_dir, "table2_benchmark.md")
     discussion = C.keep_section(md_path, "Discussion", DEFAULT_DISCUSSION)
-    parts = [C.header("Table II: locomotion benchmark", sz, a.quick, wall),
+    parts = [C.header("Table II: locomotion benchmark", sz, a.quick, wall, train_s),
              "Cells: ours (mean ± std over seeds of the per-seed mean over trials; the "
              "fraction of the episode lasted in parentheses where trials fell) and "
              "[the paper's value]. Hybrid LMC is trained on Task 2 (velocity) only; the "
@@ -262,6 +264,7 @@ def main(argv=None) -> int:
     C.write(a.out_dir, "table2_benchmark.md", "\n".join(parts))
     C.write(a.out_dir, "table2_benchmark.json", json.dumps(
         {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
+         "train_s": train_s,
          "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick},
         indent=1) + "\n")
     if a.export_hybrid:

@@ -51,7 +51,7 @@ def run(sz, work):
                          for i, t in enumerate(EVAL_TASKS)}
         results[mask]["lasted"] = float(cells.lasted[idx].mean())
         records[mask] = [r for r in tr.records if r.get("obs_mask") == mask]
-    return results, records
+    return results, records, tr.train_s
 
 
 def table(results) -> str:
@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     sz = C.size(a.quick, a.seeds, a.steps)
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table3")
     t0 = time.monotonic()
-    results, records = run(sz, work)
+    results, records, train_s = run(sz, work)
     os.makedirs(a.out_dir, exist_ok=True)
     plot(records, os.path.join(a.out_dir, "fig6c_ablation_curves.png"))
     wall = time.monotonic() - t0
@@ -101,7 +101,8 @@ def main(argv=None) -> int:
     summary = (f"Task 2 position RMSE with the full observation: {full:.3f} m; ablations "
                f"worse than it: {', '.join(worse) or 'none'} (the paper: all three).\n")
     text = "\n".join([
-        C.header("Table III: ablation of Hybrid LMC's observation", sz, a.quick, wall),
+        C.header("Table III: ablation of Hybrid LMC's observation", sz, a.quick, wall,
+                 train_s),
         "Cells: ours (mean ± std over seeds) [the paper's value]. Trained on the velocity "
         "task, case 1; evaluated on case 1.\n", table(results) + "\n",
         "## Summary\n\n" + summary, "Figure: fig6c_ablation_curves.png (Fig. 6 c).\n",

@@ -51,7 +51,7 @@ def run(sz, work):
                           for k, m in enumerate(C.METRICS)}
         out[str(gain)]["hybrid_lasted"] = float(hyb.lasted[g * n:(g + 1) * n].mean())
         out[str(gain)]["lqr_lasted"] = float(lqr.lasted[g].mean())
-    return out
+    return out, tr.train_s
 
 
 def table(out) -> str:
@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     sz = C.size(a.quick, a.seeds, a.steps)
     work = a.work_dir or os.path.join(a.out_dir, "runs", "hybrid_velocity")
     t0 = time.monotonic()
-    out = run(sz, work)
+    out, train_s = run(sz, work)
     wall = time.monotonic() - t0
     md = os.path.join(a.out_dir, "table4_lqr_gains.md")
     better = [str(list(g)) for g in GAINS
@@ -81,7 +81,8 @@ def main(argv=None) -> int:
                f"gain: {', '.join(better) or 'none'} (the paper: only the stiffer "
                f"[-150, -350, -50, -50]).\n")
     text = "\n".join([
-        C.header("Table IV: Hybrid LMC tested with other LQR gains", sz, a.quick, wall),
+        C.header("Table IV: Hybrid LMC tested with other LQR gains", sz, a.quick, wall,
+                 train_s),
         "Trained with the paper's K = [-100, -315, -40, -40] on Task 2 (velocity), case 1; "
         "tested on Task 2, case 1 with the gains below. Cells: ours [the paper's value].\n",
         table(out) + "\n", "## Summary\n\n" + summary,

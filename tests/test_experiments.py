@@ -3,6 +3,7 @@ evaluation and experiments, test 3). Slow: they train (tiny) policies."""
 
 import json
 import os
+import re
 import sys
 
 import pytest
@@ -73,6 +74,21 @@ def test_table4_and_human_quick_share_one_training(out):
     assert "| yaw |" in mdh and "0.2419" in mdh
     data = json.load(open(os.path.join(out, "human_commands.json")))
     assert data["results"]["yaw"]["lqr"] > 0
+    # the reused training's time is reported by both, not the reuse's own seconds
+    took = [re.search(r"the trainings' chunks took (\d+) s over all invocations", t).group(1)
+            for t in (md4, mdh)]
+    assert took[0] == took[1] and int(took[0]) > 0
+
+
+def test_training_seconds_sums_each_invocation_of_a_resumed_training():
+    import common
+
+    recs = [{"run": r, "wall_s": w, "started": s} for s, w in
+            (("a", 50.0), ("a", 55.0), ("b", 60.0), ("b", 64.0)) for r in ("s0", "s1")]
+    assert common.training_seconds(recs) == 55.0 + 64.0  # b's first chunk > a's last
+    old = [{"run": "s0", "wall_s": w} for w in (10.0, 20.0, 5.0, 9.0)]  # no "started"
+    assert common.training_seconds(old) == 29.0
+    assert common.training_seconds([]) == 0.0
 
 
 def test_table2_best_method_ranks_fallen_methods_last():

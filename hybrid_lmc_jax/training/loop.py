@@ -434,6 +434,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
     bar = Progress(sz.chunks * per_chunk, desc=f"{cfg.method}", disable=(
         None if progress is None else not progress), initial=done_chunks * per_chunk)
     t0, interrupted = time.monotonic(), False
+    started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
     try:
         for c in range(done_chunks, done_chunks + todo):
             new_ts, m = prog.chunk(ts)
@@ -448,7 +449,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
             recs = _records(m, runs, evals)
             wall = time.monotonic() - t0
             for rec in recs:
-                rec.update(chunk=c + 1, wall_s=wall)
+                rec.update(chunk=c + 1, wall_s=wall, started=started)
                 if not is_primary():
                     continue
                 jsonl.log(rec)
