@@ -387,10 +387,13 @@ def policy_info(path: str) -> dict:
     env = json.loads(s("env_config"))
     summary = {k: tc[k] for k in ("method", "total_steps", "num_envs", "members", "batch_size",
                                   "grad_steps", "seed") if k in tc}
+    run = tc.get("run")
     if isinstance(tc.get("env"), dict):
         summary["task"] = tc["env"].get("task")
-    if "run" in tc:
-        summary["run"] = tc["run"].get("name") if isinstance(tc["run"], dict) else tc["run"]
+    if isinstance(run, dict):  # a run of a batched program: its own task and seed
+        summary.update({k: run[k] for k in ("task", "seed") if run.get(k) is not None})
+    if run is not None:
+        summary["run"] = run.get("name") if isinstance(run, dict) else run
     if "step" in tc:
         summary["checkpoint_step"] = tc["step"]
     return {
