@@ -207,3 +207,30 @@ def test_several_masks_in_one_env_zero_the_dropped_entries():
         keep = np.zeros(15)
         keep[list(MASKS[name])] = 1
         np.testing.assert_allclose(np.asarray(st.obs[0]), np.asarray(ref) * keep, atol=1e-6)
+
+
+@pytest.mark.parametrize("task", ("velocity", "human"))
+def test_a_reset_at_a_start_tick_begins_on_the_reference(task):
+    """reset_with(start_tick=k): t = k, and the robot starts at x_des(k), rolling at
+    xdot_des(k) along yaw_des(k) (here the tick of the fastest reference speed), with zero
+    tracking error in its histories; the LQR then tracks it without falling."""
+    env = SatyrrEnv(task=task, init_pitch=0.0)
+    key = jax.random.PRNGKey(4)
+    ref = env.task.sample(jax.random.split(key)[0])
+    ticks = np.arange(env.episode_steps)
+    des = jax.vmap(lambda t: env.reference(ref, 0, t * env.config.control_dt))(ticks)
+    k = int(np.argmax(np.abs(np.asarray(des.xdot))))
+    assert abs(float(des.xdot[k])) > 0.1
+    phys = tuple(jnp.float32(v) for v in CASES["case1"].as_tuple())
+    st = jax.jit(lambda t: env.reset_with(key, phys, ref, start_tick=t))(k)
+    m = env.robot.measure(st.pipeline_state)
+    assert int(st.info["t"]) == k
+    np.testing.assert_allclose([float(m.x), float(m.xdot), float(m.yaw)],
+                               [float(des.x[k]), float(des.xdot[k]), float(des.yaw[k])],
+                               atol=1e-5)
+    np.testing.assert_allclose(np.asarray(st.info["x_err_hist"]), 0.0, atol=1e-5)
+    step = jax.jit(env.step)
+    for _ in range(50):
+        st = step(st, jnp.zeros(1))
+    err = float(st.metrics["x_des"] - st.metrics["x"])
+    assert float(st.done) == 0.0 and abs(err) < 0.1, err

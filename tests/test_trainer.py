@@ -155,9 +155,9 @@ def test_progress_fields_leave_out_return_when_no_episode_ended():
 @pytest.mark.parametrize("stagger", [True, False])
 def test_staggered_first_episodes_break_the_lockstep(stagger):
     """LQR (no learning), 16 envs, 20-tick episodes, one iteration of 25 ticks: with stagger
-    each env's first episode is cut at its own tick c in [1, 20] (then runs whole episodes),
-    so the envs end out of phase, and only whole episodes are counted; without it every
-    env ends its one 20-tick episode on the same tick."""
+    each env's first episode starts at its own tick s in [0, 20) and ends at the time
+    limit (then whole episodes from t = 0), so the envs end out of phase, and only
+    episodes that started at t = 0 are counted; without it all start at 0 in lockstep."""
     cfg = TrainConfig(method="lqr", env=EnvConfig(task="balance", episode_time=0.2),
                       num_envs=16, total_steps=16 * 25, collect_steps=25, grad_steps=1,
                       batch_size=8, buffer_size=1_000, warmup_steps=0, iters_per_chunk=1,
@@ -165,16 +165,15 @@ def test_staggered_first_episodes_break_the_lockstep(stagger):
     tr = make_train(cfg)
     lo, hi = phys_range(cfg)
     ts0 = jax.jit(tr.init)(jax.random.PRNGKey(3), lo, hi, 0, 1.0, 0)
-    c = np.asarray(ts0.first_cut)
+    s = np.asarray(ts0.env_state.info["t"])
     ts, m = jax.jit(functools.partial(iteration, cfg, tr.sizes, tr.spec, tr.env))(ts0, None)
     t = np.asarray(ts.env_state.info["t"])
-    assert np.all(np.asarray(ts.first_cut) == 0) and float(m["falls"]) == 0
+    assert float(m["falls"]) == 0
     if stagger:
-        assert c.min() >= 1 and c.max() <= 20 and len(set(c.tolist())) > 4
-        np.testing.assert_array_equal(t, np.where(c <= 5, 5 - c, 25 - c))
-        # whole episodes only: the second one of envs cut by tick 5, and a cut at tick 20
-        # (the time limit itself)
-        assert float(m["episodes"]) == np.sum(c <= 5) + np.sum(c == 20)
+        assert s.min() >= 0 and s.max() < 20 and len(set(s.tolist())) > 4
+        np.testing.assert_array_equal(t, np.where(s >= 15, s - 15, s + 5))
+        # counted: the second episode of envs that started at s >= 15, the first at s = 0
+        assert float(m["episodes"]) == np.sum(s >= 15) + np.sum(s == 0)
     else:
-        assert np.all(c == 0) and np.all(t == 5) and float(m["episodes"]) == 16
-    assert np.all(np.asarray(ts.buffer.data.discount)[:16 * 25] == 1.0)  # cuts bootstrap
+        assert np.all(s == 0) and np.all(t == 5) and float(m["episodes"]) == 16
+    assert np.all(np.asarray(ts.buffer.data.discount)[:16 * 25] == 1.0)  # time limits bootstrap

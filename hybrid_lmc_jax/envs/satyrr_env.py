@@ -180,12 +180,17 @@ class SatyrrEnv(Env):
         return self.reset_with(k_rest, phys)
 
     def reset_with(self, rng: jax.Array, phys: ParamBatch, ref_params=None, gains=None,
-                   task_id=None, lqr_on=None, mask_id=None) -> State:
+                   task_id=None, lqr_on=None, mask_id=None, start_tick=None) -> State:
         """Reset with given physical parameters (scalars), and optionally given reference
         parameters, LQR gains K (4,), task index (into ``config.tasks``), whether the
         LQR torque is executed (``lqr_on``, default ``config.lqr_in_loop``) and the
         observation mask index (into ``config.obs_masks``); what is not given is drawn /
-        the configured one."""
+        the configured one.
+
+        ``start_tick`` (int, may be traced): begin the episode that many ticks into its
+        reference, on it (reference state initialization): the robot starts at x_des,
+        rolling at xdot_des along yaw_des, and the episode ends at the usual time limit,
+        so it is shorter. None (default): tick 0, at rest at x = 0."""
         k_ref, k_pitch = jax.random.split(rng)
         ref = self._sample_refs(k_ref) if ref_params is None else ref_params
         K = jnp.asarray(self.config.lqr_gains if gains is None else gains, jnp.float32)
@@ -195,9 +200,16 @@ class SatyrrEnv(Env):
                              jnp.float32)
         pitch0 = self.config.init_pitch * jax.random.uniform(k_pitch, (), minval=-1.0, maxval=1.0)
         model = self.robot.apply_params(*phys)
-        data = self.robot.init_data(model, pitch=pitch0, forward=False)
+        t0 = jnp.zeros((), jnp.int32) if start_tick is None else jnp.asarray(start_tick,
+                                                                            jnp.int32)
+        des = self._desired(ref, task_id, t0 * self.config.control_dt)
+        if start_tick is None:
+            data = self.robot.init_data(model, pitch=pitch0, forward=False)
+        else:
+            data = self.robot.init_data(model, pitch=pitch0, x=des.q[0], yaw=des.yaw,
+                                        qvel=self.robot.rolling_qvel(des.q[2], des.yaw),
+                                        forward=False)
         meas = self.robot.measure(data)
-        des = self._desired(ref, task_id, jnp.zeros((), jnp.float32))
         tau_lqr = controller(meas, des, self._gains(K)).tau_lqr
         ex = des.q[0] - meas.x
         info = {
@@ -207,7 +219,7 @@ class SatyrrEnv(Env):
             "task_id": task_id,
             "mask_id": mask_id,
             "lqr_on": lqr_on,
-            "t": jnp.zeros((), jnp.int32),
+            "t": t0,
             "prev_tau": jnp.zeros(3, jnp.float32),
             "x_err_hist": jnp.full(3, ex, jnp.float32),
             "xdot_hist": jnp.full(3, meas.xdot, jnp.float32),

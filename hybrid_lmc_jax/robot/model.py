@@ -204,6 +204,18 @@ class Satyrr:
         qpos = qpos.at[i.qpos_wheel_l].set(wheel).at[i.qpos_wheel_r].set(wheel)
         return qpos
 
+    def rolling_qvel(self, xdot, yaw=0.0) -> jax.Array:
+        """qvel of the upright robot rolling without slip at forward speed ``xdot`` (m/s)
+        along heading ``yaw``: the base's world-frame velocity and both wheels at
+        xdot / r (x_w = r (wheel + pitch), pitch rate zero); everything else at rest."""
+        i = self.idx
+        lin = i.qvel_ang - 3  # the free joint's linear velocity (world frame)
+        qvel = jnp.zeros(self.mj_model.nv, jnp.float32)
+        v = jnp.stack([xdot * jnp.cos(yaw), xdot * jnp.sin(yaw), jnp.zeros_like(xdot)])
+        spin = xdot / P.R_WHEEL
+        return qvel.at[lin:lin + 3].set(v).at[i.qvel_wheel_l].set(spin).at[
+            i.qvel_wheel_r].set(spin)
+
     def init_data(self, model=None, pitch=0.0, x=0.0, yaw=0.0, qvel=None, forward=True):
         """MJX data at rest (or with ``qvel``) in the standing configuration.
 

@@ -250,7 +250,7 @@ def state_sharding(shapes: TrainState, n_dev: int, n_runs: int, num_envs: int,
     return rep.replace(
         agent=agent, buffer=buffer,
         env_state=jax.tree_util.tree_map(lambda _: per_env, shapes.env_state),
-        ep_return=per_env, ep_length=per_env, first_cut=per_env)
+        ep_return=per_env, ep_length=per_env)
 
 
 def _batch_sharding(layout: str, n_dev: int, batch_size: int):

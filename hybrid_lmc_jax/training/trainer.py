@@ -16,12 +16,14 @@ at the start of each iteration (new physical parameters, reference and initial l
 env that ends twice within one iteration restarts from the same pool entry both times
 (only possible when ``collect_steps`` exceeds the shortest episode).
 
-Staggered first episodes (``stagger``, on by default): all envs start at t = 0 together,
-and with fixed-length episodes they would stay in lockstep: 512 envs x 250,000 env steps
-is 488 ticks per env, so no transition after t = 4.9 s of a 10 s episode would ever reach
-the buffer. Each env's first episode is therefore cut (a truncation: learners bootstrap
-through it) at a tick drawn uniformly in [1, episode ticks]; later episodes run their full
-length, out of phase. Cut first episodes are not counted in the episode statistics.
+Staggered first episodes (``stagger``, on by default): if all envs started at t = 0 they
+would stay in lockstep through fixed-length episodes, and a run of fewer ticks per env
+than an episode would never see the episode's end: 512 envs x 250,000 env steps is 488
+ticks per env, so no transition after t = 4.9 s of a 10 s episode would reach the buffer.
+Each env's first episode therefore starts at a tick drawn uniformly in [0, episode
+ticks), on its reference (``SatyrrEnv.reset_with(start_tick=...)``: at x_des, rolling at
+xdot_des), and ends at the usual time limit; later episodes start at t = 0, out of phase.
+Only episodes that started at t = 0 count in the episode statistics (falls: all).
 
 Algorithm 1's "Select a single agent randomly among M policies" is read two ways, chosen
 by ``agent_selection``: ``"all"`` (default, as the BCF authors' code does): every member
@@ -91,7 +93,7 @@ class TrainConfig:
     eval_trials: int = 8
     checkpoint_every: int = 5  # chunks between checkpoints
     checkpoint_buffer: bool = True  # include the replay buffer (needed for exact resume)
-    stagger: bool = True  # cut each env's first episode at a random tick (module docstring)
+    stagger: bool = True  # start each env's first episode at a random tick (module docstring)
     seed: int = 0
 
     def __post_init__(self):
@@ -141,7 +143,6 @@ class TrainState:
     env_steps: jax.Array  # int32
     ep_return: jax.Array  # (num_envs,) running return of each env's episode
     ep_length: jax.Array  # (num_envs,)
-    first_cut: jax.Array  # (num_envs,) int32: tick that ends an env's first episode; 0: none
     phys_lo: jax.Array  # (4,) mass, gear, friction, com
     phys_hi: jax.Array  # (4,)
     task_id: jax.Array  # int32: the run's task, an index into the env's tasks
@@ -209,22 +210,20 @@ def _draw_phys(key, lo, hi, n) -> ParamBatch:
     return ParamBatch(p[:, 0], p[:, 1], p[:, 2], p[:, 3])
 
 
-def _reset_pool(env, key, lo, hi, n, task_id, lqr_on, mask_id):
+def _reset_pool(env, key, lo, hi, n, task_id, lqr_on, mask_id, stagger=False):
+    """n fresh resets; ``stagger``: each starts at its own uniform tick (the first
+    episodes, module docstring)."""
     k_phys, k_reset = jax.random.split(key)
+    ticks = jnp.zeros((n,), jnp.int32)
+    if stagger:
+        ticks = jax.random.randint(jax.random.fold_in(k_reset, 1), (n,), 0,
+                                   env.episode_steps, jnp.int32)
 
-    def reset(k, p):
-        return env.reset_with(k, p, None, None, task_id, lqr_on, mask_id)
+    def reset(k, p, t):
+        return env.reset_with(k, p, None, None, task_id, lqr_on, mask_id,
+                              start_tick=t if stagger else None)
 
-    return jax.vmap(reset)(jax.random.split(k_reset, n), _draw_phys(k_phys, lo, hi, n))
-
-
-def _first_cuts(cfg: TrainConfig, env, key) -> jax.Array:
-    """Per env, the tick that cuts its first episode, uniform in [1, episode ticks]; zeros
-    (no cut) without ``stagger``."""
-    n, ticks = cfg.num_envs, env.episode_steps
-    if not cfg.stagger:
-        return jnp.zeros((n,), jnp.int32)
-    return jax.random.randint(key, (n,), 1, ticks + 1, jnp.int32)
+    return jax.vmap(reset)(jax.random.split(k_reset, n), _draw_phys(k_phys, lo, hi, n), ticks)
 
 
 def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi, task_id,
@@ -235,10 +234,9 @@ def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi, task_id,
     mask_id = jnp.asarray(mask_id, jnp.int32)
     n = cfg.num_envs
     return TrainState(
-        first_cut=_first_cuts(cfg, env, jax.random.fold_in(k_env, 1)),
         agent=_agent_init(cfg, sz, k_agent),
         buffer=buffer_init(_example_transition(sz), cfg.buffer_size),
-        env_state=_reset_pool(env, k_env, lo, hi, n, task_id, lqr_on, mask_id),
+        env_state=_reset_pool(env, k_env, lo, hi, n, task_id, lqr_on, mask_id, cfg.stagger),
         key=k_run,
         iteration=jnp.zeros((), jnp.int32),
         env_steps=jnp.zeros((), jnp.int32),
@@ -271,21 +269,20 @@ class _Tick(NamedTuple):
 
 
 def collect_tick(spec: PolicySpec, env, actor_params, pool, carry, key):
-    st, ep_ret, ep_len, first_cut = carry
+    st, ep_ret, ep_len = carry
     keys = jax.random.split(key, ep_ret.shape[0])
     a, var_pi = jax.vmap(act, in_axes=(None, None, 0, 0, 0))(
         spec, actor_params, st.obs, st.info["tau_lqr"], keys)
     nxt = jax.vmap(env.step)(st, a)
     tr = Transition(st.obs, a, nxt.reward, nxt.obs, 1.0 - nxt.done)
-    ended = jnp.maximum(nxt.done, nxt.info["truncation"])  # a fall or the time limit
-    cut = jnp.where(nxt.info["t"] == first_cut, 1.0, 0.0)  # a staggered first episode
-    end = jnp.maximum(ended, cut)
+    end = jnp.maximum(nxt.done, nxt.info["truncation"])  # a fall or the time limit
     ret = ep_ret + nxt.reward
-    tick = _Tick(tr, jnp.mean(nxt.reward), jnp.mean(var_pi), jnp.sum(ended * ret),
-                 jnp.sum(ended), jnp.sum(nxt.done))
+    # counted: episodes that started at t = 0 (not a staggered first one)
+    whole = end * (nxt.info["t"].astype(jnp.float32) == ep_len + 1.0)
+    tick = _Tick(tr, jnp.mean(nxt.reward), jnp.mean(var_pi), jnp.sum(whole * ret),
+                 jnp.sum(whole), jnp.sum(nxt.done))
     st = _select_envs(end, pool, nxt)
-    carry = (st, jnp.where(end > 0, 0.0, ret), jnp.where(end > 0, 0.0, ep_len + 1.0),
-             jnp.where(end > 0, 0, first_cut))
+    carry = (st, jnp.where(end > 0, 0.0, ret), jnp.where(end > 0, 0.0, ep_len + 1.0))
     return carry, tick
 
 
@@ -329,8 +326,8 @@ def iteration(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState
     pool = _reset_pool(env, k_pool, ts.phys_lo, ts.phys_hi, cfg.num_envs, ts.task_id,
                        ts.lqr_on, ts.mask_id)
     tick = functools.partial(collect_tick, spec, env, ts.agent.actor_params, pool)
-    carry = (ts.env_state, ts.ep_return, ts.ep_length, ts.first_cut)
-    (env_state, ep_ret, ep_len, first_cut), ticks = jax.lax.scan(
+    carry = (ts.env_state, ts.ep_return, ts.ep_length)
+    (env_state, ep_ret, ep_len), ticks = jax.lax.scan(
         tick, carry, jax.random.split(k_collect, cfg.collect_steps))
     flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), ticks.transition)
     buffer = buffer_insert(ts.buffer, flat)
@@ -351,7 +348,7 @@ def iteration(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState
     }
     ts = ts.replace(agent=agent, buffer=buffer, env_state=env_state, key=key,
                     iteration=ts.iteration + 1, env_steps=env_steps, ep_return=ep_ret,
-                    ep_length=ep_len, first_cut=first_cut)
+                    ep_length=ep_len)
     return ts, metrics
 
 
