@@ -129,14 +129,12 @@ def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
         log(f"retraining in {work_dir}: its config differs")
         shutil.rmtree(work_dir)
     res = loop.train_loop(cfg, runs, work_dir, resume=reuse, progress=False, log=log)
-    records = res.records
-    if reuse:
-        records = read_jsonl(os.path.join(work_dir, "metrics.jsonl"))
-    wall = time.monotonic() - t0
     path = os.path.join(work_dir, "metrics.jsonl")
-    train_s = training_seconds(read_jsonl(path)) if os.path.isfile(path) else 0.0
-    return Trained(runs, res.state.agent.actor_params, records, res.program.trainer.spec,
-                   res.program.trainer.env.config, wall, res.program, train_s)
+    logged = read_jsonl(path) if os.path.isfile(path) else []  # every invocation's records
+    wall = time.monotonic() - t0
+    return Trained(runs, res.state.agent.actor_params, logged if reuse else res.records,
+                   res.program.trainer.spec, res.program.trainer.env.config, wall,
+                   res.program, training_seconds(logged))
 
 
 def case_batch(names=CASE_NAMES) -> ParamBatch:

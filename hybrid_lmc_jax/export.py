@@ -49,7 +49,6 @@ from hybrid_lmc_jax.robot import params as P
 from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes, to_jsonable
 
 FORMAT = deploy.FORMAT
-PRETRAINED_NAME = "pretrained_hybrid_lmc.npz"
 # realistic scales of the golden observations, by entry name (m, rad, m/s, rad/s, N m)
 _GOLDEN_STD = {"x": 0.3, "theta": 0.3, "xdot": 0.5, "thetadot": 1.0, "tau_lqr_prev": 1.0,
                "tau_phi_prev": 1.0, "tau_c_prev": 1.0, "x_des": 0.3, "theta_des": 0.0,
@@ -317,7 +316,7 @@ def pretrained_path() -> str:
 
 def resolve_policy_path(name_or_path) -> str:
     """``"pretrained"`` -> :func:`pretrained_path` (ValueError if not shipped); else the path."""
-    if os.fspath(name_or_path) == "pretrained":
+    if os.fspath(name_or_path) == deploy.PRETRAINED:
         path = pretrained_path()
         if not os.path.isfile(path):
             raise ValueError("no pretrained policy shipped in this install")
