@@ -103,3 +103,19 @@ def test_table2_best_method_ranks_fallen_methods_last():
     for m in METHOD_ORDER:
         cell[m]["fell_trials"] = 1
     assert T2.best_method(cell) == "ddpg"  # all fell: the lowest RMSE
+
+
+def test_stagger_ab_report_pairs_the_two_arms_curves(tmp_path):
+    import stagger_ab
+
+    for arm, rmse in (("on", (0.2, 0.1)), ("off", (0.3, 0.25))):
+        d = tmp_path / "work" / arm
+        d.mkdir(parents=True)
+        cfg = {"num_envs": 4, "total_steps": 40, "seed": 0, "eval_trials": 2}
+        (d / "config.json").write_text(json.dumps({"train_config": cfg}))
+        (d / "metrics.jsonl").write_text("".join(
+            json.dumps({"env_steps": 20.0 * (i + 1), "eval_rmse_position": r,
+                        "eval_return": 100.0 + i}) + "\n" for i, r in enumerate(rmse)))
+    md = open(stagger_ab.report(str(tmp_path / "work"), str(tmp_path))).read()
+    assert "| 20 | 0.2000 | 0.3000 | 100.0 | 100.0 |" in md
+    assert "| 40 | 0.1000 | 0.2500 | 101.0 | 101.0 |" in md and "4 envs x 10 ticks" in md
