@@ -34,7 +34,14 @@ def config(envs: int, ticks: int, stagger: bool):
                   eval_trials=8, stagger=stagger, checkpoint_every=100)
 
 
-def report(work: str, out_dir: str) -> str:
+def lqr_rmse(envs: int, ticks: int) -> float:
+    """The LQR's position RMSE on the arms' own evaluation (same trials and keys)."""
+    from hybrid_lmc_jax.bench import lqr_evaluation
+
+    return float(lqr_evaluation(config(envs, ticks, True))["eval_rmse_position"])
+
+
+def report(work: str, out_dir: str, lqr: float) -> str:
     curves = {arm: read_jsonl(os.path.join(work, arm, "metrics.jsonl")) for arm in ARMS}
     cfg = json.load(open(os.path.join(work, "on", "config.json")))["train_config"]
     lines = ["# Staggered first episodes: A/B (Hybrid LMC, velocity, case 1)\n",
@@ -43,6 +50,7 @@ def report(work: str, out_dir: str) -> str:
              f"ticks each (an episode is 1,000), 16 gradient steps of batch 256 per tick, "
              f"M = 10, seed {cfg['seed']}, evaluation: {cfg['eval_trials']} trials of the "
              f"whole 10 s episode after every chunk of 100 ticks",
+             f"- the LQR alone on the same evaluation: {lqr:.4f} m",
              "- one seed per arm: a first look, not a result\n",
              "| env steps | position RMSE, stagger on (m) | stagger off (m) | return on | "
              "return off |", "|---|---|---|---|---|"]
@@ -67,7 +75,13 @@ def main(argv=None) -> int:
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     a = p.parse_args(argv)
     if a.report:
-        print(f"wrote {report(a.work_dir, a.out_dir)}")
+        missing = [arm for arm in ARMS
+                   if not os.path.isfile(os.path.join(a.work_dir, arm, "metrics.jsonl"))]
+        if missing:
+            print(f"stagger_ab.py: error: no metrics.jsonl of arm(s) {', '.join(missing)} in "
+                  f"{a.work_dir}: run --arm first", file=sys.stderr)
+            return 2
+        print(f"wrote {report(a.work_dir, a.out_dir, lqr_rmse(a.envs, a.ticks))}")
         return 0
     cfg = config(a.envs, a.ticks, ARMS[a.arm])
     try:

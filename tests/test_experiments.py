@@ -116,6 +116,7 @@ def test_stagger_ab_report_pairs_the_two_arms_curves(tmp_path):
         (d / "metrics.jsonl").write_text("".join(
             json.dumps({"env_steps": 20.0 * (i + 1), "eval_rmse_position": r,
                         "eval_return": 100.0 + i}) + "\n" for i, r in enumerate(rmse)))
-    md = open(stagger_ab.report(str(tmp_path / "work"), str(tmp_path))).read()
+    md = open(stagger_ab.report(str(tmp_path / "work"), str(tmp_path), 0.123)).read()
     assert "| 20 | 0.2000 | 0.3000 | 100.0 | 100.0 |" in md
     assert "| 40 | 0.1000 | 0.2500 | 101.0 | 101.0 |" in md and "4 envs x 10 ticks" in md
+    assert "the LQR alone on the same evaluation: 0.1230 m" in md
