@@ -214,14 +214,11 @@ def _reset_pool(env, key, lo, hi, n, task_id, lqr_on, mask_id, stagger=False):
     """n fresh resets; ``stagger``: each starts at its own uniform tick (the first
     episodes, module docstring)."""
     k_phys, k_reset = jax.random.split(key)
-    ticks = jnp.zeros((n,), jnp.int32)
-    if stagger:
-        ticks = jax.random.randint(jax.random.fold_in(k_reset, 1), (n,), 0,
-                                   env.episode_steps, jnp.int32)
+    ticks = (jax.random.randint(jax.random.fold_in(k_reset, 1), (n,), 0, env.episode_steps,
+                                jnp.int32) if stagger else None)  # None: tick 0, at rest
 
     def reset(k, p, t):
-        return env.reset_with(k, p, None, None, task_id, lqr_on, mask_id,
-                              start_tick=t if stagger else None)
+        return env.reset_with(k, p, None, None, task_id, lqr_on, mask_id, start_tick=t)
 
     return jax.vmap(reset)(jax.random.split(k_reset, n), _draw_phys(k_phys, lo, hi, n), ticks)
 
