@@ -1,0 +1,183 @@
+"""Where an ensemble update's time goes: a device trace of trainer.update_phase for M = 1
+and M = 10 members (bench section 2's program), summed per kernel.
+
+Bench section 2 measures M = 10 at 1.86 x the cost of M = 1 per update (batch 256, an
+H100; the target is <= 1.5 x). This script asks why: it traces ``reps`` calls of U
+updates with ``jax.profiler`` (a Perfetto JSON trace), and reports per update the wall
+time, the device's busy time (the union of its kernel intervals), the number of kernels
+launched, and the kernels that take the most time, for each M. Wall minus busy is time
+the device waited on the host or on launches.
+
+    python experiments/update_profile.py            # M = 1, 10 at batch 256 (GPU)
+    python experiments/update_profile.py --quick    # a CPU smoke run (host events only)
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import os
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import common as C  # noqa: E402
+
+from hybrid_lmc_jax import bench  # noqa: E402
+
+
+def trace_events(log_dir: str) -> list[dict]:
+    """The complete ('X') events of the newest Perfetto trace under ``log_dir``, each with
+    its process name as ``proc``."""
+    paths = sorted(glob.glob(os.path.join(log_dir, "**", "perfetto_trace.json.gz"),
+                             recursive=True), key=os.path.getmtime)
+    if not paths:
+        raise RuntimeError(f"no perfetto_trace.json.gz under {log_dir}")
+    with gzip.open(paths[-1], "rt") as f:
+        d = json.load(f)
+    events = d["traceEvents"] if isinstance(d, dict) else d
+    def names(kind):
+        return {(e["pid"], e.get("tid")) if kind == "thread_name" else e["pid"]:
+                e.get("args", {}).get("name", "")
+                for e in events if e.get("ph") == "M" and e.get("name") == kind}
+
+    procs, threads = names("process_name"), names("thread_name")
+    return [dict(e, proc=procs.get(e.get("pid"), ""),
+                 thread=threads.get((e.get("pid"), e.get("tid")), ""))
+            for e in events if e.get("ph") == "X" and "dur" in e]
+
+
+def busy_us(events: list[dict]) -> float:
+    """Length of the union of the events' [ts, ts + dur) intervals (microseconds)."""
+    total, end = 0.0, -float("inf")
+    for s, d in sorted((float(e["ts"]), float(e["dur"])) for e in events):
+        if s + d > end:
+            total += s + d - max(s, end)
+            end = s + d
+    return total
+
+
+def summarize(events: list[dict], updates: int, top: int) -> dict:
+    """Per-update figures of the device's kernels (the events on its stream threads; its
+    other threads repeat them as XLA modules and ops), or, when the trace has no device
+    (CPU), the host's events without a busy time (they nest: Python, dispatch, thunks)."""
+    dev = [e for e in events if "/device:" in e["proc"]]
+    streams = [e for e in dev if "stream" in e["thread"].lower()]
+    kind = "device" if dev else "host"
+    ev = streams or dev or [e for e in events if "/host:" in e["proc"]]
+    threads = collections.Counter(f"{e['proc']} | {e['thread']}" for e in events)
+    by_name: dict[str, list[float]] = collections.defaultdict(lambda: [0.0, 0])
+    for e in ev:
+        by_name[e["name"]][0] += float(e["dur"])
+        by_name[e["name"]][1] += 1
+    rows = sorted(by_name.items(), key=lambda kv: -kv[1][0])[:top]
+    return {"events": kind, "threads": dict(threads.most_common(20)),
+            "busy_us_per_update": busy_us(ev) / updates if dev else None,
+            "kernels_per_update": len(ev) / updates,
+            "top": [{"name": n, "us_per_update": t / updates, "count_per_update": c / updates}
+                    for n, (t, c) in rows]}
+
+
+def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
+            log_dir: str) -> dict:
+    import jax
+
+    init, step = bench._update_program(members, batch, hidden, updates, buffer.size.item())
+    agent = bench._block(init(jax.random.PRNGKey(members)))
+    compiled, compile_s = bench._compile(step, agent, buffer, jax.random.PRNGKey(0))
+    for i in range(2):  # warm-up
+        agent, _ = bench._block(compiled(agent, buffer, jax.random.PRNGKey(100 + i)))
+    d = os.path.join(log_dir, f"M{members}_B{batch}")
+    walls = []
+    with jax.profiler.trace(d, create_perfetto_trace=True):
+        for i in range(reps):
+            t, (agent, _) = _wall(compiled, agent, buffer, jax.random.PRNGKey(200 + i))
+            walls.append(t)
+    row = summarize(trace_events(d), updates * reps, top=12)
+    row.update(members=members, batch=batch, compile_s=compile_s,
+               wall_us_per_update=1e6 * bench._median(walls) / updates)
+    return row
+
+
+def _wall(compiled, *args):
+    import time
+
+    t = time.perf_counter()
+    out = bench._block(compiled(*args))
+    return time.perf_counter() - t, out
+
+
+def report(rows: list[dict], env: dict, params: dict) -> str:
+    lines = ["# Where an ensemble update's time goes (trainer.update_phase)\n",
+             f"- device: {env['card']} ({env['platform']}); commit {env['git_commit'][:7]}; "
+             f"{env['date']}; jax {env['versions'].get('jax')}",
+             f"- {params['updates']} updates per call, {params['reps']} traced calls, "
+             f"hidden {params['hidden']}, obs 15, act 1, buffer {params['buffer']:,}; "
+             "per update: the median call's wall time / U, and from the trace the "
+             f"{rows[0]['events']}'s busy time (union of its events) and event count\n",
+             "| M | batch | wall (us) | busy (us) | wall - busy (us) | events | compile (s) |",
+             "|---|---|---|---|---|---|---|"]
+    def us(x):
+        return "n/a" if x is None else f"{x:.1f}"
+
+    for r in rows:
+        w, b = r["wall_us_per_update"], r["busy_us_per_update"]
+        lines.append(f"| {r['members']} | {r['batch']} | {w:.1f} | {us(b)} | "
+                     f"{us(None if b is None else w - b)} | {r['kernels_per_update']:.1f} | "
+                     f"{r['compile_s']:.1f} |")
+    if len(rows) >= 2:
+        a, b = rows[0], rows[-1]
+        ratio = (f", busy {b['busy_us_per_update'] / a['busy_us_per_update']:.2f} x"
+                 if a["busy_us_per_update"] else "")
+        lines.append(f"\nM={b['members']} / M={a['members']}: wall "
+                     f"{b['wall_us_per_update'] / a['wall_us_per_update']:.2f} x{ratio}")
+    for r in rows:
+        lines += [f"\n## M = {r['members']}, batch {r['batch']}: top events per update\n",
+                  "| us | count | name |", "|---|---|---|"]
+        lines += [f"| {t['us_per_update']:.2f} | {t['count_per_update']:.1f} | "
+                  f"`{t['name'][:90]}` |" for t in r["top"]]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="a small CPU smoke run")
+    p.add_argument("--members", default="1,10", help="comma-separated member counts")
+    p.add_argument("--batch", type=int, default=None)
+    p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
+    p.add_argument("--work-dir", default=None, help="where the traces go (default: a temp dir)")
+    a = p.parse_args(argv)
+    try:
+        members = [int(m) for m in a.members.split(",")]
+        assert members and min(members) >= 1
+    except (ValueError, AssertionError):
+        print(f"update_profile: --members must be positive integers, got {a.members!r}",
+              file=sys.stderr)
+        return 2
+    import jax
+
+    hidden, updates, cap, reps = ((32, 32), 4, 4_096, 2) if a.quick else ((256, 256), 50,
+                                                                          1_000_000, 3)
+    batch = a.batch or (32 if a.quick else 256)
+    buffer = bench._block(bench._random_buffer(cap, 15, 1, jax.random.PRNGKey(1)))
+    log_dir = a.work_dir or tempfile.mkdtemp(prefix="update_profile_")
+    rows = [profile(m, batch, hidden, updates, buffer, reps, log_dir) for m in members]
+    for r in rows:
+        busy = r["busy_us_per_update"]
+        print(f"M={r['members']}: {r['wall_us_per_update']:.1f} us/update wall"
+              + ("" if busy is None else f", {busy:.1f} us busy on the device")
+              + f", {r['kernels_per_update']:.1f} {r['events']} events")
+    env = bench.environment_record(bench.device_info(), None)
+    params = {"updates": updates, "reps": reps, "hidden": list(hidden), "buffer": cap}
+    name = "update_profile_quick" if a.quick else "update_profile"
+    C.write(a.out_dir, name + ".json", json.dumps(bench.clean_json(
+        {"environment": env, "params": params, "rows": rows}), indent=1))
+    C.write(a.out_dir, name + ".md", report(rows, env, params))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
