@@ -1,0 +1,77 @@
+"""experiments/update_profile.py: the trace reduction on synthetic Perfetto traces."""
+
+import gzip
+import json
+import os
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "experiments"))
+
+import update_profile as U  # noqa: E402
+
+
+def _trace(tmp_path, events):
+    d = tmp_path / "plugins" / "profile" / "run"
+    d.mkdir(parents=True)
+    with gzip.open(d / "perfetto_trace.json.gz", "wt") as f:
+        json.dump({"traceEvents": events}, f)
+    return str(tmp_path)
+
+
+def _meta(kind, pid, name, tid=None):
+    e = {"ph": "M", "name": kind, "pid": pid, "args": {"name": name}}
+    return e if tid is None else dict(e, tid=tid)
+
+
+def test_busy_is_the_union_of_intervals():
+    ev = [{"ts": 0, "dur": 10}, {"ts": 5, "dur": 10}, {"ts": 30, "dur": 5},
+          {"ts": 31, "dur": 1}]
+    assert U.busy_us(ev) == pytest.approx(20.0)
+    assert U.busy_us([]) == 0.0
+
+
+def test_device_kernels_come_from_stream_threads(tmp_path):
+    gpu, host = 1, 2
+    events = [_meta("process_name", gpu, "/device:GPU:0"),
+              _meta("process_name", host, "/host:CPU"),
+              _meta("thread_name", gpu, "Stream #13(Compute)", tid=7),
+              _meta("thread_name", gpu, "XLA Modules", tid=8),
+              # the module event spans both kernels: it must not count as a kernel
+              {"ph": "X", "pid": gpu, "tid": 8, "name": "jit_update_phase", "ts": 0,
+               "dur": 100},
+              {"ph": "X", "pid": gpu, "tid": 7, "name": "gemm", "ts": 0, "dur": 30},
+              {"ph": "X", "pid": gpu, "tid": 7, "name": "fusion", "ts": 50, "dur": 10},
+              {"ph": "X", "pid": gpu, "tid": 7, "name": "gemm", "ts": 70, "dur": 30},
+              {"ph": "X", "pid": host, "tid": 1, "name": "python", "ts": 0, "dur": 500}]
+    ev = U.trace_events(_trace(tmp_path, events))
+    s = U.summarize(ev, updates=2, top=5)
+    assert s["events"] == "device"
+    assert s["busy_us_per_update"] == pytest.approx(35.0)  # (30 + 10 + 30) / 2
+    assert s["kernels_per_update"] == pytest.approx(1.5)
+    assert s["top"][0] == {"name": "gemm", "us_per_update": 30.0, "count_per_update": 1.0}
+    assert [t["name"] for t in s["top"]] == ["gemm", "fusion"]
+
+
+def test_host_only_trace_has_no_busy_time(tmp_path):
+    events = [_meta("process_name", 2, "/host:CPU"),
+              {"ph": "X", "pid": 2, "tid": 1, "name": "a", "ts": 0, "dur": 4}]
+    s = U.summarize(U.trace_events(_trace(tmp_path, events)), updates=1, top=3)
+    assert s["events"] == "host" and s["busy_us_per_update"] is None
+    md = U.report([dict(s, members=1, batch=8, compile_s=1.0, wall_us_per_update=9.0)],
+                  {"card": "cpu", "platform": "cpu", "git_commit": "abcdef0", "date": "d",
+                   "versions": {"jax": "x"}}, {"updates": 1, "reps": 1, "hidden": [8],
+                                               "buffer": 10})
+    assert "| 1 | 8 | 9.0 | n/a | n/a | 1.0 | 1.0 |" in md
+
+
+def test_missing_trace_is_one_clear_error(tmp_path):
+    with pytest.raises(RuntimeError, match="no perfetto_trace"):
+        U.trace_events(str(tmp_path))
+
+
+def test_bad_members_exit_2(capsys):
+    assert U.main(["--members", "0,x"]) == 2
+    assert "--members" in capsys.readouterr().err
