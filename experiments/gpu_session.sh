@@ -7,7 +7,8 @@
 # of /tmp/work included), and every stage is stopped (SIGINT, then a kill 30 s later) at
 # DEADLINE seconds after the start (default 560: under a 600 s call limit), so the last
 # pack always happens.
-#   bench   ARGS -> hlmc bench ARGS
+#   bench   ARGS -> hlmc bench ARGS (--budget: the seconds left less 30, unless given;
+#                   $RES/bench/bench.json, if copied there first, keeps the other sections)
 #   table2  ARGS -> experiments/table2_benchmark.py ARGS
 #   exp     NAME ARGS -> experiments/NAME.py ARGS
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
@@ -38,7 +39,10 @@ run_stage() {
   local left=$((DEADLINE - ($(date +%s) - START)))
   [ $left -gt 10 ] || { echo "no time left for stage $stage"; return 124; }
   case $stage in
-    bench) go bench env -u JAX_COMPILATION_CACHE_DIR \
+    bench) # a section cut by the deadline is lost: without --budget, each section gets the
+           # time left (bench stops between measurements, brax's SAC between evaluations)
+           [[ " $* " == *" --budget "* ]] || set -- "$@" --budget $((left - 30))
+           go bench env -u JAX_COMPILATION_CACHE_DIR \
              python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench ;;  # real compiles
     table2) go table2 python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 \
               --work-dir /tmp/work ;;
