@@ -13,10 +13,20 @@ whole table is three compilations.
 
     python experiments/table2_benchmark.py            # full size (GPU)
     python experiments/table2_benchmark.py --quick    # minutes on a CPU (a smoke run)
+
+Every group's evaluated cells, curves and training seconds are saved to
+OUT/table2_groups/<group>.npz; ``--groups`` trains only some groups and loads the others
+from there, so the table can be made by several short GPU jobs (one group each; the
+last one writes the table):
+
+    python experiments/table2_benchmark.py --groups hybrid_lmc --export-hybrid best.npz
+    python experiments/table2_benchmark.py --groups sac
+    python experiments/table2_benchmark.py --groups ddpg    # writes the table
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import sys
@@ -30,7 +40,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common as C  # noqa: E402
 from paper_values import METHOD_ORDER, TABLE2  # noqa: E402
 
+from hybrid_lmc_jax.bench import clean_json  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
+from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes  # noqa: E402
 
 NAMES = {"lqr": "LQR", "ddpg": "DDPG", "sac": "SAC", "ddpg_lqr": "DDPG+LQR",
          "sac_lqr": "SAC+LQR", "bcf": "BCF", "hybrid_lmc": "Hybrid LMC"}
@@ -41,20 +53,80 @@ GROUPS = (  # (program method, [(method, training tasks)])
 )
 
 
-def train_and_evaluate(sz, work):
+GROUP_NAMES = tuple(g for g, _ in GROUPS)
+
+
+def group_runs(prog_method: str, members, sz):
+    cfg = C.train_config(prog_method, C.TASKS, sz)
+    return cfg, [r for m, tasks in members for r in loop.make_runs(cfg, sz.seeds, tasks=tasks,
+                                                                   methods=(m,))]
+
+
+def _size_key(sz, quick: bool) -> list:
+    return [sz.seeds, sz.steps, sz.trials, sz.episode_time, bool(quick)]
+
+
+def save_group(store: str, name: str, sz, quick: bool, runs, cells, records, train_s) -> str:
+    """One trained and evaluated group of Table II as ``store/<name>.npz`` (its cells, the
+    first trials' trajectories, its curves and training seconds), so the table can be
+    assembled from groups trained by separate invocations (e.g. separate GPU jobs)."""
+    meta = {"size": _size_key(sz, quick), "runs": [[r.method, r.task, r.seed] for r in runs],
+            "train_s": train_s, "records": records, "commit": C.git_commit(),
+            "device": jax.devices()[0].device_kind}
+    arrays = {"rmse": cells.rmse, "fell": cells.fell, "lasted": cells.lasted,
+              "ret": cells.ret, "dt": np.float64(cells.dt),
+              **{f"traj_{k}": v for k, v in cells.traj.items()}}
+    buf = io.BytesIO()
+    np.savez_compressed(buf, meta=np.asarray(json.dumps(clean_json(meta))), **arrays)
+    os.makedirs(store, exist_ok=True)
+    return atomic_write_bytes(os.path.join(store, name + ".npz"), buf.getvalue())
+
+
+def load_group(store: str, name: str, sz, quick: bool, runs):
+    """(cells, records, train_s) of a saved group of the same size and runs, else None
+    (with the reason printed)."""
+    path = os.path.join(store, name + ".npz")
+    if not os.path.isfile(path):
+        return None
+    with np.load(path) as z:
+        meta = json.loads(str(z["meta"]))
+        want = [[r.method, r.task, r.seed] for r in runs]
+        if meta["size"] != _size_key(sz, quick) or meta["runs"] != want:
+            print(f"table2: ignoring {path}: it was made for another size or runs "
+                  f"(size {meta['size']}, this run {_size_key(sz, quick)})")
+            return None
+        traj = {k[5:]: z[k] for k in z.files if k.startswith("traj_")}
+        cells = C.Cells(z["rmse"], z["fell"], z["lasted"], z["ret"], traj, float(z["dt"]))
+    print(f"table2: group {name} from {path} (trained at {meta['commit']} on {meta['device']})")
+    return cells, meta["records"], float(meta["train_s"])
+
+
+def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False):
     """{method: {"train_task": [...], "cells": Cells (policy, task, case, trial)}}, the
-    curves, and the trainings' seconds over all invocations."""
-    out, records, train_s = {}, [], 0.0
+    curves, the trainings' seconds over all invocations, and the groups neither trained
+    here nor found in ``store``. The groups in ``groups`` are trained (or their finished
+    training in ``work`` reused) and evaluated, and saved to ``store``; the others are
+    loaded from ``store``."""
+    out, records, train_s, missing = {}, [], 0.0, []
     for prog_method, members in GROUPS:
-        cfg = C.train_config(prog_method, C.TASKS, sz)
-        runs = [r for m, tasks in members for r in loop.make_runs(cfg, sz.seeds, tasks=tasks,
-                                                                  methods=(m,))]
-        tr = C.train_group(cfg, runs, os.path.join(work, prog_method))
-        records += tr.records
-        train_s += tr.train_s
-        lqr_on = [float(r.method in ("sac_lqr", "ddpg_lqr", "hybrid_lmc")) for r in runs]
-        cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, lqr_on, C.TASKS,
-                                trials=sz.trials)
+        cfg, runs = group_runs(prog_method, members, sz)
+        tr = None
+        if prog_method in groups:
+            tr = C.train_group(cfg, runs, os.path.join(work, prog_method))
+            lqr_on = [float(r.method in ("sac_lqr", "ddpg_lqr", "hybrid_lmc")) for r in runs]
+            cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, lqr_on,
+                                    C.TASKS, trials=sz.trials)
+            got = cells, tr.records, tr.train_s
+            if store:
+                save_group(store, prog_method, sz, quick, runs, *got)
+        else:
+            got = load_group(store, prog_method, sz, quick, runs) if store else None
+            if got is None:
+                missing.append(prog_method)
+                continue
+        cells, recs, secs = got
+        records += recs
+        train_s += secs
         for i, r in enumerate(runs):
             d = out.setdefault(r.method, {"idx": [], "train_task": [], "cells": cells,
                                           "trained": tr, "runs": []})
@@ -65,7 +137,7 @@ def train_and_evaluate(sz, work):
     lqr = C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
                           lqr_only=True)
     out["lqr"] = {"idx": [0], "train_task": [None], "cells": lqr}
-    return out, records, train_s
+    return out, records, train_s, missing
 
 
 def cell_values(res, method, task, case):
@@ -202,10 +274,6 @@ def plot_curves(records, path, task_names=("velocity", "balance")):
 
 
 def _save(fig, path):
-    import io
-
-    from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110)
     atomic_write_bytes(path, buf.getvalue())
@@ -235,14 +303,42 @@ def export_best_hybrid(res, path) -> str:
 DEFAULT_DISCUSSION = ("(Written after reading the numbers; kept when the script reruns.)\n")
 
 
+def parse_groups(text: str) -> tuple[str, ...]:
+    groups = tuple(g.strip() for g in text.split(",") if g.strip())
+    bad = [g for g in groups if g not in GROUP_NAMES]
+    if bad or not groups:
+        raise ValueError(f"--groups: unknown group {', '.join(bad) or '(none given)'}; "
+                         f"choose from {','.join(GROUP_NAMES)}")
+    return groups
+
+
 def main(argv=None) -> int:
-    a = C.parse_args(__doc__.splitlines()[0], argv, extra=[(
-        "--export-hybrid", dict(default=None, metavar="NPZ",
-                                help="export the best Hybrid LMC seed's policy here"))])
+    a = C.parse_args(__doc__.splitlines()[0], argv, extra=[
+        ("--export-hybrid", dict(default=None, metavar="NPZ",
+                                 help="export the best Hybrid LMC seed's policy here")),
+        ("--groups", dict(default=",".join(GROUP_NAMES), metavar="LIST",
+                          help="programs to train and evaluate here (default: all); the "
+                               "others are loaded from OUT/table2_groups/, where every "
+                               "group is saved: one GPU job per group, then the table"))])
+    try:
+        groups = parse_groups(a.groups)
+    except ValueError as e:
+        print(f"table2: {e}", file=sys.stderr)
+        return 2
+    if a.export_hybrid and "hybrid_lmc" not in groups:
+        print("table2: --export-hybrid needs the hybrid_lmc group in --groups", file=sys.stderr)
+        return 2
     sz = C.size(a.quick, a.seeds, a.steps)
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table2")
+    store = os.path.join(a.out_dir, "table2_groups")
     t0 = time.monotonic()
-    res, records, train_s = train_and_evaluate(sz, work)
+    res, records, train_s, missing = train_and_evaluate(sz, work, groups, store, a.quick)
+    if a.export_hybrid:
+        print(f"wrote {export_best_hybrid(res, a.export_hybrid)}")
+    if missing:
+        print(f"table2: groups {', '.join(groups)} saved in {store}; the table needs "
+              f"{', '.join(missing)} too (run again with --groups {','.join(missing)})")
+        return 0
     table = summarize(res)
     dt = res["lqr"]["cells"].dt
     os.makedirs(a.out_dir, exist_ok=True)
@@ -256,6 +352,10 @@ def main(argv=None) -> int:
              "fraction of the episode lasted in parentheses where trials fell) and "
              "[the paper's value]. Hybrid LMC is trained on Task 2 (velocity) only; the "
              "other methods on the task of the table. All trained on case 1.\n"]
+    if set(groups) != set(GROUP_NAMES):
+        parts.append(f"Groups trained in this invocation: {', '.join(groups)}; the others "
+                     f"were loaded from table2_groups/ (trained by earlier invocations; "
+                     f"their training seconds are in the header's total).\n")
     for i, task in enumerate(C.TASKS):
         parts.append(f"## Task {i + 1}: {task}\n\n{markdown_table(table, task)}\n")
     parts += ["## Summary\n\n" + facts(table),
@@ -264,11 +364,9 @@ def main(argv=None) -> int:
     C.write(a.out_dir, "table2_benchmark.md", "\n".join(parts))
     C.write(a.out_dir, "table2_benchmark.json", json.dumps(
         {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
-         "train_s": train_s,
+         "train_s": train_s, "groups_here": list(groups),
          "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick},
         indent=1) + "\n")
-    if a.export_hybrid:
-        print(f"wrote {export_best_hybrid(res, a.export_hybrid)}")
     print(f"wrote {md_path} ({wall:.0f} s)")
     return 0
 

@@ -39,6 +39,33 @@ def test_table2_quick_writes_results(out):
     assert all(v["mean"] > 0 for v in cell.values())
     for png in ("fig5_tracking.png", "fig6ab_learning_curves.png"):
         assert open(os.path.join(out, png), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    # every group is saved; a later invocation assembles the same table from them
+    store = os.path.join(out, "table2_groups")
+    assert sorted(os.listdir(store)) == ["ddpg.npz", "hybrid_lmc.npz", "sac.npz"]
+    os.remove(os.path.join(out, "table2_benchmark.json"))
+    argv = ["--quick", "--steps", "800", "--out-dir", out]
+    assert table2_benchmark.main(argv + ["--groups", "sac"]) == 0  # sac's training reused
+    again = json.load(open(os.path.join(out, "table2_benchmark.json")))
+    assert again["table"] == data["table"] and again["groups_here"] == ["sac"]
+    # a missing group: the trained ones are saved, no table is written
+    os.remove(os.path.join(out, "table2_benchmark.json"))
+    os.remove(os.path.join(store, "hybrid_lmc.npz"))
+    assert table2_benchmark.main(argv + ["--groups", "ddpg"]) == 0
+    assert not os.path.exists(os.path.join(out, "table2_benchmark.json"))
+    # another size does not mix with the saved groups
+    assert table2_benchmark.load_group(store, "sac", table2_benchmark.C.size(True, 2, 800),
+                                       True, []) is None
+
+
+def test_table2_bad_groups_exit_2(capsys, tmp_path):
+    import table2_benchmark
+
+    assert table2_benchmark.main(["--quick", "--groups", "sac,foo",
+                                  "--out-dir", str(tmp_path)]) == 2
+    assert "unknown group foo" in capsys.readouterr().err
+    assert table2_benchmark.main(["--quick", "--groups", "sac", "--export-hybrid",
+                                  str(tmp_path / "p.npz"), "--out-dir", str(tmp_path)]) == 2
+    assert os.listdir(tmp_path) == []
 
 
 @pytest.mark.slow
