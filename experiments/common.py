@@ -37,6 +37,7 @@ from hybrid_lmc_jax.training import loop  # noqa: E402
 from hybrid_lmc_jax.training.checkpoint import atomic_write_text  # noqa: E402
 from hybrid_lmc_jax.training.logs import read_jsonl  # noqa: E402
 from hybrid_lmc_jax.training.presets import preset  # noqa: E402
+from hybrid_lmc_jax.training.trainer import selected_actor  # noqa: E402
 
 TASKS = ("balance", "velocity", "position")  # Tasks 1, 2, 3
 CASE_NAMES = ("case1", "case2", "case3")
@@ -132,7 +133,9 @@ def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
     path = os.path.join(work_dir, "metrics.jsonl")
     logged = read_jsonl(path) if os.path.isfile(path) else []  # every invocation's records
     wall = time.monotonic() - t0
-    return Trained(runs, res.state.agent.actor_params, logged if reuse else res.records,
+    # "we chose the best model from each method" (the paper's Experiments): each run's
+    # actor of its best evaluation during training (trainer.keep_best)
+    return Trained(runs, selected_actor(res.state), logged if reuse else res.records,
                    res.program.trainer.spec, res.program.trainer.env.config, wall,
                    res.program, training_seconds(logged))
 

@@ -229,6 +229,9 @@ class ExportArgs:
                               positional=True, metavar="CHECKPOINT_DIR")
     out: str | None = opt(None, "policy file to write (.npz)", metavar="NPZ")
     run: str | None = opt(None, "which run of a batched training (default: the only one)")
+    select: str = opt("best", "which actor of the latest checkpoint: best (of the "
+                      "evaluations during training, the paper's 'best model'; final when "
+                      "none ran) or final", choices=("best", "final"))
 
 
 def cmd_export(a: ExportArgs) -> int:

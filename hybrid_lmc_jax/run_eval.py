@@ -306,7 +306,8 @@ def export_command(a) -> int:
     from hybrid_lmc_jax.run_train import run_spec_and_env
     from hybrid_lmc_jax.training.checkpoint import CheckpointManager, load_checkpoint
     from hybrid_lmc_jax.training.configio import to_dict
-    from hybrid_lmc_jax.training.loop import build_program
+    from hybrid_lmc_jax.training.loop import build_program, run_state
+    from hybrid_lmc_jax.training.trainer import selected_actor, selection_info
 
     if a.out is None:
         raise UserError("give --out NPZ, the policy file to write")
@@ -337,10 +338,11 @@ def export_command(a) -> int:
     except ValueError as e:
         raise UserError(str(e)) from None
     run = runs[r]
-    actor = jax.tree_util.tree_map(lambda x: x[r], ts.agent.actor_params)
-    spec, env_cfg, actor = run_spec_and_env(prog.trainer, run, actor)
+    one = run_state(ts, r)
+    spec, env_cfg, actor = run_spec_and_env(prog.trainer, run, selected_actor(one, a.select))
     train_config = {**to_dict(prog.trainer.config), "run": run._asdict(),
-                    "checkpoint": os.path.basename(latest), "step": meta.get("step")}
+                    "checkpoint": os.path.basename(latest), "step": meta.get("step"),
+                    **selection_info(one, a.select)}
     try:
         path = export_policy(a.out, spec, actor, env_cfg, train_config)
     except OSError as e:

@@ -106,6 +106,7 @@ def finish_outputs(result, out: str) -> list[str]:
     from hybrid_lmc_jax.training.configio import to_dict
     from hybrid_lmc_jax.training.logs import plot_learning_curve
     from hybrid_lmc_jax.training.loop import run_state
+    from hybrid_lmc_jax.training.trainer import selected_actor, selection_info
 
     prog, paths = result.program, []
     tr = prog.trainer
@@ -114,9 +115,10 @@ def finish_outputs(result, out: str) -> list[str]:
         d = os.path.join(out, run.name) if many else out
         os.makedirs(d, exist_ok=True)
         ts = run_state(result.state, r)
-        spec, env_cfg, params = run_spec_and_env(tr, run, ts.agent.actor_params)
+        spec, env_cfg, params = run_spec_and_env(tr, run, selected_actor(ts))
         paths.append(export_policy(os.path.join(d, "policy.npz"), spec, params, env_cfg,
-                                   {**to_dict(tr.config), "run": run._asdict()}))
+                                   {**to_dict(tr.config), "run": run._asdict(),
+                                    **selection_info(ts, "best")}))
     metrics = os.path.join(out, "metrics.jsonl")
     if os.path.exists(metrics) and os.path.getsize(metrics) > 0:
         paths.append(plot_learning_curve(metrics, os.path.join(out, "learning_curve.png"),

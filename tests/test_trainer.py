@@ -4,6 +4,7 @@ exact resume, memory refusal before allocation, and the non-finite stop."""
 import dataclasses
 import functools
 import os
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -14,7 +15,15 @@ from hybrid_lmc_jax.agents import SACConfig
 from hybrid_lmc_jax.envs import EnvConfig
 from hybrid_lmc_jax.training import loop
 from hybrid_lmc_jax.training.memory import DoesNotFit
-from hybrid_lmc_jax.training.trainer import TrainConfig, iteration, make_train, phys_range
+from hybrid_lmc_jax.training.trainer import (
+    TrainConfig,
+    iteration,
+    keep_best,
+    make_train,
+    phys_range,
+    selected_actor,
+    selection_score,
+)
 
 TINY = TrainConfig(
     method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=1.0), num_envs=4,
@@ -63,6 +72,51 @@ def test_resume_gives_the_same_final_parameters(tmp_path):
         np.testing.assert_array_equal(a, b)
     lines = open(os.path.join(part_dir, "metrics.jsonl")).read().strip().splitlines()
     assert len(lines) == 4  # 2 chunks, then the 2 resumed ones, appended
+    # the best model (the paper's "best model from each method") resumes exactly too
+    for f in ("best_actor", "best_score", "best_env_steps"):
+        for a, b in zip(_leaves(getattr(full.state, f)), _leaves(getattr(rest.state, f)),
+                        strict=True):
+            np.testing.assert_array_equal(a, b)
+    _check_best_model(full)
+
+
+def _check_best_model(res):
+    """best_* hold the evaluation of lowest selection score; selected_actor picks it."""
+    scores = [float(selection_score(r["eval_rmse_position"], r["eval_fell"]))
+              for r in res.records]
+    i = int(np.argmin(scores))  # the first of equal scores is kept (strictly better only)
+    ts = loop.run_state(res.state, 0)
+    assert float(ts.best_score) == pytest.approx(scores[i], rel=1e-6)
+    assert int(ts.best_env_steps) == int(res.records[i]["env_steps"])
+    chosen = _leaves(selected_actor(ts))
+    assert all(np.array_equal(a, b) for a, b in zip(chosen, _leaves(ts.best_actor),
+                                                    strict=True))
+    final = _leaves(selected_actor(ts, "final"))
+    same = all(np.array_equal(a, b) for a, b in zip(chosen, final, strict=True))
+    assert same == (i == len(scores) - 1)
+    fresh = ts.replace(best_score=jnp.asarray(jnp.inf, jnp.float32))  # no evaluation yet
+    assert all(np.array_equal(a, b) for a, b in zip(_leaves(selected_actor(fresh)), final,
+                                                    strict=True))
+    with pytest.raises(ValueError, match="select"):
+        selected_actor(ts, "last")
+
+
+def test_keep_best_keeps_only_strictly_better_scores():
+    params = {"w": jnp.zeros((2, 3))}
+    ts = SimpleNamespace(agent=SimpleNamespace(actor_params=params), best_actor=params,
+                         best_score=jnp.float32(jnp.inf), env_steps=jnp.int32(10),
+                         best_env_steps=jnp.int32(0))
+    ts.replace = lambda **kw: SimpleNamespace(**{**vars(ts), **kw})
+    a = keep_best(ts, jnp.float32(0.5))
+    assert float(a.best_score) == 0.5 and int(a.best_env_steps) == 10
+    a.agent = SimpleNamespace(actor_params={"w": jnp.ones((2, 3))})
+    a.env_steps = jnp.int32(20)
+    a.replace = lambda **kw: SimpleNamespace(**{**vars(a), **kw})
+    b = keep_best(a, jnp.float32(0.5))  # equal: not better
+    assert int(b.best_env_steps) == 10 and float(b.best_actor["w"].sum()) == 0.0
+    c = keep_best(a, jnp.float32(0.25))
+    assert int(c.best_env_steps) == 20 and float(c.best_actor["w"].sum()) == 6.0
+    assert float(selection_score(0.1, 0.5)) == pytest.approx(500.1)
 
 
 def test_buffer_that_cannot_fit_is_refused_before_allocation(tmp_path):

@@ -48,9 +48,11 @@ from hybrid_lmc_jax.training.trainer import (
     Trainer,
     TrainState,
     eval_summary,
+    keep_best,
     make_train,
     phys_range,
     resolved_members,
+    selection_score,
     sizes_of,
 )
 
@@ -140,6 +142,7 @@ class Program(NamedTuple):
     devices: int = 1
     sharding: object = None  # the TrainState's shardings (see state_sharding)
     layout: str = "single"  # single, runs, envs or members (see layout_of)
+    keep_best: object = None  # jitted: (TrainState, scores (runs,)) -> TrainState
 
 
 # Fields that only the host loop reads: programs differing in them compile the same.
@@ -289,7 +292,8 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
     evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi,
                                      ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
                        in_shardings=(sharding,))
-    return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout)
+    keep = jax.jit(jax.vmap(keep_best), in_shardings=(sharding, None), out_shardings=sharding)
+    return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout, keep)
 
 
 def memory_plan(prog: Program) -> str:
@@ -446,6 +450,10 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
                                       f"{last or 'none written yet'}")
             ts = new_ts
             evals = _eval_records(prog, ts) if (c + 1) % cfg.eval_every == 0 else []
+            if evals:
+                ts = prog.keep_best(ts, np.asarray(
+                    [selection_score(e["eval_rmse_position"], e["eval_fell"]) for e in evals],
+                    np.float32))
             recs = _records(m, runs, evals)
             wall = time.monotonic() - t0
             for rec in recs:

@@ -148,6 +148,11 @@ class TrainState:
     task_id: jax.Array  # int32: the run's task, an index into the env's tasks
     lqr_on: jax.Array  # float32: does the run's method execute tau_LQR (sac vs sac_lqr)
     mask_id: jax.Array  # int32: the run's observation mask, an index into env obs_masks
+    # "we chose the best model from each method" (Experiments): the actor parameters of the
+    # run's best evaluation so far (see keep_best), its score and env steps
+    best_actor: Any = None
+    best_score: jax.Array = None  # float32, inf before the first evaluation
+    best_env_steps: jax.Array = None  # int32
 
 
 class Trainer(NamedTuple):
@@ -230,8 +235,9 @@ def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi, task_id,
     task_id, lqr_on = jnp.asarray(task_id, jnp.int32), jnp.asarray(lqr_on, jnp.float32)
     mask_id = jnp.asarray(mask_id, jnp.int32)
     n = cfg.num_envs
+    agent = _agent_init(cfg, sz, k_agent)
     return TrainState(
-        agent=_agent_init(cfg, sz, k_agent),
+        agent=agent,
         buffer=buffer_init(_example_transition(sz), cfg.buffer_size),
         env_state=_reset_pool(env, k_env, lo, hi, n, task_id, lqr_on, mask_id, cfg.stagger),
         key=k_run,
@@ -244,6 +250,9 @@ def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi, task_id,
         task_id=task_id,
         lqr_on=lqr_on,
         mask_id=mask_id,
+        best_actor=agent.actor_params,
+        best_score=jnp.asarray(jnp.inf, jnp.float32),
+        best_env_steps=jnp.zeros((), jnp.int32),
     )
 
 
@@ -387,6 +396,53 @@ def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec):
         return acc
 
     return evaluate
+
+
+def selection_score(eval_rmse_position, eval_fell):
+    """The score of an evaluation for keeping the best model (lower is better): the mean
+    position RMSE, plus 1,000 per fallen fraction of the trials, so an evaluation whose
+    trials fell ranks after every one without falls (Table II's position tracking is the
+    paper's headline)."""
+    return jnp.asarray(eval_rmse_position, jnp.float32) + 1e3 * jnp.asarray(eval_fell,
+                                                                          jnp.float32)
+
+
+def keep_best(ts: TrainState, score) -> TrainState:
+    """Keep the current actor as the best one when ``score`` (this evaluation's
+    :func:`selection_score`) is lower than the best so far (one run; vmap over runs)."""
+    better = score < ts.best_score
+    pick = functools.partial(jnp.where, better)
+    return ts.replace(best_actor=jax.tree_util.tree_map(pick, ts.agent.actor_params,
+                                                        ts.best_actor),
+                      best_score=jnp.where(better, score, ts.best_score),
+                      best_env_steps=jnp.where(better, ts.env_steps, ts.best_env_steps))
+
+
+def selected_actor(ts: TrainState, select: str = "best"):
+    """The actor parameters to evaluate or export: "best" (the best evaluation's; the
+    final ones when no evaluation ran) or "final" (one run or batched over runs)."""
+    if select not in ("best", "final"):
+        raise ValueError(f"select must be 'best' or 'final', got {select!r}")
+    if select == "final" or ts.best_actor is None:
+        return ts.agent.actor_params
+    seen = jnp.isfinite(ts.best_score)
+
+    def pick(b, f):
+        return jnp.where(seen.reshape(seen.shape + (1,) * (b.ndim - seen.ndim)), b, f)
+
+    return jax.tree_util.tree_map(pick, ts.best_actor, ts.agent.actor_params)
+
+
+def selection_info(ts: TrainState, select: str) -> dict:
+    """What :func:`selected_actor` picked for one run, for an export's train_config."""
+    import numpy as np
+
+    score = float(np.asarray(ts.best_score)) if ts.best_score is not None else float("inf")
+    if select == "final" or not np.isfinite(score):
+        return {"selected": "final", "selected_env_steps": int(np.asarray(ts.env_steps))}
+    return {"selected": "best evaluation (lowest position RMSE + 1000 x fallen fraction)",
+            "selected_env_steps": int(np.asarray(ts.best_env_steps)),
+            "selected_score": score}
 
 
 def eval_summary(acc, env) -> dict:
