@@ -398,6 +398,7 @@ def policy_info(path: str) -> dict:
         summary["run"] = run.get("name") if isinstance(run, dict) else run
     if "step" in tc:
         summary["checkpoint_step"] = tc["step"]
+    summary.update({k: tc[k] for k in ("selected", "selected_env_steps") if k in tc})
     return {
         "path": path, "format": s("format"), "exported_by": s("version"),
         "method": s("method"), "fusion": s("fusion"), "learner": s("learner"),
