@@ -338,7 +338,7 @@ def export_command(a) -> int:
     except ValueError as e:
         raise UserError(str(e)) from None
     run = runs[r]
-    one = run_state(ts, r)
+    one = run_state(ts.replace(buffer=None, env_state=None), r)  # those were not loaded
     spec, env_cfg, actor = run_spec_and_env(prog.trainer, run, selected_actor(one, a.select))
     train_config = {**to_dict(prog.trainer.config), "run": run._asdict(),
                     "checkpoint": os.path.basename(latest), "step": meta.get("step"),

@@ -111,7 +111,7 @@ def test_help_of_every_command(capsys):
                      "--plot", "--seed", "--ensemble-only", "--episode-time"],
             "sweep": ["--policy", "--method", "--task", "--mass", "--gear", "--friction",
                       "--com", "--trials", "--out", "--plot", "--json", "--axes"],
-            "export": ["CHECKPOINT_DIR", "--out", "--run"],
+            "export": ["CHECKPOINT_DIR", "--out", "--run", "--select"],
             "info": ["NPZ", "--json"]}
     for name in COMMANDS:
         code, out, _ = _run([name, "--help"], capsys)
@@ -237,11 +237,20 @@ def test_export_writes_the_latest_checkpoints_actor_of_the_chosen_run(files, cap
     assert f"run {runs[1].name}" in text and "checkpoint step 9" in text
     with np.load(out, allow_pickle=False) as z:
         raw = {k: z[k] for k in z.files}
-    actor = state.agent.actor_params["params"]
-    for i in range(3):  # the second run's members, from the latest checkpoint (step 9)
-        for part in ("kernel", "bias"):
-            np.testing.assert_array_equal(raw[f"actor/Dense_{i}/{part}"],
-                                          np.asarray(actor[f"Dense_{i}"][part][1]))
+    final = tmp_path / "final.npz"
+    assert _run(["export", d / "two_runs", "--out", final, "--run", runs[1].name,
+                 "--select", "final"], capsys)[0] == 0
+    with np.load(final, allow_pickle=False) as z:
+        raw_final = {k: z[k] for k in z.files}
+    assert np.isfinite(np.asarray(state.best_score)[1])  # the fake run has a best evaluation
+    for got, tree in ((raw, state.best_actor), (raw_final, state.agent.actor_params)):
+        actor = tree["params"]
+        for i in range(3):  # the second run's members, from the latest checkpoint (step 9)
+            for part in ("kernel", "bias"):
+                np.testing.assert_array_equal(got[f"actor/Dense_{i}/{part}"],
+                                              np.asarray(actor[f"Dense_{i}"][part][1]))
+    assert json.loads(str(raw["train_config"]))["selected"].startswith("best")
+    assert json.loads(str(raw_final["train_config"]))["selected"] == "final"
     assert str(raw["method"]) == "hybrid_lmc" and int(raw["members"]) == 3
     env = json.loads(str(raw["env_config"]))
     assert env["task"] == "balance" and env["params"]["mass"] == pytest.approx(8.05)
