@@ -6,9 +6,10 @@
   buffer 1e6, 500 epochs (2e6 steps), 1,000 warm-up steps, 256x256 networks, M = 10.
 * ``fast`` (default): many envs, bigger batches and fewer, larger updates, for wall-clock
   to a good policy on one GPU; on a CPU the same shape with few envs. The accelerator
-  numbers are reasoned from DESIGN.md's measured H100 update throughput, not yet tuned by
-  a measurement (no GPU run has happened); ``hlmc bench --sections 3 --train ...`` (time
-  to target) is the tool to tune them. The ratio of gradient steps to collected
+  numbers are reasoned from DESIGN.md's measured H100 update throughput and checked at
+  one point on an H100 (experiments/results/gpu_h100_reduced/: chunks of 51,200 env
+  steps per run in 4-6.5 s for 2-12 batched runs), not tuned by a sweep;
+  ``hlmc bench --sections 3 --train ...`` (time to target) is the tool to tune them. The ratio of gradient steps to collected
   transitions (replay ratio) is what governs sample efficiency here. The CPU numbers keep
   a 100,000-step run on a 2-core machine within minutes to half an hour (the CPU Table IV
   run: one 10-member Hybrid LMC training plus its evaluations took 1,505 s in all).
