@@ -9,8 +9,9 @@
   numbers are reasoned from DESIGN.md's measured H100 update throughput and checked at
   one point on an H100 (experiments/results/gpu_h100_reduced/: chunks of 51,200 env
   steps per run in 4-6.5 s for 2-12 batched runs), not tuned by a sweep;
-  ``hlmc bench --sections 3 --train ...`` (time to target) is the tool to tune them. The ratio of gradient steps to collected
-  transitions (replay ratio) is what governs sample efficiency here. The CPU numbers keep
+  ``hlmc bench --sections 3 --train ...`` (time to target) is the tool to tune them. The
+  ratio of gradient steps to collected transitions (replay ratio) is what governs sample
+  efficiency here. The CPU numbers keep
   a 100,000-step run on a 2-core machine within minutes to half an hour (the CPU Table IV
   run: one 10-member Hybrid LMC training plus its evaluations took 1,505 s in all).
 """
