@@ -31,6 +31,7 @@ import json
 import os
 import sys
 import time
+import zipfile
 
 import jax
 import numpy as np
@@ -88,15 +89,19 @@ def load_group(store: str, name: str, sz, quick: bool, runs):
     path = os.path.join(store, name + ".npz")
     if not os.path.isfile(path):
         return None
-    with np.load(path) as z:
-        meta = json.loads(str(z["meta"]))
-        want = [[r.method, r.task, r.seed] for r in runs]
-        if meta["size"] != _size_key(sz, quick) or meta["runs"] != want:
-            print(f"table2: ignoring {path}: it was made for another size or runs "
-                  f"(size {meta['size']}, this run {_size_key(sz, quick)})")
-            return None
-        traj = {k[5:]: z[k] for k in z.files if k.startswith("traj_")}
-        cells = C.Cells(z["rmse"], z["fell"], z["lasted"], z["ret"], traj, float(z["dt"]))
+    try:
+        with np.load(path) as z:
+            meta = json.loads(str(z["meta"]))
+            want = [[r.method, r.task, r.seed] for r in runs]
+            if meta["size"] != _size_key(sz, quick) or meta["runs"] != want:
+                print(f"table2: ignoring {path}: it was made for another size or runs "
+                      f"(size {meta['size']}, this run {_size_key(sz, quick)})")
+                return None
+            traj = {k[5:]: z[k] for k in z.files if k.startswith("traj_")}
+            cells = C.Cells(z["rmse"], z["fell"], z["lasted"], z["ret"], traj, float(z["dt"]))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        print(f"table2: ignoring {path}: unreadable ({type(e).__name__}: {e})")
+        return None
     print(f"table2: group {name} from {path} (trained at {meta['commit']} on {meta['device']})")
     return cells, meta["records"], float(meta["train_s"])
 

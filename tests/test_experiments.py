@@ -6,6 +6,7 @@ import os
 import re
 import sys
 
+import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -55,6 +56,16 @@ def test_table2_quick_writes_results(out):
     # another size does not mix with the saved groups
     assert table2_benchmark.load_group(store, "sac", table2_benchmark.C.size(True, 2, 800),
                                        True, []) is None
+
+
+def test_table2_unreadable_group_file_is_ignored(capsys, tmp_path):
+    import table2_benchmark as T2
+
+    good = tmp_path / "good.npz"
+    np.savez_compressed(good, meta=np.asarray("{}"), rmse=np.zeros(3))
+    (tmp_path / "sac.npz").write_bytes(good.read_bytes()[:40])  # truncated zip
+    assert T2.load_group(str(tmp_path), "sac", T2.C.size(True), True, []) is None
+    assert "unreadable" in capsys.readouterr().out
 
 
 def test_table2_bad_groups_exit_2(capsys, tmp_path):
