@@ -116,9 +116,13 @@ def finish_outputs(result, out: str) -> list[str]:
         os.makedirs(d, exist_ok=True)
         ts = run_state(result.state, r)
         spec, env_cfg, params = run_spec_and_env(tr, run, selected_actor(ts))
+        sel = selection_info(ts, "best")
         paths.append(export_policy(os.path.join(d, "policy.npz"), spec, params, env_cfg,
-                                   {**to_dict(tr.config), "run": run._asdict(),
-                                    **selection_info(ts, "best")}))
+                                   {**to_dict(tr.config), "run": run._asdict(), **sel}))
+        print(f"{run.name}: policy.npz holds the actor of "
+              + (f"the best evaluation, at {sel['selected_env_steps']:,} env steps (score "
+                 f"{sel['selected_score']:.4f})" if sel["selected"] != "final"
+                 else f"the last step ({sel['selected_env_steps']:,}); no evaluation ran"))
     metrics = os.path.join(out, "metrics.jsonl")
     if os.path.exists(metrics) and os.path.getsize(metrics) > 0:
         paths.append(plot_learning_curve(metrics, os.path.join(out, "learning_curve.png"),

@@ -314,3 +314,28 @@ def test_info_of_the_pretrained_policy_names_its_own_runs_task_and_seed(capsys):
     assert code == 0, err
     tr = json.loads(text)["policy"]["training"]
     assert (tr["run"], tr["task"], tr["seed"]) == ("hybrid_lmc_velocity_seed1", "velocity", 1)
+
+
+@pytest.mark.slow
+def test_train_writes_its_outputs_and_exports_the_best_evaluation(capsys, tmp_path):
+    out = tmp_path / "run"
+    code, text, err = _run(["train", "--method", "hybrid_lmc", "--task", "balance",
+                            "--envs", "4", "--steps", "4000", "--members", "2", "--batch",
+                            "16", "--grad-steps", "1", "--buffer", "5000", "--episode-time",
+                            "1", "--out", out, "--no-progress"], capsys)
+    assert code == 0, err
+    for name in ("config.json", "metrics.jsonl", "policy.npz", "learning_curve.png"):
+        assert (out / name).is_file(), name
+    assert any((out / "checkpoints").iterdir())
+    from hybrid_lmc_jax.training.logs import read_jsonl
+    from hybrid_lmc_jax.training.trainer import selection_score
+
+    recs = read_jsonl(str(out / "metrics.jsonl"))
+    assert len(recs) == 2  # two chunks of 2,000 env steps, an evaluation after each
+    scores = [float(selection_score(r["eval_rmse_position"], r["eval_fell"])) for r in recs]
+    best = recs[int(np.argmin(scores))]
+    assert f"at {int(best['env_steps']):,} env steps" in text
+    code, info, _ = _run(["info", out / "policy.npz", "--json"], capsys)
+    training = json.loads(info)["policy"]["training"]
+    assert training["selected"].startswith("best")
+    assert training["selected_env_steps"] == int(best["env_steps"])
