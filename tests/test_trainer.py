@@ -231,3 +231,16 @@ def test_staggered_first_episodes_break_the_lockstep(stagger):
     else:
         assert np.all(s == 0) and np.all(t == 5) and float(m["episodes"]) == 16
     assert np.all(np.asarray(ts.buffer.data.discount)[:16 * 25] == 1.0)  # time limits bootstrap
+
+
+def test_chunk_update_metrics_average_over_the_iterations_that_updated():
+    from hybrid_lmc_jax.training.trainer import _reduce
+
+    m = {"learning": jnp.asarray([0.0, 1.0, 1.0]), "alpha": jnp.asarray([0.0, 0.5, 0.7]),
+         "reward": jnp.asarray([1.0, 2.0, 3.0]), "episodes": jnp.asarray([1.0, 0.0, 2.0])}
+    r = {k: float(v) for k, v in _reduce(m).items()}
+    assert r["alpha"] == pytest.approx(0.6)  # not 0.4: the warm-up iteration's 0 is left out
+    assert r["reward"] == pytest.approx(2.0) and r["episodes"] == 3.0
+    assert r["learning"] == pytest.approx(2 / 3)
+    warm = _reduce({"learning": jnp.zeros(2), "alpha": jnp.zeros(2)})
+    assert float(warm["alpha"]) == 0.0  # no update in the chunk: 0, not NaN

@@ -358,10 +358,25 @@ def iteration(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState
     return ts, metrics
 
 
+_SUMMED = ("ended_return", "episodes", "falls")
+_COLLECTED = ("reward", "var_pi", "learning")  # every iteration has them
+
+
 def _reduce(metrics):
-    """Chunk metrics: sums of counts, means of the rest."""
-    summed = ("ended_return", "episodes", "falls")
-    return {k: (jnp.sum(v) if k in summed else jnp.mean(v)) for k, v in metrics.items()}
+    """Chunk metrics: sums of counts; means of the collection metrics; the update
+    metrics (losses, alpha, ...) averaged over the iterations that updated (0 when none
+    did), so a chunk that ends the warm-up does not show its zeros."""
+    w = metrics["learning"]
+    n = jnp.maximum(jnp.sum(w), 1.0)
+
+    def one(k, v):
+        if k in _SUMMED:
+            return jnp.sum(v)
+        if k in _COLLECTED:
+            return jnp.mean(v)
+        return jnp.sum(v * w) / n
+
+    return {k: one(k, v) for k, v in metrics.items()}
 
 
 def _all_finite(tree) -> jax.Array:
