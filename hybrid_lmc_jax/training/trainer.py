@@ -418,8 +418,7 @@ def selection_score(eval_rmse_position, eval_fell):
     position RMSE, plus 1,000 per fallen fraction of the trials, so an evaluation whose
     trials fell ranks after every one without falls (Table II's position tracking is the
     paper's headline)."""
-    return jnp.asarray(eval_rmse_position, jnp.float32) + 1e3 * jnp.asarray(eval_fell,
-                                                                          jnp.float32)
+    return eval_rmse_position + 1e3 * eval_fell  # floats, numpy or jax arrays alike
 
 
 def keep_best(ts: TrainState, score) -> TrainState:
