@@ -150,9 +150,9 @@ class TrainState:
     mask_id: jax.Array  # int32: the run's observation mask, an index into env obs_masks
     # "we chose the best model from each method" (Experiments): the actor parameters of the
     # run's best evaluation so far (see keep_best), its score and env steps
-    best_actor: Any = None
-    best_score: jax.Array = None  # float32, inf before the first evaluation
-    best_env_steps: jax.Array = None  # int32
+    best_actor: Any
+    best_score: jax.Array  # float32, inf before the first evaluation
+    best_env_steps: jax.Array  # int32
 
 
 class Trainer(NamedTuple):
@@ -437,7 +437,7 @@ def selected_actor(ts: TrainState, select: str = "best"):
     final ones when no evaluation ran) or "final" (one run or batched over runs)."""
     if select not in ("best", "final"):
         raise ValueError(f"select must be 'best' or 'final', got {select!r}")
-    if select == "final" or ts.best_actor is None:
+    if select == "final":
         return ts.agent.actor_params
     seen = jnp.isfinite(ts.best_score)
 
@@ -451,7 +451,7 @@ def selection_info(ts: TrainState, select: str) -> dict:
     """What :func:`selected_actor` picked for one run, for an export's train_config."""
     import numpy as np
 
-    score = float(np.asarray(ts.best_score)) if ts.best_score is not None else float("inf")
+    score = float(np.asarray(ts.best_score))
     if select == "final" or not np.isfinite(score):
         return {"selected": "final", "selected_env_steps": int(np.asarray(ts.env_steps))}
     return {"selected": "best evaluation (lowest position RMSE + 1000 x fallen fraction)",
