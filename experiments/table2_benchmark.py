@@ -8,8 +8,9 @@ the task they were trained on), 5 trials per cell. Cells: position / velocity / 
 mean +- std over seeds, and for runs that fell the mean fraction of the episode lasted.
 
 Methods that act and learn alike share one batched program (sac + sac_lqr, ddpg +
-ddpg_lqr, bcf + hybrid_lmc: the LQR in the loop and the task are per-run data), so the
-whole table is three compilations.
+ddpg_lqr: the LQR in the loop and the task are per-run data); bcf and hybrid_lmc (the
+same learner, M = 10) are two programs, so that each group's training fits one 10-minute
+GPU call (15 x 1M bcf env steps alone take ~7 min on an H100). Four compilations in all.
 
     python experiments/table2_benchmark.py            # full size (GPU)
     python experiments/table2_benchmark.py --quick    # minutes on a CPU (a smoke run)
@@ -20,6 +21,7 @@ from there, so the table can be made by several short GPU jobs (one group each; 
 last one writes the table):
 
     python experiments/table2_benchmark.py --groups hybrid_lmc --export-hybrid best.npz
+    python experiments/table2_benchmark.py --groups bcf
     python experiments/table2_benchmark.py --groups sac
     python experiments/table2_benchmark.py --groups ddpg    # writes the table
 """
@@ -50,7 +52,8 @@ NAMES = {"lqr": "LQR", "ddpg": "DDPG", "sac": "SAC", "ddpg_lqr": "DDPG+LQR",
 GROUPS = (  # (program method, [(method, training tasks)])
     ("sac", [("sac", C.TASKS), ("sac_lqr", C.TASKS)]),
     ("ddpg", [("ddpg", C.TASKS), ("ddpg_lqr", C.TASKS)]),
-    ("hybrid_lmc", [("bcf", C.TASKS), ("hybrid_lmc", ("velocity",))]),
+    ("bcf", [("bcf", C.TASKS)]),  # apart from hybrid_lmc: 15 M = 10 runs take one GPU call
+    ("hybrid_lmc", [("hybrid_lmc", ("velocity",))]),
 )
 
 

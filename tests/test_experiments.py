@@ -42,7 +42,7 @@ def test_table2_quick_writes_results(out):
         assert open(os.path.join(out, png), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     # every group is saved; a later invocation assembles the same table from them
     store = os.path.join(out, "table2_groups")
-    assert sorted(os.listdir(store)) == ["ddpg.npz", "hybrid_lmc.npz", "sac.npz"]
+    assert sorted(os.listdir(store)) == ["bcf.npz", "ddpg.npz", "hybrid_lmc.npz", "sac.npz"]
     os.remove(os.path.join(out, "table2_benchmark.json"))
     argv = ["--quick", "--steps", "800", "--out-dir", out]
     assert table2_benchmark.main(argv + ["--groups", "sac"]) == 0  # sac's training reused
