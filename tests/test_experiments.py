@@ -158,3 +158,40 @@ def test_stagger_ab_report_pairs_the_two_arms_curves(tmp_path):
     assert "| 20 | 0.2000 | 0.3000 | 100.0 | 100.0 |" in md
     assert "| 40 | 0.1000 | 0.2500 | 101.0 | 101.0 |" in md and "4 envs x 10 ticks" in md
     assert "the LQR alone on the same evaluation: 0.1230 m" in md
+
+
+@pytest.mark.slow
+def test_fast_preset_sweep_quick_writes_results(tmp_path):
+    import fast_preset_sweep as F
+
+    out = str(tmp_path)
+    assert F.main(["--quick", "--points", "num_envs=8,grad_steps=2", "--seconds", "1",
+                   "--out-dir", out]) == 0
+    data = json.load(open(os.path.join(out, "fast_preset_sweep.json")))
+    (p,) = data["points"]
+    assert p["summary"]["config"]["num_envs"] == 8 and p["summary"]["config"]["grad_steps"] == 2
+    assert p["curve"][0]["env_steps"] == 0 and p["summary"]["env_steps"] > 0  # trained
+    assert p["summary"]["stopped"] == "time budget"
+    md = open(os.path.join(out, "fast_preset_sweep.md")).read()
+    assert "| 8 | 2 | 2 | 32 |" in md and "Fastest to a good policy" in md
+    assert open(os.path.join(out, "fast_preset_sweep.png"), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_fast_preset_sweep_first_good_skips_untrained_and_falls():
+    import fast_preset_sweep as F
+
+    curve = [{"env_steps": 0, "eval_rmse_position": 0.1, "eval_fell": 0},
+             {"env_steps": 10, "eval_rmse_position": 0.05, "eval_fell": 1},
+             {"env_steps": 20, "eval_rmse_position": 0.09, "eval_fell": 0}]
+    assert F.first_good(curve, 0.2)["env_steps"] == 20
+    assert F.first_good(curve, 0.08) is None
+
+
+def test_fast_preset_sweep_bad_points_exit_2(capsys, tmp_path):
+    import fast_preset_sweep as F
+
+    assert F.main(["--quick", "--points", "num_envz=8", "--out-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--points: unknown key 'num_envz'" in err and len(err.strip().splitlines()) == 1
+    assert F.main(["--quick", "--seconds", "0", "--out-dir", str(tmp_path)]) == 2
+    assert os.listdir(tmp_path) == []

@@ -1,0 +1,212 @@
+"""How the ``fast`` preset was chosen: Hybrid LMC on Task 2 (velocity), case 1, one seed,
+trained with each candidate schedule (envs, env steps per iteration, gradient steps per
+iteration, batch) for the same wall-clock budget; which gets to a good policy first.
+
+"Good" is measured on the trainer's own deterministic evaluation (the same trials for
+every point and for the LQR): the wall-clock (compilation included, evaluation time left
+out, as bench section 3 counts it) until the position RMSE is at or below the LQR's with
+no trial falling, is at or below 0.95 x the LQR's, and until it is at or below 0.6 x the
+LQR's (the bench's target); only trained evaluations count (the untrained Hybrid LMC is
+the LQR plus a small residual, about 1.0 x the LQR's RMSE).
+
+    python experiments/fast_preset_sweep.py                 # GPU: the default grid
+    python experiments/fast_preset_sweep.py --quick         # CPU smoke run (two tiny points)
+    python experiments/fast_preset_sweep.py --points "num_envs=512,grad_steps=16;num_envs=2048"
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common as C  # noqa: E402
+
+from hybrid_lmc_jax import bench as B  # noqa: E402
+from hybrid_lmc_jax.evaluation.plots import save_figure  # noqa: E402
+from hybrid_lmc_jax.training import loop  # noqa: E402
+
+NAME = "fast_preset_sweep"
+# the GPU grid around the preset (512 envs, 1 step, 16 updates of batch 256): more data
+# per update, more updates per datum, larger batches, fewer envs
+GPU_POINTS = (
+    "num_envs=512,collect_steps=1,grad_steps=16,batch_size=256",
+    "num_envs=2048,collect_steps=1,grad_steps=16,batch_size=256",
+    "num_envs=512,collect_steps=1,grad_steps=32,batch_size=256",
+    "num_envs=512,collect_steps=1,grad_steps=8,batch_size=1024",
+    "num_envs=128,collect_steps=1,grad_steps=8,batch_size=256",
+    "num_envs=2048,collect_steps=1,grad_steps=32,batch_size=1024",
+)
+QUICK_POINTS = ("num_envs=8,grad_steps=2", "num_envs=16,grad_steps=4")
+KEYS = ("num_envs", "collect_steps", "grad_steps", "batch_size")
+GOOD_FACTORS = (0.95, B.TARGET_RMSE_FACTOR)  # the untrained Hybrid LMC is ~1.0 x LQR
+
+
+class SweepError(ValueError):
+    """A bad --points or --seconds (one line, exit 2)."""
+
+
+def parse_points(text: str | None, quick: bool) -> list[tuple[tuple[str, object], ...]]:
+    """';'-separated points, each a bench ``--train`` override list."""
+    items = [p for p in (text.split(";") if text else
+                         (QUICK_POINTS if quick else GPU_POINTS)) if p.strip()]
+    if not items:
+        raise SweepError("--points: no point given")
+    try:
+        return [B.parse_train_overrides(p) for p in items]
+    except B.BenchError as e:
+        raise SweepError(str(e).replace("--train", "--points")) from None
+
+
+def first_good(curve: list[dict], target: float) -> dict | None:
+    """The first trained evaluation with position RMSE <= ``target`` and no trial falling."""
+    for p in curve:
+        if p["env_steps"] > 0 and p["eval_rmse_position"] <= target and p["eval_fell"] == 0:
+            return p
+    return None
+
+
+def summarize(cfg, res, lqr_rmse: float) -> dict:
+    curve = res["curve"]
+    trained = [p for p in curve if p["env_steps"] > 0]
+    best = min(trained or curve, key=lambda p: (p["eval_fell"] > 0, p["eval_rmse_position"]))
+    out = {"config": {k: getattr(cfg, k) for k in KEYS},
+           "compile_s": res["compile_s"]["training"], "stopped": res["stopped"],
+           "env_steps": curve[-1]["env_steps"], "wall_s": curve[-1]["wall_s"],
+           "env_steps_per_s": (trained[-1]["env_steps"] / trained[-1]["train_s"]
+                               if trained and trained[-1]["train_s"] > 0 else None),
+           "best_rmse_position": best["eval_rmse_position"],
+           "best_ratio_to_lqr": best["eval_rmse_position"] / lqr_rmse,
+           "best_fell": best["eval_fell"], "best_at_s": best["wall_s"],
+           "best_at_env_steps": best["env_steps"]}
+    for f in GOOD_FACTORS:
+        hit = first_good(curve, f * lqr_rmse)
+        out[f"seconds_to_{f:g}_lqr"] = hit["wall_s"] if hit else None
+        out[f"env_steps_to_{f:g}_lqr"] = hit["env_steps"] if hit else None
+    return out
+
+
+def run_point(plan, over, seconds: float, steps: int, budget):
+    cfg = B.train_config(plan, "hybrid_lmc", **dict(over))
+    tag = ",".join(f"{k}={getattr(cfg, k)}" for k in KEYS) + ": "
+    res = B.train_curve(cfg, loop.make_runs(cfg), steps, seconds, budget, tag=tag)
+    return cfg, res
+
+
+def _label(cfg_rec: dict) -> str:
+    r = cfg_rec
+    return (f"N={r['num_envs']} K={r['collect_steps']} G={r['grad_steps']} "
+            f"B={r['batch_size']}")
+
+
+def plot(points, lqr_rmse: float, path: str) -> str:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4.2), layout="constrained")
+    ax = fig.subplots()
+    for p in points:
+        xs = [c["wall_s"] for c in p["curve"]]
+        ys = [c["eval_rmse_position"] / lqr_rmse for c in p["curve"]]
+        ax.plot(xs, ys, marker=".", label=_label(p["summary"]["config"]))
+    for f, style in zip(GOOD_FACTORS, ("--", ":"), strict=True):
+        ax.axhline(f, color="k", ls=style, lw=0.8, label=f"{f:g} x LQR")
+    ax.set_yscale("log")
+    ax.set_xlabel("wall-clock s (compilation included, evaluations left out)")
+    ax.set_ylabel("eval position RMSE / LQR's")
+    ax.set_title("Hybrid LMC, velocity, case 1: schedules of the fast preset")
+    ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def _s(x) -> str:
+    return "not reached" if x is None else f"{x:.0f} s"
+
+
+def table(points) -> str:
+    lines = ["| N envs | K | G | batch | compile s | env steps/s | env steps run | best RMSE / "
+             "LQR (at s) | to <= 0.95 x LQR | to <= 0.6 x LQR | stopped |", "|" + "---|" * 11]
+    for p in points:
+        s, c = p["summary"], p["summary"]["config"]
+        rate = f"{s['env_steps_per_s']:,.0f}" if s["env_steps_per_s"] else "-"
+        lines.append(
+            f"| {c['num_envs']} | {c['collect_steps']} | {c['grad_steps']} | {c['batch_size']} "
+            f"| {s['compile_s']:.0f} | {rate} | {s['env_steps']:,} | "
+            f"{s['best_ratio_to_lqr']:.3f}{' (fell)' if s['best_fell'] else ''} "
+            f"({s['best_at_s']:.0f}) | {_s(s['seconds_to_0.95_lqr'])} | "
+            f"{_s(s['seconds_to_0.6_lqr'])} | {s['stopped']} |")
+    return "\n".join(lines)
+
+
+def ranking(points) -> str:
+    def key(p):
+        s = p["summary"]
+        t = s[f"seconds_to_{GOOD_FACTORS[0]:g}_lqr"]
+        return (t is None, t if t is not None else 0.0, s["best_ratio_to_lqr"])
+
+    best = sorted(points, key=key)[0]["summary"]
+    f0 = GOOD_FACTORS[0]
+    when = best[f"seconds_to_{f0:g}_lqr"]
+    how = (f"reached {f0:g} x the LQR's position RMSE first, after {when:.0f} s"
+           if when is not None else
+           f"no point reached {f0:g} x the LQR's within the budget; this one came closest, "
+           f"{best['best_ratio_to_lqr']:.3f} x the LQR's")
+    return f"Fastest to a good policy: {_label(best['config'])} ({how}).\n"
+
+
+def main(argv=None) -> int:
+    extra = (("--points", dict(default=None, metavar="P1;P2;...",
+                               help="';'-separated points, each KEY=VALUE,... of TrainConfig "
+                                    "fields (default: the GPU grid, or two tiny points "
+                                    "with --quick)")),
+             ("--seconds", dict(type=float, default=None,
+                                help="wall-clock per point, compilation included "
+                                     "(default 100, quick 15)")))
+    a = C.parse_args(__doc__.splitlines()[0], argv, extra)
+    try:
+        points = parse_points(a.points, a.quick)
+        seconds = a.seconds if a.seconds is not None else (15.0 if a.quick else 100.0)
+        if not seconds > 0:
+            raise SweepError(f"--seconds must be > 0, got {a.seconds}")
+    except SweepError as e:
+        print(f"{NAME}: {e}", file=sys.stderr)
+        return 2
+    plan = B.make_plan(B.options(quick=a.quick))
+    steps = a.steps or (400 if a.quick else 10_000_000)
+    t0 = time.monotonic()
+    lqr = B.lqr_evaluation(B.train_config(plan, "hybrid_lmc", **dict(points[0])))
+    lqr_rmse = lqr["eval_rmse_position"]
+    out = []
+    for over in points:
+        budget = B.Budget(seconds + 60.0)  # the point's own time budget decides
+        cfg, res = run_point(plan, over, seconds, steps, budget)
+        out.append({"summary": summarize(cfg, res, lqr_rmse), "curve": res["curve"],
+                    "memory_plan": res["memory_plan"]})
+    wall = time.monotonic() - t0
+    os.makedirs(a.out_dir, exist_ok=True)
+    plot(out, lqr_rmse, os.path.join(a.out_dir, NAME + ".png"))
+    sz = C.size(a.quick, 1, steps)._replace(trials=cfg.eval_trials,
+                                            episode_time=cfg.env.episode_time)
+    md = os.path.join(a.out_dir, NAME + ".md")
+    text = "\n".join([
+        C.header("The fast preset: wall-clock to a good policy by schedule", sz, a.quick,
+                 wall, sum(p["curve"][-1]["train_s"] for p in out)),
+        f"Hybrid LMC (M = {cfg.members}), Task 2 velocity, case 1, one seed; every "
+        f"point trains for {seconds:g} s of wall-clock (compilation included, evaluation "
+        f"time left out) and is evaluated after every chunk. LQR on the same evaluation: "
+        f"position RMSE {lqr_rmse:.4f} m. N envs, K env steps per iteration, G gradient "
+        f"steps of every member per iteration, batch per member.\n",
+        table(out) + "\n", f"![curves]({NAME}.png)\n", "## Summary\n\n" + ranking(out),
+        "## Discussion\n\n" + C.keep_section(md, "Discussion", "(to be written)\n")])
+    C.write(a.out_dir, NAME + ".md", text)
+    C.write(a.out_dir, NAME + ".json", json.dumps(B.clean_json(
+        {"points": out, "lqr": lqr, "seconds_per_point": seconds, "wall_s": wall,
+         "quick": a.quick, "commit": C.git_commit()}), indent=1) + "\n")
+    print(f"wrote {md} ({wall:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
