@@ -177,19 +177,27 @@ def main(argv=None) -> int:
     steps = a.steps or (400 if a.quick else 10_000_000)
     t0 = time.monotonic()
     lqr = B.lqr_evaluation(B.train_config(plan, "hybrid_lmc", **dict(points[0])))
-    lqr_rmse = lqr["eval_rmse_position"]
     out = []
-    for over in points:
+    for i, over in enumerate(points):
         budget = B.Budget(seconds + 60.0)  # the point's own time budget decides
         cfg, res = run_point(plan, over, seconds, steps, budget)
-        out.append({"summary": summarize(cfg, res, lqr_rmse), "curve": res["curve"],
-                    "memory_plan": res["memory_plan"]})
-    wall = time.monotonic() - t0
+        out.append({"summary": summarize(cfg, res, lqr["eval_rmse_position"]),
+                    "curve": res["curve"], "memory_plan": res["memory_plan"]})
+        # after every point: a run stopped later (a job's time limit) keeps these
+        md = write_results(a, out, lqr, cfg, seconds, steps, time.monotonic() - t0,
+                           pending=len(points) - i - 1)
+    print(f"wrote {md} ({time.monotonic() - t0:.0f} s)")
+    return 0
+
+
+def write_results(a, out, lqr, cfg, seconds, steps, wall, pending) -> str:
+    lqr_rmse = lqr["eval_rmse_position"]
     os.makedirs(a.out_dir, exist_ok=True)
     plot(out, lqr_rmse, os.path.join(a.out_dir, NAME + ".png"))
     sz = C.size(a.quick, 1, steps)._replace(trials=cfg.eval_trials,
                                             episode_time=cfg.env.episode_time)
     md = os.path.join(a.out_dir, NAME + ".md")
+    left = f" ({pending} more points were to come: not run)\n" if pending else "\n"
     text = "\n".join([
         C.header("The fast preset: wall-clock to a good policy by schedule", sz, a.quick,
                  wall, sum(p["curve"][-1]["train_s"] for p in out)),
@@ -198,14 +206,14 @@ def main(argv=None) -> int:
         f"time left out) and is evaluated after every chunk. LQR on the same evaluation: "
         f"position RMSE {lqr_rmse:.4f} m. N envs, K env steps per iteration, G gradient "
         f"steps of every member per iteration, batch per member.\n",
-        table(out) + "\n", f"![curves]({NAME}.png)\n", "## Summary\n\n" + ranking(out),
+        table(out) + left, f"![curves]({NAME}.png)\n", "## Summary\n\n" + ranking(out),
         "## Discussion\n\n" + C.keep_section(md, "Discussion", "(to be written)\n")])
     C.write(a.out_dir, NAME + ".md", text)
     C.write(a.out_dir, NAME + ".json", json.dumps(B.clean_json(
         {"points": out, "lqr": lqr, "seconds_per_point": seconds, "wall_s": wall,
-         "quick": a.quick, "commit": C.git_commit()}), indent=1) + "\n")
-    print(f"wrote {md} ({wall:.0f} s)")
-    return 0
+         "pending_points": pending, "quick": a.quick, "commit": C.git_commit()}),
+        indent=1) + "\n")
+    return md
 
 
 if __name__ == "__main__":
