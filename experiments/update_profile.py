@@ -82,10 +82,11 @@ def summarize(events: list[dict], updates: int, top: int) -> dict:
 
 
 def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
-            log_dir: str) -> dict:
+            log_dir: str, critic_dtype: str = "float32") -> dict:
     import jax
 
-    init, step = bench._update_program(members, batch, hidden, updates, buffer.size.item())
+    init, step = bench._update_program(members, batch, hidden, updates, buffer.size.item(),
+                                       critic_dtype)
     agent = bench._block(init(jax.random.PRNGKey(members)))
     compiled, compile_s = bench._compile(step, agent, buffer, jax.random.PRNGKey(0))
     for i in range(2):  # warm-up
@@ -115,7 +116,8 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
              f"- device: {env['card']} ({env['platform']}); commit {env['git_commit'][:7]}; "
              f"{env['date']}; jax {env['versions'].get('jax')}",
              f"- {params['updates']} updates per call, {params['reps']} traced calls, "
-             f"hidden {params['hidden']}, obs 15, act 1, buffer {params['buffer']:,}; "
+             f"hidden {params['hidden']}, critics' matmuls in {params['critic_dtype']}, obs 15, "
+             f"act 1, buffer {params['buffer']:,}; "
              "per update: the median call's wall time / U, and from the trace the "
              f"{rows[0]['events']}'s busy time (union of its events) and event count\n",
              "| M | batch | wall (us) | busy (us) | wall - busy (us) | events | compile (s) |",
@@ -147,6 +149,8 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="a small CPU smoke run")
     p.add_argument("--members", default="1,10", help="comma-separated member counts")
     p.add_argument("--batch", type=int, default=None)
+    p.add_argument("--critic-dtype", default="float32", choices=("float32", "bfloat16"),
+                   help="the critics' matmul dtype (bfloat16 writes update_profile_bfloat16.*)")
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="where the traces go (default: a temp dir)")
     a = p.parse_args(argv)
@@ -164,15 +168,18 @@ def main(argv=None) -> int:
     batch = a.batch or (32 if a.quick else 256)
     buffer = bench._block(bench._random_buffer(cap, 15, 1, jax.random.PRNGKey(1)))
     log_dir = a.work_dir or tempfile.mkdtemp(prefix="update_profile_")
-    rows = [profile(m, batch, hidden, updates, buffer, reps, log_dir) for m in members]
+    rows = [profile(m, batch, hidden, updates, buffer, reps, log_dir, a.critic_dtype)
+            for m in members]
     for r in rows:
         busy = r["busy_us_per_update"]
         print(f"M={r['members']}: {r['wall_us_per_update']:.1f} us/update wall"
               + ("" if busy is None else f", {busy:.1f} us busy on the device")
               + f", {r['kernels_per_update']:.1f} {r['events']} events")
     env = bench.environment_record(bench.device_info(), None)
-    params = {"updates": updates, "reps": reps, "hidden": list(hidden), "buffer": cap}
-    name = "update_profile_quick" if a.quick else "update_profile"
+    params = {"updates": updates, "reps": reps, "hidden": list(hidden), "buffer": cap,
+              "critic_dtype": a.critic_dtype}
+    name = ("update_profile_quick" if a.quick else "update_profile") + (
+        "" if a.critic_dtype == "float32" else "_" + a.critic_dtype)
     C.write(a.out_dir, name + ".json", json.dumps(bench.clean_json(
         {"environment": env, "params": params, "rows": rows}), indent=1))
     C.write(a.out_dir, name + ".md", report(rows, env, params))

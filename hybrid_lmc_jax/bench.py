@@ -175,6 +175,7 @@ def parse_sections(text: str | tuple | list) -> tuple[int, ...]:
 
 # TrainConfig fields --train may set (scalars), plus two nested ones
 _EXTRA_KEYS = {"hidden": "SAC hidden widths, e.g. 256x256",
+               "critic_dtype": "SAC critics' matmul dtype, float32 or bfloat16",
                "episode_time": "episode length in s (env)"}
 
 
@@ -211,6 +212,14 @@ def parse_train_overrides(text: str | None) -> tuple[tuple[str, Any], ...]:
             if not hid or min(hid) < 1:
                 raise BenchError(f"--train: hidden must look like 256x256, got {v!r}")
             out[k] = hid
+            continue
+        if k == "critic_dtype":
+            from hybrid_lmc_jax.agents.networks import COMPUTE_DTYPES
+
+            if v not in COMPUTE_DTYPES:
+                raise BenchError(f"--train: critic_dtype must be one of "
+                                 f"{', '.join(COMPUTE_DTYPES)}, got {v!r}")
+            out[k] = v
             continue
         if k == "episode_time":
             tp = float
@@ -679,7 +688,12 @@ def _random_buffer(capacity: int, obs_dim: int, act_dim: int, key):
     return BufferState(data=data, insert_pos=jnp.int32(0), size=jnp.int32(capacity))
 
 
-def _update_program(members: int, batch: int, hidden, updates: int, buffer_size: int):
+def _critic_dtype(plan: Plan) -> str:
+    return str(dict(plan.train_overrides).get("critic_dtype", "float32"))
+
+
+def _update_program(members: int, batch: int, hidden, updates: int, buffer_size: int,
+                    critic_dtype: str = "float32"):
     import jax
 
     from hybrid_lmc_jax.agents import SACConfig, ensemble_init, sac_init
@@ -687,7 +701,7 @@ def _update_program(members: int, batch: int, hidden, updates: int, buffer_size:
 
     cfg = TrainConfig(method="hybrid_lmc", members=members, batch_size=batch,
                       grad_steps=updates, buffer_size=buffer_size, num_envs=1, collect_steps=1,
-                      sac=SACConfig(hidden=tuple(hidden)))
+                      sac=SACConfig(hidden=tuple(hidden), critic_dtype=critic_dtype))
     sz = Sizes(members, 1, 1, 1, 15, 1)
     init = jax.jit(lambda key: ensemble_init(
         functools.partial(sac_init, cfg.sac, obs_dim=15, act_dim=1), key, members))
@@ -713,7 +727,8 @@ def section_updates(plan: Plan, budget: Budget) -> dict:
                     _log(f"2 updates: M={m} batch {batch} skipped (budget)")
                     continue
             try:
-                init, step = _update_program(m, batch, plan.hidden, U, plan.update_buffer)
+                init, step = _update_program(m, batch, plan.hidden, U, plan.update_buffer,
+                                             _critic_dtype(plan))
                 agent = _block(init(jax.random.PRNGKey(m)))
                 compiled, c_s = _compile(step, agent, buffer, jax.random.PRNGKey(0))
                 state = {"agent": agent, "i": 0}
@@ -754,6 +769,7 @@ def section_updates(plan: Plan, budget: Budget) -> dict:
             ratios[str(batch)] = {"members": [lo, hi],
                                   "cost_ratio": b["s_per_update"] / a["s_per_update"]}
     params = {"obs_dim": 15, "act_dim": 1, "hidden": list(plan.hidden),
+              "critic_dtype": _critic_dtype(plan),
               "updates_per_call": U, "buffer": plan.update_buffer, "reps": plan.reps,
               "what": "trainer.update_phase: lax.scan of U gradient steps; each member its "
                       "own minibatch; SAC actor + twin critics + temperature, Adam",
@@ -765,7 +781,6 @@ def section_updates(plan: Plan, budget: Budget) -> dict:
 # ============================================================================ sections 3, 4
 def train_config(plan: Plan, method: str, **extra):
     """The fast preset for ``method`` on velocity / case 1 with the plan's overrides."""
-    from hybrid_lmc_jax.agents import SACConfig
     from hybrid_lmc_jax.envs import EnvConfig
     from hybrid_lmc_jax.methods import get_method
     from hybrid_lmc_jax.robot import get_case
@@ -773,24 +788,26 @@ def train_config(plan: Plan, method: str, **extra):
 
     ov = dict(plan.train_overrides)
     ov.update(extra)
-    hidden = ov.pop("hidden", None)
+    sac_kw = {k: ov.pop(k) for k in ("hidden", "critic_dtype") if k in ov}
     episode_time = ov.pop("episode_time", None)
     env_kw: dict[str, Any] = {"task": "velocity", "params": get_case("case1")}
     if episode_time is not None:
         env_kw["episode_time"] = float(episode_time)
     if get_method(method).fusion != "fused":
         ov.pop("members", None)
-    if hidden is not None:
-        ov["sac"] = SACConfig(hidden=tuple(int(h) for h in hidden))
-    return preset("fast", method=method, env=EnvConfig(**env_kw), **ov)
+    if "hidden" in sac_kw:
+        sac_kw["hidden"] = tuple(int(h) for h in sac_kw["hidden"])
+    cfg = preset("fast", method=method, env=EnvConfig(**env_kw), **ov)
+    return dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, **sac_kw))
 
 
 def _config_record(cfg) -> dict:
     keys = ("method", "num_envs", "members", "collect_steps", "grad_steps", "batch_size",
             "buffer_size", "warmup_steps", "iters_per_chunk", "eval_trials", "seed")
     rec = {k: getattr(cfg, k) for k in keys}
-    rec.update(hidden=list(cfg.sac.hidden), lr=cfg.sac.lr, gamma=cfg.sac.gamma,
-               polyak=cfg.sac.polyak, episode_time=cfg.env.episode_time, task=cfg.env.task)
+    rec.update(hidden=list(cfg.sac.hidden), critic_dtype=cfg.sac.critic_dtype, lr=cfg.sac.lr,
+               gamma=cfg.sac.gamma, polyak=cfg.sac.polyak, episode_time=cfg.env.episode_time,
+               task=cfg.env.task)
     return rec
 
 

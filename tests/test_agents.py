@@ -301,3 +301,23 @@ def test_ddpg_act_noise(ddpg):
     assert np.all(np.abs(det) <= 1) and np.all(np.abs(noisy) <= 1)
     inside = np.abs(noisy) < 1
     np.testing.assert_allclose(np.std((noisy - det)[inside]), DDPG_CFG.noise_std, rtol=0.1)
+
+
+def test_bfloat16_critic_is_close_to_float32_and_keeps_float32_params():
+    obs = jax.random.normal(jax.random.key(30), (B, OBS))
+    act = jax.random.uniform(jax.random.key(31), (B, ACT), minval=-1.0, maxval=1.0)
+    f32 = Critic((32, 32), 2)
+    params = f32.init(jax.random.key(32), obs, act)
+    q32 = f32.apply(params, obs, act)
+    q16 = Critic((32, 32), 2, jnp.bfloat16).apply(params, obs, act)  # the same parameters
+    assert q16.dtype == jnp.float32 and q16.shape == q32.shape == (B, 2)
+    np.testing.assert_allclose(q16, q32, rtol=0.05, atol=0.02)
+    assert float(jnp.max(jnp.abs(q16 - q32))) > 0  # bfloat16 did round something
+    st = sac_init(SACConfig(hidden=(32, 32), critic_dtype="bfloat16"), jax.random.key(33),
+                  obs_dim=OBS, act_dim=ACT)
+    assert {x.dtype for x in jax.tree.leaves(st.critic_params)} == {jnp.dtype("float32")}
+
+
+def test_sac_config_rejects_unknown_critic_dtype():
+    with pytest.raises(ValueError, match="unknown compute dtype 'float16'.*bfloat16"):
+        SACConfig(critic_dtype="float16")

@@ -2,6 +2,7 @@
 well-formed JSON and markdown; a rerun keeps the ``## Changes`` section verbatim and
 carries over the sections it did not run. No timing is asserted anywhere here."""
 
+import dataclasses
 import datetime
 import json
 import math
@@ -182,9 +183,17 @@ def test_parse_sections_and_overrides():
                                           "agent_selection=random_one,batch_size=1e3"))
     assert ov == {"num_envs": 32, "hidden": (64, 64), "episode_time": 2.0,
                   "agent_selection": "random_one", "batch_size": 1000}
-    for bad in ("nope=1", "num_envs=abc", "hidden=0x3", "num_envs"):
+    for bad in ("nope=1", "num_envs=abc", "hidden=0x3", "num_envs", "critic_dtype=fp8"):
         with pytest.raises(bench.BenchError):
             bench.parse_train_overrides(bad)
+
+
+def test_train_override_critic_dtype_reaches_the_sac_config():
+    ov = bench.parse_train_overrides("critic_dtype=bfloat16,hidden=64x64")
+    plan = bench.make_plan(bench.options(quick=True))
+    cfg = bench.train_config(dataclasses.replace(plan, train_overrides=ov), "sac")
+    assert cfg.sac.critic_dtype == "bfloat16" and cfg.sac.hidden == (64, 64)
+    assert bench.train_config(plan, "sac").sac.critic_dtype == "float32"
 
 
 def test_quick_and_full_write_to_different_folders():

@@ -13,6 +13,7 @@ kernels of shape (in, out) and ``y = relu(x @ kernel + bias)`` for the hidden la
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import flax.linen as nn
 import jax
@@ -24,14 +25,27 @@ _LOG2 = 0.6931471805599453
 _LOG_SQRT_2PI = 0.9189385332046727
 
 
-def _mlp(x: jax.Array, hidden: Sequence[int], out_dim: int) -> jax.Array:
+COMPUTE_DTYPES = {"float32": None, "bfloat16": jnp.bfloat16}
+
+
+def compute_dtype(name: str) -> Any:
+    """The flax ``dtype`` of a compute-dtype name ("float32" -> None: the inputs' dtype)."""
+    if name not in COMPUTE_DTYPES:
+        raise ValueError(f"unknown compute dtype {name!r}; choose one of "
+                         f"{', '.join(COMPUTE_DTYPES)}")
+    return COMPUTE_DTYPES[name]
+
+
+def _mlp(x: jax.Array, hidden: Sequence[int], out_dim: int, dtype: Any = None) -> jax.Array:
     """Dense-relu-...-Dense, to be called inside an ``@nn.compact`` method.
 
     The layers belong to the calling module, so they are named Dense_0 ... Dense_{len(hidden)}.
+    ``dtype`` (e.g. bfloat16) is the matmuls' compute dtype; parameters stay float32 and
+    the output is returned as float32.
     """
     for h in hidden:
-        x = nn.relu(nn.Dense(h)(x))
-    return nn.Dense(out_dim)(x)
+        x = nn.relu(nn.Dense(h, dtype=dtype)(x))
+    return nn.Dense(out_dim, dtype=dtype)(x).astype(jnp.float32)
 
 
 class GaussianActor(nn.Module):
@@ -63,14 +77,16 @@ class DeterministicActor(nn.Module):
 
 
 class QNetwork(nn.Module):
-    """One Q(s, a): concat(obs, act) -> MLP -> scalar, shape (...)."""
+    """One Q(s, a): concat(obs, act) -> MLP -> scalar, shape (...). ``dtype``: the
+    matmuls' compute dtype (None: float32), see :func:`_mlp`."""
 
     hidden: Sequence[int] = (256, 256)
+    dtype: Any = None
 
     @nn.compact
     def __call__(self, obs: jax.Array, act: jax.Array) -> jax.Array:
         x = jnp.concatenate([obs, act], axis=-1)
-        return _mlp(x, self.hidden, 1)[..., 0]
+        return _mlp(x, self.hidden, 1, self.dtype)[..., 0]
 
 
 class Critic(nn.Module):
@@ -82,6 +98,7 @@ class Critic(nn.Module):
 
     hidden: Sequence[int] = (256, 256)
     n_critics: int = 2
+    dtype: Any = None
 
     @nn.compact
     def __call__(self, obs: jax.Array, act: jax.Array) -> jax.Array:
@@ -93,7 +110,7 @@ class Critic(nn.Module):
             out_axes=-1,
             axis_size=self.n_critics,
         )
-        return qs(self.hidden)(obs, act)
+        return qs(self.hidden, self.dtype)(obs, act)
 
 
 def gaussian_moments(actor: GaussianActor, params, obs: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -33,6 +33,7 @@ import optax
 from hybrid_lmc_jax.agents.networks import (
     Critic,
     GaussianActor,
+    compute_dtype,
     sample_tanh_gaussian,
 )
 
@@ -82,6 +83,12 @@ class SACConfig:
     """Multiplies the reward in the critic target."""
     n_critics: int = 2
     """Number of critics whose minimum forms the target (twin critics: 2)."""
+    critic_dtype: str = "float32"
+    """Compute dtype of the critics' matmuls: "float32" or "bfloat16" (parameters, Adam and
+    the losses stay float32; the actor, which is exported, is always float32)."""
+
+    def __post_init__(self):
+        compute_dtype(self.critic_dtype)  # ValueError naming the choices
 
 
 class SACNetworks(NamedTuple):
@@ -104,7 +111,8 @@ class SACState:
 
 
 def make_sac_networks(cfg: SACConfig, act_dim: int) -> SACNetworks:
-    return SACNetworks(GaussianActor(act_dim, cfg.hidden), Critic(cfg.hidden, cfg.n_critics))
+    return SACNetworks(GaussianActor(act_dim, cfg.hidden),
+                       Critic(cfg.hidden, cfg.n_critics, compute_dtype(cfg.critic_dtype)))
 
 
 def target_entropy_of(cfg: SACConfig, act_dim: int) -> float:
