@@ -15,7 +15,6 @@ import functools
 import os
 import platform
 import shutil
-import subprocess
 import sys
 import time
 from typing import NamedTuple
@@ -220,15 +219,11 @@ def keep_section(path: str, title: str, default: str) -> str:
 
 
 def git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
-                             capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                               cwd=ROOT, capture_output=True, text=True, timeout=10)
-        c = out.stdout.strip() or "unknown"
-        return c + ("+dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
+    """HEAD's short hash, "+dirty" when tracked files differ (``HLMC_COMMIT`` overrides)."""
+    from hybrid_lmc_jax.bench import _git
+
+    commit, dirty = _git()
+    return commit[:7] + ("+dirty" if dirty else "") if commit != "unknown" else commit
 
 
 def header(title: str, sz: Size, quick: bool, wall_s: float, train_s: float = 0.0) -> str:

@@ -318,3 +318,11 @@ def test_brax_run_stops_at_a_spent_section_budget_and_keeps_its_curve(monkeypatc
     calls.clear()
     out = bench.run_brax_sac(cfg, 300, 4, None, None, budget=ample)
     assert calls == [0, 1, 2, 3] and out["stopped_by"] is None and len(out["curve"]) == 4
+
+
+def test_hlmc_commit_overrides_git(monkeypatch):
+    monkeypatch.setenv("HLMC_COMMIT", "0123abc")
+    assert bench._git() == ("0123abc", False)
+    monkeypatch.delenv("HLMC_COMMIT")
+    commit, _ = bench._git()
+    assert commit != "0123abc" and len(commit) in (40, 7) or commit == "unknown"
