@@ -220,9 +220,9 @@ def keep_section(path: str, title: str, default: str) -> str:
 
 def git_commit() -> str:
     """HEAD's short hash, "+dirty" when tracked files differ (``HLMC_COMMIT`` overrides)."""
-    from hybrid_lmc_jax.bench import _git
+    from hybrid_lmc_jax.bench import git_state
 
-    commit, dirty = _git()
+    commit, dirty = git_state()
     return commit[:7] + ("+dirty" if dirty else "") if commit != "unknown" else commit
 
 

@@ -85,12 +85,12 @@ def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
             log_dir: str, critic_dtype: str = "float32") -> dict:
     import jax
 
-    init, step = bench._update_program(members, batch, hidden, updates, buffer.size.item(),
+    init, step = bench.update_program(members, batch, hidden, updates, buffer.size.item(),
                                        critic_dtype)
-    agent = bench._block(init(jax.random.PRNGKey(members)))
-    compiled, compile_s = bench._compile(step, agent, buffer, jax.random.PRNGKey(0))
+    agent = bench.block_ready(init(jax.random.PRNGKey(members)))
+    compiled, compile_s = bench.compile_ahead(step, agent, buffer, jax.random.PRNGKey(0))
     for i in range(2):  # warm-up
-        agent, _ = bench._block(compiled(agent, buffer, jax.random.PRNGKey(100 + i)))
+        agent, _ = bench.block_ready(compiled(agent, buffer, jax.random.PRNGKey(100 + i)))
     d = os.path.join(log_dir, f"M{members}_B{batch}")
     walls = []
     with jax.profiler.trace(d, create_perfetto_trace=True):
@@ -99,7 +99,7 @@ def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
             walls.append(t)
     row = summarize(trace_events(d), updates * reps, top=12)
     row.update(members=members, batch=batch, compile_s=compile_s,
-               wall_us_per_update=1e6 * bench._median(walls) / updates)
+               wall_us_per_update=1e6 * bench.median_of(walls) / updates)
     return row
 
 
@@ -107,7 +107,7 @@ def _wall(compiled, *args):
     import time
 
     t = time.perf_counter()
-    out = bench._block(compiled(*args))
+    out = bench.block_ready(compiled(*args))
     return time.perf_counter() - t, out
 
 
@@ -116,7 +116,8 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
              f"- device: {env['card']} ({env['platform']}); commit {env['git_commit'][:7]}; "
              f"{env['date']}; jax {env['versions'].get('jax')}",
              f"- {params['updates']} updates per call, {params['reps']} traced calls, "
-             f"hidden {params['hidden']}, critics' matmuls in {params['critic_dtype']}, obs 15, "
+             f"hidden {params['hidden']}, critics' matmuls in "
+             f"{params.get('critic_dtype', 'float32')}, obs 15, "
              f"act 1, buffer {params['buffer']:,}; "
              "per update: the median call's wall time / U, and from the trace the "
              f"{rows[0]['events']}'s busy time (union of its events) and event count\n",
@@ -166,7 +167,7 @@ def main(argv=None) -> int:
     hidden, updates, cap, reps = ((32, 32), 4, 4_096, 2) if a.quick else ((256, 256), 50,
                                                                           1_000_000, 3)
     batch = a.batch or (32 if a.quick else 256)
-    buffer = bench._block(bench._random_buffer(cap, 15, 1, jax.random.PRNGKey(1)))
+    buffer = bench.block_ready(bench.random_buffer(cap, 15, 1, jax.random.PRNGKey(1)))
     log_dir = a.work_dir or tempfile.mkdtemp(prefix="update_profile_")
     rows = [profile(m, batch, hidden, updates, buffer, reps, log_dir, a.critic_dtype)
             for m in members]

@@ -322,7 +322,7 @@ def test_brax_run_stops_at_a_spent_section_budget_and_keeps_its_curve(monkeypatc
 
 def test_hlmc_commit_overrides_git(monkeypatch):
     monkeypatch.setenv("HLMC_COMMIT", "0123abc")
-    assert bench._git() == ("0123abc", False)
+    assert bench.git_state() == ("0123abc", False)
     monkeypatch.delenv("HLMC_COMMIT")
-    commit, _ = bench._git()
+    commit, _ = bench.git_state()
     assert commit != "0123abc" and len(commit) in (40, 7) or commit == "unknown"
