@@ -226,18 +226,24 @@ def git_commit() -> str:
     return commit[:7] + ("+dirty" if dirty else "") if commit != "unknown" else commit
 
 
-def header(title: str, sz: Size, quick: bool, wall_s: float, train_s: float = 0.0) -> str:
-    """``train_s``: the trainings' chunks over all invocations (Trained.train_s, summed),
-    which differs from ``wall_s`` when finished or stopped trainings were reused."""
-    dev = jax.devices()[0]
+def size_mode(sz: Size, quick: bool) -> str:
+    """The results header's mode line: quick, full size, or reduced (and by how much)."""
     full = size(False)
     if quick:
-        mode = "QUICK (reduced size on CPU: a smoke run, not a result)"
-    elif (sz.seeds, sz.steps) == (full.seeds, full.steps):
-        mode = "full size"
-    else:
-        mode = (f"REDUCED size ({sz.seeds} seeds x {sz.steps:,} env steps per run; full size "
-                f"is {full.seeds} x {full.steps:,})")
+        return "QUICK (reduced size on CPU: a smoke run, not a result)"
+    if (sz.seeds, sz.steps) == (full.seeds, full.steps):
+        return "full size"
+    return (f"REDUCED size ({sz.seeds} seeds x {sz.steps:,} env steps per run; full size "
+            f"is {full.seeds} x {full.steps:,})")
+
+
+def header(title: str, sz: Size, quick: bool, wall_s: float, train_s: float = 0.0,
+           mode: str | None = None) -> str:
+    """``train_s``: the trainings' chunks over all invocations (Trained.train_s, summed),
+    which differs from ``wall_s`` when finished or stopped trainings were reused. ``mode``
+    replaces the size line (full / reduced / quick) for runs that are not a table's."""
+    dev = jax.devices()[0]
+    mode = mode or size_mode(sz, quick)
     return (f"# {title}\n\n"
             f"- mode: {mode}\n- device: {len(jax.devices())} x {dev.device_kind} "
             f"({jax.default_backend()}), host {platform.node() or 'unknown'}\n"

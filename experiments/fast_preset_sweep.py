@@ -200,7 +200,10 @@ def write_results(a, out, lqr, cfg, seconds, steps, wall, pending) -> str:
     left = f" ({pending} more points were to come: not run)\n" if pending else "\n"
     text = "\n".join([
         C.header("The fast preset: wall-clock to a good policy by schedule", sz, a.quick,
-                 wall, sum(p["curve"][-1]["train_s"] for p in out)),
+                 wall, sum(p["curve"][-1]["train_s"] for p in out),
+                 mode=("QUICK (a CPU smoke run, not a result)" if a.quick else
+                       f"sweep: every point {seconds:g} s of wall-clock or {steps:,} env "
+                       f"steps, whichever comes first")),
         f"Hybrid LMC (M = {cfg.members}), Task 2 velocity, case 1, one seed; every "
         f"point trains for {seconds:g} s of wall-clock (compilation included, evaluation "
         f"time left out) and is evaluated after every chunk. LQR on the same evaluation: "
