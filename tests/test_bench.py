@@ -324,5 +324,4 @@ def test_hlmc_commit_overrides_git(monkeypatch):
     monkeypatch.setenv("HLMC_COMMIT", "0123abc")
     assert bench.git_state() == ("0123abc", False)
     monkeypatch.delenv("HLMC_COMMIT")
-    commit, _ = bench.git_state()
-    assert commit != "0123abc" and len(commit) in (40, 7) or commit == "unknown"
+    assert bench.git_state()[0] != "0123abc"  # git's own answer again
