@@ -28,6 +28,7 @@ import common as C  # noqa: E402
 from hybrid_lmc_jax import bench as B  # noqa: E402
 from hybrid_lmc_jax.evaluation.plots import save_figure  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
+from hybrid_lmc_jax.training.trainer import resolved_members  # noqa: E402
 
 NAME = "fast_preset_sweep"
 # the GPU grid around the preset (512 envs, 1 step, 16 updates of batch 256): more data
@@ -179,7 +180,9 @@ def main(argv=None) -> int:
     lqr = B.lqr_evaluation(B.train_config(plan, "hybrid_lmc", **dict(points[0])))
     out = []
     for i, over in enumerate(points):
-        budget = B.Budget(seconds + 60.0)  # the point's own time budget decides
+        # the point's own wall-clock decides; the bench's budget (which stops a section
+        # before a chunk that would overrun it) only guards against a run away
+        budget = B.Budget(4 * seconds + 600.0)
         cfg, res = run_point(plan, over, seconds, steps, budget)
         out.append({"summary": summarize(cfg, res, lqr["eval_rmse_position"]),
                     "curve": res["curve"], "memory_plan": res["memory_plan"]})
@@ -204,7 +207,7 @@ def write_results(a, out, lqr, cfg, seconds, steps, wall, pending) -> str:
                  mode=("QUICK (a CPU smoke run, not a result)" if a.quick else
                        f"sweep: every point {seconds:g} s of wall-clock or {steps:,} env "
                        f"steps, whichever comes first")),
-        f"Hybrid LMC (M = {cfg.members}), Task 2 velocity, case 1, one seed; every "
+        f"Hybrid LMC (M = {resolved_members(cfg)}), Task 2 velocity, case 1, one seed; every "
         f"point trains for {seconds:g} s of wall-clock (compilation included, evaluation "
         f"time left out) and is evaluated after every chunk. LQR on the same evaluation: "
         f"position RMSE {lqr_rmse:.4f} m. N envs, K env steps per iteration, G gradient "
