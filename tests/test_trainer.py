@@ -22,6 +22,7 @@ from hybrid_lmc_jax.training.trainer import (
     make_train,
     phys_range,
     selected_actor,
+    selection_info,
     selection_score,
 )
 
@@ -99,6 +100,11 @@ def _check_best_model(res):
                                                     strict=True))
     with pytest.raises(ValueError, match="select"):
         selected_actor(ts, "last")
+    info = selection_info(ts, "best")
+    assert info["selected_env_steps"] == int(ts.best_env_steps)
+    assert info["selected_score"] == pytest.approx(scores[i], rel=1e-6)
+    assert selection_info(fresh, "best")["selected"] == "final"  # as selected_actor picked
+    assert selection_info(ts, "final")["selected_env_steps"] == int(ts.env_steps)
 
 
 def test_keep_best_keeps_only_strictly_better_scores():

@@ -432,6 +432,11 @@ def keep_best(ts: TrainState, score) -> TrainState:
                       best_env_steps=jnp.where(better, ts.env_steps, ts.best_env_steps))
 
 
+def evaluated(ts: TrainState) -> jax.Array:
+    """Whether each run kept a best actor, i.e. an evaluation ran (its score is finite)."""
+    return jnp.isfinite(ts.best_score)
+
+
 def selected_actor(ts: TrainState, select: str = "best"):
     """The actor parameters to evaluate or export: "best" (the best evaluation's; the
     final ones when no evaluation ran) or "final" (one run or batched over runs)."""
@@ -439,7 +444,7 @@ def selected_actor(ts: TrainState, select: str = "best"):
         raise ValueError(f"select must be 'best' or 'final', got {select!r}")
     if select == "final":
         return ts.agent.actor_params
-    seen = jnp.isfinite(ts.best_score)
+    seen = evaluated(ts)
 
     def pick(b, f):
         return jnp.where(seen.reshape(seen.shape + (1,) * (b.ndim - seen.ndim)), b, f)
@@ -451,12 +456,11 @@ def selection_info(ts: TrainState, select: str) -> dict:
     """What :func:`selected_actor` picked for one run, for an export's train_config."""
     import numpy as np
 
-    score = float(np.asarray(ts.best_score))
-    if select == "final" or not np.isfinite(score):
+    if select == "final" or not bool(evaluated(ts)):
         return {"selected": "final", "selected_env_steps": int(np.asarray(ts.env_steps))}
     return {"selected": "best evaluation (lowest position RMSE + 1000 x fallen fraction)",
             "selected_env_steps": int(np.asarray(ts.best_env_steps)),
-            "selected_score": score}
+            "selected_score": float(np.asarray(ts.best_score))}
 
 
 def eval_summary(acc, env) -> dict:
