@@ -173,7 +173,7 @@ def parse_sections(text: str | tuple | list) -> tuple[int, ...]:
     return tuple(sorted(out))
 
 
-# TrainConfig fields --train may set (scalars), plus two nested ones
+# TrainConfig fields --train may set (scalars), plus these nested / env ones
 _EXTRA_KEYS = {"hidden": "SAC hidden widths, e.g. 256x256",
                "critic_dtype": "SAC critics' matmul dtype, float32 or bfloat16",
                "episode_time": "episode length in s (env)"}
@@ -214,11 +214,12 @@ def parse_train_overrides(text: str | None) -> tuple[tuple[str, Any], ...]:
             out[k] = hid
             continue
         if k == "critic_dtype":
-            from hybrid_lmc_jax.agents.networks import COMPUTE_DTYPES
+            from hybrid_lmc_jax.agents.networks import compute_dtype
 
-            if v not in COMPUTE_DTYPES:
-                raise BenchError(f"--train: critic_dtype must be one of "
-                                 f"{', '.join(COMPUTE_DTYPES)}, got {v!r}")
+            try:
+                compute_dtype(v)
+            except ValueError as e:
+                raise BenchError(f"--train: critic_dtype: {e}") from None
             out[k] = v
             continue
         if k == "episode_time":
