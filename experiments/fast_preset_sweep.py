@@ -7,7 +7,7 @@ every point and for the LQR): the wall-clock (compilation included, evaluation t
 out, as bench section 3 counts it) until the position RMSE is at or below the LQR's with
 no trial falling, is at or below 0.95 x the LQR's, and until it is at or below 0.6 x the
 LQR's (the bench's target); only trained evaluations count (the untrained Hybrid LMC is
-the LQR plus a small residual, about 1.0 x the LQR's RMSE).
+the LQR plus a small residual: 1.12 x the LQR's RMSE on this evaluation, H100 and CPU).
 
     python experiments/fast_preset_sweep.py                 # GPU: the default grid
     python experiments/fast_preset_sweep.py --quick         # CPU smoke run (two tiny points)
@@ -43,7 +43,7 @@ GPU_POINTS = (
 )
 QUICK_POINTS = ("num_envs=8,grad_steps=2", "num_envs=16,grad_steps=4")
 KEYS = ("num_envs", "collect_steps", "grad_steps", "batch_size")
-GOOD_FACTORS = (0.95, B.TARGET_RMSE_FACTOR)  # the untrained Hybrid LMC is ~1.0 x LQR
+GOOD_FACTORS = (0.95, B.TARGET_RMSE_FACTOR)  # the untrained Hybrid LMC: 1.12 x the LQR
 
 
 class SweepError(ValueError):
