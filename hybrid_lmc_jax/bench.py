@@ -298,7 +298,9 @@ def make_plan(o: BenchOptions) -> Plan:
         train = dict(_QUICK_TRAIN)
         train.update(dict(o.train))
         steps = o.steps or 160
-        budgets = {s: 150.0 for s in SECTIONS}
+        # quick sections are sized by work (tiny step counts), not time: the budget only
+        # guards a run away (a loaded 2-core CI machine took 150 s+ for brax's peer run)
+        budgets = {s: 900.0 for s in SECTIONS}
         plan = Plan(True, o.reps, (16, 64), 10, (1, 2), (32,), (32, 32), 10, 1_000,
                     tuple(train.items()), steps, 60.0, steps, 60.0, 3,
                     ((8, 1_000), (16, 1_000), (8, 4_000)), 2, tuple(budgets.items()))
