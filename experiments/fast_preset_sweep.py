@@ -62,6 +62,11 @@ def parse_points(text: str | None, quick: bool) -> list[tuple[tuple[str, object]
         raise SweepError(str(e).replace("--train", "--points")) from None
 
 
+def to_key(f: float) -> str:
+    """The summary key of the wall-clock to ``f`` x the LQR's position RMSE."""
+    return f"seconds_to_{f:g}_lqr"
+
+
 def first_good(curve: list[dict], target: float) -> dict | None:
     """The first trained evaluation with position RMSE <= ``target`` and no trial falling."""
     for p in curve:
@@ -85,7 +90,7 @@ def summarize(cfg, res, lqr_rmse: float) -> dict:
            "best_at_env_steps": best["env_steps"]}
     for f in GOOD_FACTORS:
         hit = first_good(curve, f * lqr_rmse)
-        out[f"seconds_to_{f:g}_lqr"] = hit["wall_s"] if hit else None
+        out[to_key(f)] = hit["wall_s"] if hit else None
         out[f"env_steps_to_{f:g}_lqr"] = hit["env_steps"] if hit else None
     return out
 
@@ -127,8 +132,9 @@ def _s(x) -> str:
 
 
 def table(points) -> str:
+    to = " | ".join(f"to <= {f:g} x LQR" for f in GOOD_FACTORS)
     lines = ["| N envs | K | G | batch | compile s | env steps/s | env steps run | best RMSE / "
-             "LQR (at s) | to <= 0.95 x LQR | to <= 0.6 x LQR | stopped |", "|" + "---|" * 11]
+             f"LQR (at s) | {to} | stopped |", "|" + "---|" * (9 + len(GOOD_FACTORS))]
     for p in points:
         s, c = p["summary"], p["summary"]["config"]
         rate = f"{s['env_steps_per_s']:,.0f}" if s["env_steps_per_s"] else "-"
@@ -136,20 +142,21 @@ def table(points) -> str:
             f"| {c['num_envs']} | {c['collect_steps']} | {c['grad_steps']} | {c['batch_size']} "
             f"| {s['compile_s']:.0f} | {rate} | {s['env_steps']:,} | "
             f"{s['best_ratio_to_lqr']:.3f}{' (fell)' if s['best_fell'] else ''} "
-            f"({s['best_at_s']:.0f}) | {_s(s['seconds_to_0.95_lqr'])} | "
-            f"{_s(s['seconds_to_0.6_lqr'])} | {s['stopped']} |")
+            f"({s['best_at_s']:.0f}) | "
+            + " | ".join(_s(s[to_key(f)]) for f in GOOD_FACTORS) + f" | {s['stopped']} |")
     return "\n".join(lines)
 
 
 def ranking(points) -> str:
+    f0 = GOOD_FACTORS[0]
+
     def key(p):
         s = p["summary"]
-        t = s[f"seconds_to_{GOOD_FACTORS[0]:g}_lqr"]
+        t = s[to_key(f0)]
         return (t is None, t if t is not None else 0.0, s["best_ratio_to_lqr"])
 
     best = sorted(points, key=key)[0]["summary"]
-    f0 = GOOD_FACTORS[0]
-    when = best[f"seconds_to_{f0:g}_lqr"]
+    when = best[to_key(f0)]
     how = (f"reached {f0:g} x the LQR's position RMSE first, after {when:.0f} s"
            if when is not None else
            f"no point reached {f0:g} x the LQR's within the budget; this one came closest, "
@@ -204,9 +211,9 @@ def write_results(a, out, lqr, cfg, seconds, steps, wall, pending) -> str:
     text = "\n".join([
         C.header("The fast preset: wall-clock to a good policy by schedule", sz, a.quick,
                  wall, sum(p["curve"][-1]["train_s"] for p in out),
-                 mode=("QUICK (a CPU smoke run, not a result)" if a.quick else
-                       f"sweep: every point {seconds:g} s of wall-clock or {steps:,} env "
-                       f"steps, whichever comes first")),
+                 mode=None if a.quick else  # quick: the usual QUICK line
+                 f"sweep: every point {seconds:g} s of wall-clock or {steps:,} env steps, "
+                 f"whichever comes first"),
         f"Hybrid LMC (M = {resolved_members(cfg)}), Task 2 velocity, case 1, one seed; every "
         f"point trains for {seconds:g} s of wall-clock (compilation included, evaluation "
         f"time left out) and is evaluated after every chunk. LQR on the same evaluation: "
