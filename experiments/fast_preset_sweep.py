@@ -190,7 +190,13 @@ def main(argv=None) -> int:
         # the point's own wall-clock decides; the bench's budget (which stops a section
         # before a chunk that would overrun it) only guards against a run away
         budget = B.Budget(4 * seconds + 600.0)
-        cfg, res = run_point(plan, over, seconds, steps, budget)
+        try:
+            cfg, res = run_point(plan, over, seconds, steps, budget)
+        except KeyboardInterrupt:  # Ctrl-C or a job's deadline (SIGINT): keep what is done
+            what = ",".join(f"{k}={v}" for k, v in over)
+            print(f"{NAME}: interrupted during point {i + 1} of {len(points)} ({what}); "
+                  f"the {len(out)} finished points are in {a.out_dir}", file=sys.stderr)
+            return 130
         out.append({"summary": summarize(cfg, res, lqr["eval_rmse_position"]),
                     "curve": res["curve"], "memory_plan": res["memory_plan"]})
         # after every point: a run stopped later (a job's time limit) keeps these

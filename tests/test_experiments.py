@@ -195,3 +195,18 @@ def test_fast_preset_sweep_bad_points_exit_2(capsys, tmp_path):
     assert "--points: unknown key 'num_envz'" in err and len(err.strip().splitlines()) == 1
     assert F.main(["--quick", "--seconds", "0", "--out-dir", str(tmp_path)]) == 2
     assert os.listdir(tmp_path) == []
+
+
+def test_fast_preset_sweep_interrupt_exits_130_in_one_line(capsys, monkeypatch, tmp_path):
+    import fast_preset_sweep as F
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(F.B, "lqr_evaluation", lambda cfg: {"eval_rmse_position": 0.1})
+    monkeypatch.setattr(F, "run_point", interrupted)
+    assert F.main(["--quick", "--points", "num_envs=8;num_envs=4", "--out-dir",
+                   str(tmp_path)]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "interrupted during point 1 of 2 (num_envs=8)" in err[0]
+    assert os.listdir(tmp_path) == []
