@@ -95,10 +95,11 @@ def summarize(cfg, res, lqr_rmse: float) -> dict:
     return out
 
 
-def run_point(plan, over, seconds: float, steps: int, budget):
+def run_point(plan, over, seconds: float, steps: int, budget, eval_every: int = 1):
     cfg = B.train_config(plan, "hybrid_lmc", **dict(over))
     tag = ",".join(f"{k}={getattr(cfg, k)}" for k in KEYS) + ": "
-    res = B.train_curve(cfg, loop.make_runs(cfg), steps, seconds, budget, tag=tag)
+    res = B.train_curve(cfg, loop.make_runs(cfg), steps, seconds, budget, tag=tag,
+                        eval_every=eval_every)
     return cfg, res
 
 
@@ -171,13 +172,19 @@ def main(argv=None) -> int:
                                     "with --quick)")),
              ("--seconds", dict(type=float, default=None,
                                 help="wall-clock per point, compilation included "
-                                     "(default 100, quick 15)")))
+                                     "(default 100, quick 15)")),
+             ("--eval-every", dict(type=int, default=1, metavar="C",
+                                   help="evaluate after every C-th chunk and the last "
+                                        "(default 1; on the H100 an evaluation took ~3 s "
+                                        "against ~1.1 s of training per chunk)")))
     a = C.parse_args(__doc__.splitlines()[0], argv, extra)
     try:
         points = parse_points(a.points, a.quick)
         seconds = a.seconds if a.seconds is not None else (15.0 if a.quick else 100.0)
         if not seconds > 0:
             raise SweepError(f"--seconds must be > 0, got {a.seconds}")
+        if a.eval_every < 1:
+            raise SweepError(f"--eval-every must be >= 1, got {a.eval_every}")
     except SweepError as e:
         print(f"{NAME}: {e}", file=sys.stderr)
         return 2
@@ -191,7 +198,7 @@ def main(argv=None) -> int:
         # before a chunk that would overrun it) only guards against a run away
         budget = B.Budget(4 * seconds + 600.0)
         try:
-            cfg, res = run_point(plan, over, seconds, steps, budget)
+            cfg, res = run_point(plan, over, seconds, steps, budget, a.eval_every)
         except KeyboardInterrupt:  # Ctrl-C or a job's deadline (SIGINT): keep what is done
             what = ",".join(f"{k}={v}" for k, v in over)
             print(f"{NAME}: interrupted during point {i + 1} of {len(points)} ({what}); "
@@ -204,6 +211,10 @@ def main(argv=None) -> int:
                            pending=len(points) - i - 1)
     print(f"wrote {md} ({time.monotonic() - t0:.0f} s)")
     return 0
+
+
+def _every(c: int) -> str:
+    return "every chunk" if c == 1 else f"every {c} chunks and after the last"
 
 
 def write_results(a, out, lqr, cfg, seconds, steps, wall, pending) -> str:
@@ -222,14 +233,15 @@ def write_results(a, out, lqr, cfg, seconds, steps, wall, pending) -> str:
                  f"whichever comes first"),
         f"Hybrid LMC (M = {resolved_members(cfg)}), Task 2 velocity, case 1, one seed; every "
         f"point trains for {seconds:g} s of wall-clock (compilation included, evaluation "
-        f"time left out) and is evaluated after every chunk. LQR on the same evaluation: "
+        f"time left out) and is evaluated after {_every(a.eval_every)}. LQR on the same "
+        f"evaluation: "
         f"position RMSE {lqr_rmse:.4f} m. N envs, K env steps per iteration, G gradient "
         f"steps of every member per iteration, batch per member.\n",
         table(out) + left, f"![curves]({NAME}.png)\n", "## Summary\n\n" + ranking(out),
         "## Discussion\n\n" + C.keep_section(md, "Discussion", "(to be written)\n")])
     C.write(a.out_dir, NAME + ".md", text)
     C.write(a.out_dir, NAME + ".json", json.dumps(B.clean_json(
-        {"points": out, "lqr": lqr, "seconds_per_point": seconds, "wall_s": wall,
+        {"points": out, "lqr": lqr, "seconds_per_point": seconds, "eval_every": a.eval_every, "wall_s": wall,
          "pending_points": pending, "quick": a.quick, "commit": C.git_commit()}),
         indent=1) + "\n")
     return md

@@ -857,9 +857,10 @@ class Curve(dict):
 
 def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Budget,
                 stop: Callable[[dict], bool] | None = None, tag: str = "",
-                keep_state: bool = False, devices: int = 1) -> Curve:
+                keep_state: bool = False, devices: int = 1, eval_every: int = 1) -> Curve:
     """Train chunk by chunk through ``loop.build_program``, every program compiled ahead
-    of time; evaluate after every chunk with the Program's own evaluation.
+    of time; evaluate after every ``eval_every``-th chunk (and after the last) with the
+    Program's own evaluation.
 
     Point 0 evaluates the untrained policy (compiled init, before the chunk is compiled).
     Clocks: ``wall_s`` runs from before the program is built, evaluation time (its
@@ -904,27 +905,30 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
         stopped, reached = "target", point
     else:
         chunk_c, c_chunk = compile_ahead(prog.chunk, ts)
+    chunks = 0
     while reached is None:
         t = time.perf_counter()
         new_ts, m = chunk_c(ts)
         m = _fetch(m)
         train_s += time.perf_counter() - t
+        chunks += 1
         if float(np.asarray(m["params_finite"])[0]) < 1:
             stopped = "non-finite parameters"
             break
         ts = new_ts
-        point = evaluate(len(curve), int(np.asarray(m["env_steps"])[0]))
+        env_steps = int(np.asarray(m["env_steps"])[0])
+        stop_now = next((why for why, hit in (
+            ("steps budget", env_steps >= steps_budget),
+            ("time budget", time.monotonic() - t0 - eval_s >= seconds_budget),
+            ("section budget", budget.left < 2 * train_s / chunks + 5)) if hit), None)
+        if chunks % eval_every and stop_now is None:
+            continue
+        point = evaluate(chunks, env_steps)
         if stop is not None and stop(point):
             stopped, reached = "target", point
             break
-        if point["env_steps"] >= steps_budget:
-            stopped = "steps budget"
-            break
-        if point["wall_s"] >= seconds_budget:
-            stopped = "time budget"
-            break
-        if budget.left < 2 * train_s / (len(curve) - 1) + 5:
-            stopped = "section budget"
+        if stop_now is not None:
+            stopped = stop_now
             break
     out = Curve(memory_plan=plan_line, eval_s=eval_s, curve=curve, stopped=stopped,
                 reached=reached, compile_s={"init": c_init, "chunk": c_chunk,

@@ -165,15 +165,20 @@ def test_fast_preset_sweep_quick_writes_results(tmp_path):
     import fast_preset_sweep as F
 
     out = str(tmp_path)
-    assert F.main(["--quick", "--points", "num_envs=8,grad_steps=2", "--seconds", "1",
+    # chunks of 5 iterations x 2 env steps x 8 envs = 80 env steps; --steps 200 stops after
+    # the 3rd; evaluated untrained, after chunk 2 (every 2nd) and after the last
+    assert F.main(["--quick", "--points", "num_envs=8,grad_steps=2,iters_per_chunk=5",
+                   "--seconds", "900", "--steps", "200", "--eval-every", "2",
                    "--out-dir", out]) == 0
     data = json.load(open(os.path.join(out, "fast_preset_sweep.json")))
     (p,) = data["points"]
     assert p["summary"]["config"]["num_envs"] == 8 and p["summary"]["config"]["grad_steps"] == 2
-    assert p["curve"][0]["env_steps"] == 0 and p["summary"]["env_steps"] > 0  # trained
-    assert p["summary"]["stopped"] == "time budget"
+    assert [c["chunk"] for c in p["curve"]] == [0, 2, 3] and data["eval_every"] == 2
+    assert [c["env_steps"] for c in p["curve"]] == [0, 160, 240]
+    assert p["summary"]["stopped"] == "steps budget"
     md = open(os.path.join(out, "fast_preset_sweep.md")).read()
     assert "| 8 | 2 | 2 | 32 |" in md and "Fastest to a good policy" in md
+    assert "evaluated after every 2 chunks and after the last" in md
     assert open(os.path.join(out, "fast_preset_sweep.png"), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
 
 
