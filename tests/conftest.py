@@ -43,3 +43,15 @@ def _free_compiled_programs():
         common._eval_fn.cache_clear()
     jax.clear_caches()
     gc.collect()
+
+
+# the longest modules (minutes each on a 2-core CPU), started first: under CI's
+# `-n 2 --dist loadfile` a module is one unit of work, and a long one started last is the
+# suite's tail while the other worker sits idle
+_LONGEST_FIRST = ("test_table2.py", "test_bench.py", "test_experiments.py",
+                  "test_trainer.py", "test_multidevice.py", "test_env.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: file order kept

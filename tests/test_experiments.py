@@ -1,12 +1,11 @@
 """Each experiment script's --quick mode runs and writes its results file (issue:
-evaluation and experiments, test 3). Slow: they train (tiny) policies."""
+evaluation and experiments, test 3; Table II's in test_table2.py). Slow: they train (tiny) policies."""
 
 import json
 import os
 import re
 import sys
 
-import numpy as np
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -23,60 +22,6 @@ def _quick(mod, out, work=None):
     if work:
         argv += ["--work-dir", work]
     assert mod.main(argv) == 0
-
-
-@pytest.mark.slow
-def test_table2_quick_writes_results(out):
-    import table2_benchmark
-
-    _quick(table2_benchmark, out)
-    md = open(os.path.join(out, "table2_benchmark.md")).read()
-    for task in ("Task 1: balance", "Task 2: velocity", "Task 3: position"):
-        assert task in md
-    assert "QUICK" in md and "[0.147]" in md  # the paper's LQR position RMSE, Task 2 case 1
-    data = json.load(open(os.path.join(out, "table2_benchmark.json")))
-    cell = data["table"]["velocity"]["case1"]["position"]
-    assert set(cell) == {"lqr", "ddpg", "sac", "ddpg_lqr", "sac_lqr", "bcf", "hybrid_lmc"}
-    assert all(v["mean"] > 0 for v in cell.values())
-    for png in ("fig5_tracking.png", "fig6ab_learning_curves.png"):
-        assert open(os.path.join(out, png), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
-    # every group is saved; a later invocation assembles the same table from them
-    store = os.path.join(out, "table2_groups")
-    assert sorted(os.listdir(store)) == ["bcf.npz", "ddpg.npz", "hybrid_lmc.npz", "sac.npz"]
-    os.remove(os.path.join(out, "table2_benchmark.json"))
-    argv = ["--quick", "--steps", "800", "--out-dir", out]
-    assert table2_benchmark.main(argv + ["--groups", "sac"]) == 0  # sac's training reused
-    again = json.load(open(os.path.join(out, "table2_benchmark.json")))
-    assert again["table"] == data["table"] and again["groups_here"] == ["sac"]
-    # a missing group: the trained ones are saved, no table is written
-    os.remove(os.path.join(out, "table2_benchmark.json"))
-    os.remove(os.path.join(store, "hybrid_lmc.npz"))
-    assert table2_benchmark.main(argv + ["--groups", "ddpg"]) == 0
-    assert not os.path.exists(os.path.join(out, "table2_benchmark.json"))
-    # another size does not mix with the saved groups
-    assert table2_benchmark.load_group(store, "sac", table2_benchmark.C.size(True, 2, 800),
-                                       True, []) is None
-
-
-def test_table2_unreadable_group_file_is_ignored(capsys, tmp_path):
-    import table2_benchmark as T2
-
-    good = tmp_path / "good.npz"
-    np.savez_compressed(good, meta=np.asarray("{}"), rmse=np.zeros(3))
-    (tmp_path / "sac.npz").write_bytes(good.read_bytes()[:40])  # truncated zip
-    assert T2.load_group(str(tmp_path), "sac", T2.C.size(True), True, []) is None
-    assert "unreadable" in capsys.readouterr().out
-
-
-def test_table2_bad_groups_exit_2(capsys, tmp_path):
-    import table2_benchmark
-
-    assert table2_benchmark.main(["--quick", "--groups", "sac,foo",
-                                  "--out-dir", str(tmp_path)]) == 2
-    assert "unknown group foo" in capsys.readouterr().err
-    assert table2_benchmark.main(["--quick", "--groups", "sac", "--export-hybrid",
-                                  str(tmp_path / "p.npz"), "--out-dir", str(tmp_path)]) == 2
-    assert os.listdir(tmp_path) == []
 
 
 @pytest.mark.slow
@@ -127,20 +72,6 @@ def test_training_seconds_sums_each_invocation_of_a_resumed_training():
     old = [{"run": "s0", "wall_s": w} for w in (10.0, 20.0, 5.0, 9.0)]  # no "started"
     assert common.training_seconds(old) == 29.0
     assert common.training_seconds([]) == 0.0
-
-
-def test_table2_best_method_ranks_fallen_methods_last():
-    import table2_benchmark as T2
-    from paper_values import METHOD_ORDER
-
-    cell = {m: {"mean": 0.2 + 0.01 * i, "fell_trials": 0} for i, m in enumerate(METHOD_ORDER)}
-    cell["ddpg"] = {"mean": 0.05, "fell_trials": 5}  # fell at once: a short, small RMSE
-    assert T2.best_method(cell) == METHOD_ORDER[0]
-    cell["hybrid_lmc"]["mean"] = 0.1
-    assert T2.best_method(cell) == "hybrid_lmc"
-    for m in METHOD_ORDER:
-        cell[m]["fell_trials"] = 1
-    assert T2.best_method(cell) == "ddpg"  # all fell: the lowest RMSE
 
 
 def test_stagger_ab_report_pairs_the_two_arms_curves(tmp_path):
