@@ -234,15 +234,15 @@ def write_results(a, out, lqr, cfg, seconds, steps, wall, pending) -> str:
         f"Hybrid LMC (M = {resolved_members(cfg)}), Task 2 velocity, case 1, one seed; every "
         f"point trains for {seconds:g} s of wall-clock (compilation included, evaluation "
         f"time left out) and is evaluated after {_every(a.eval_every)}. LQR on the same "
-        f"evaluation: "
-        f"position RMSE {lqr_rmse:.4f} m. N envs, K env steps per iteration, G gradient "
+        f"evaluation: position RMSE {lqr_rmse:.4f} m. N envs, K env steps per iteration, G gradient "
         f"steps of every member per iteration, batch per member.\n",
         table(out) + left, f"![curves]({NAME}.png)\n", "## Summary\n\n" + ranking(out),
         "## Discussion\n\n" + C.keep_section(md, "Discussion", "(to be written)\n")])
     C.write(a.out_dir, NAME + ".md", text)
     C.write(a.out_dir, NAME + ".json", json.dumps(B.clean_json(
-        {"points": out, "lqr": lqr, "seconds_per_point": seconds, "eval_every": a.eval_every, "wall_s": wall,
-         "pending_points": pending, "quick": a.quick, "commit": C.git_commit()}),
+        {"points": out, "lqr": lqr, "seconds_per_point": seconds, "eval_every": a.eval_every,
+         "wall_s": wall, "pending_points": pending, "quick": a.quick,
+         "commit": C.git_commit()}),
         indent=1) + "\n")
     return md
 

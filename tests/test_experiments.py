@@ -1,5 +1,6 @@
 """Each experiment script's --quick mode runs and writes its results file (issue:
-evaluation and experiments, test 3; Table II's in test_table2.py). Slow: they train (tiny) policies."""
+evaluation and experiments, test 3; Table II's in test_table2.py). Slow: they train
+(tiny) policies."""
 
 import json
 import os
