@@ -8,6 +8,7 @@ measures speed.
 """
 
 import os
+import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 _FAST_COMPILE = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false",
@@ -18,6 +19,14 @@ for _f in _FAST_COMPILE:
         _flags += " " + _f
 os.environ["XLA_FLAGS"] = _flags.strip()
 os.environ.setdefault("MPLBACKEND", "Agg")
+# JAX's persistent compilation cache, shared by both xdist workers and the subprocesses
+# tests start: a program compiled again with the same HLO, flags and versions (the
+# experiment scripts' second invocations, bench's second run, the same env step in
+# several modules) is loaded instead of compiled; the cache key covers everything that
+# changes the executable, so a stale entry is never used. Tracing is not cached: the
+# tests that count traces still see every trace.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
+                      os.path.join(tempfile.gettempdir(), "hlmc-tests-jax-cache"))
 
 
 import gc  # noqa: E402
