@@ -917,10 +917,13 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
             break
         ts = new_ts
         env_steps = int(np.asarray(m["env_steps"])[0])
-        stop_now = next((why for why, hit in (
-            ("steps budget", env_steps >= steps_budget),
-            ("time budget", time.monotonic() - t0 - eval_s >= seconds_budget),
-            ("section budget", budget.left < 2 * train_s / chunks + 5)) if hit), None)
+        stop_now = None  # why training ends after this chunk, checked in this order
+        if env_steps >= steps_budget:
+            stop_now = "steps budget"
+        elif time.monotonic() - t0 - eval_s >= seconds_budget:
+            stop_now = "time budget"
+        elif budget.left < 2 * train_s / chunks + 5:
+            stop_now = "section budget"
         if chunks % eval_every and stop_now is None:
             continue
         point = evaluate(chunks, env_steps)
