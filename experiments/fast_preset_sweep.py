@@ -32,13 +32,15 @@ from hybrid_lmc_jax.training.trainer import resolved_members  # noqa: E402
 
 NAME = "fast_preset_sweep"
 # the GPU grid around the preset (512 envs, 1 step, 16 updates of batch 256): more data
-# per update, more updates per datum, larger batches, fewer envs
+# per update, more updates per datum, larger batches, fewer envs. Replay ratio (gradient
+# samples per collected transition, G x batch / (N K)): 8, 2, 16, 16, 64 (the paper's
+# schedule: 1,000 x 64 / 1,000), 16
 GPU_POINTS = (
     "num_envs=512,collect_steps=1,grad_steps=16,batch_size=256",
     "num_envs=2048,collect_steps=1,grad_steps=16,batch_size=256",
     "num_envs=512,collect_steps=1,grad_steps=32,batch_size=256",
     "num_envs=512,collect_steps=1,grad_steps=8,batch_size=1024",
-    "num_envs=128,collect_steps=1,grad_steps=8,batch_size=256",
+    "num_envs=128,collect_steps=1,grad_steps=32,batch_size=256",
     "num_envs=2048,collect_steps=1,grad_steps=32,batch_size=1024",
 )
 QUICK_POINTS = ("num_envs=8,grad_steps=2", "num_envs=16,grad_steps=4")
@@ -132,16 +134,22 @@ def _s(x) -> str:
     return "not reached" if x is None else f"{x:.0f} s"
 
 
+def replay_ratio(c: dict) -> float:
+    """Gradient samples per collected transition of a member: G x batch / (N x K)."""
+    return c["grad_steps"] * c["batch_size"] / (c["num_envs"] * c["collect_steps"])
+
+
 def table(points) -> str:
     to = " | ".join(f"to <= {f:g} x LQR" for f in GOOD_FACTORS)
-    lines = ["| N envs | K | G | batch | compile s | env steps/s | env steps run | best RMSE / "
-             f"LQR (at s) | {to} | stopped |", "|" + "---|" * (9 + len(GOOD_FACTORS))]
+    lines = ["| N envs | K | G | batch | replay ratio | compile s | env steps/s | env steps run "
+             f"| best RMSE / LQR (at s) | {to} | stopped |",
+             "|" + "---|" * (10 + len(GOOD_FACTORS))]
     for p in points:
         s, c = p["summary"], p["summary"]["config"]
         rate = f"{s['env_steps_per_s']:,.0f}" if s["env_steps_per_s"] else "-"
         lines.append(
             f"| {c['num_envs']} | {c['collect_steps']} | {c['grad_steps']} | {c['batch_size']} "
-            f"| {s['compile_s']:.0f} | {rate} | {s['env_steps']:,} | "
+            f"| {replay_ratio(c):g} | {s['compile_s']:.0f} | {rate} | {s['env_steps']:,} | "
             f"{s['best_ratio_to_lqr']:.3f}{' (fell)' if s['best_fell'] else ''} "
             f"({s['best_at_s']:.0f}) | "
             + " | ".join(_s(s[to_key(f)]) for f in GOOD_FACTORS) + f" | {s['stopped']} |")
@@ -235,7 +243,8 @@ def write_results(a, out, lqr, cfg, seconds, steps, wall, pending) -> str:
         f"point trains for {seconds:g} s of wall-clock (compilation included, evaluation "
         f"time left out) and is evaluated after {_every(a.eval_every)}. LQR on the same "
         f"evaluation: position RMSE {lqr_rmse:.4f} m. N envs, K env steps per iteration, G gradient "
-        f"steps of every member per iteration, batch per member.\n",
+        f"steps of every member per iteration, batch per member; replay ratio = G x batch / "
+        f"(N K), the gradient samples per collected transition.\n",
         table(out) + left, f"![curves]({NAME}.png)\n", "## Summary\n\n" + ranking(out),
         "## Discussion\n\n" + C.keep_section(md, "Discussion", "(to be written)\n")])
     C.write(a.out_dir, NAME + ".md", text)
