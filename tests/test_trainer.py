@@ -250,3 +250,14 @@ def test_chunk_update_metrics_average_over_the_iterations_that_updated():
     assert r["learning"] == pytest.approx(2 / 3)
     warm = _reduce({"learning": jnp.zeros(2), "alpha": jnp.zeros(2)})
     assert float(warm["alpha"]) == 0.0  # no update in the chunk: 0, not NaN
+
+
+def test_member_metrics_keep_the_hottest_members_temperature():
+    from hybrid_lmc_jax.training.trainer import over_members
+
+    m = over_members({"alpha": jnp.asarray([0.1, 40.0, 0.2]),
+                      "q_mean": jnp.asarray([1.0, 2.0, 6.0])})
+    assert float(m["alpha"]) == pytest.approx(40.3 / 3)
+    assert float(m["alpha_max"]) == pytest.approx(40.0)  # the mean alone hides it
+    assert float(m["q_mean"]) == pytest.approx(3.0)
+    assert "alpha_max" not in over_members({"q_mean": jnp.ones(3)})  # DDPG has no alpha

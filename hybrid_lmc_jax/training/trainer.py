@@ -315,10 +315,19 @@ def update_phase(cfg: TrainConfig, sz: Sizes, agent, buffer, key):
 
     def body(ag, xs):
         ag, metrics = step(ag, xs[0], xs[1], mask)
-        return ag, jax.tree_util.tree_map(jnp.mean, metrics)
+        return ag, over_members(metrics)
 
     agent, metrics = jax.lax.scan(body, agent, (batches, keys))
     return agent, jax.tree_util.tree_map(jnp.mean, metrics)
+
+
+def over_members(metrics: dict) -> dict:
+    """One step's per-member metrics (M,) -> their means, plus ``alpha_max``, the hottest
+    member's temperature (SAC): a mean alone hides one member whose alpha runs away."""
+    out = {k: jnp.mean(v) for k, v in metrics.items()}
+    if "alpha" in metrics:
+        out["alpha_max"] = jnp.max(metrics["alpha"])
+    return out
 
 
 def _zero_update_metrics(cfg, sz, agent, buffer, key):
