@@ -1164,6 +1164,29 @@ def first_reach(curve: list[dict], target: float, key: str = "eval_return") -> d
     return None
 
 
+def trained(curve: list[dict]) -> list[dict]:
+    """The evaluations after some training (env steps > 0): an untrained policy's return
+    is no time to a return."""
+    return [p for p in curve if p.get("env_steps", 0) > 0]
+
+
+def common_return(ours: list[dict], brax: list[dict]):
+    """(target, ours' max, brax's max) over trained evaluations; target = the smaller max,
+    None when either side has no trained evaluation."""
+    o_max, b_max = (max((p["eval_return"] for p in trained(c)), default=None)
+                    for c in (ours, brax))
+    target = None if o_max is None or b_max is None else min(o_max, b_max)
+    return target, o_max, b_max
+
+
+def no_ratio_reason(ours: list[dict], brax: list[dict], target) -> str | None:
+    """Why the section has no brax / ours ratio (None when it has one)."""
+    for who, c in (("ours", ours), ("brax", brax)):
+        if not trained(c):
+            return f"{who} has no evaluation after training (stopped at its first)"
+    return None if target is not None else "no common return"
+
+
 def section_peer(plan: Plan, budget: Budget) -> dict:
     import jax
 
@@ -1172,8 +1195,10 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
 
     cfg = train_config(plan, "sac")
     runs = loop.make_runs(cfg)
+    # ours gets half of what is left, evaluations included (their ~3 s a chunk on the
+    # H100 are left out of its training clock), so brax has the other half
     ours = train_curve(cfg, runs, plan.peer_steps, min(plan.peer_seconds, budget.left / 2),
-                       budget, None, tag="4 peer: ours ", keep_state=True,
+                       Budget(budget.left / 2), None, tag="4 peer: ours ", keep_state=True,
                        devices=plan.devices)
     steps = max(p["env_steps"] for p in ours["curve"])
     ts, eval_c, env = ours.state, ours.evaluate, ours.env
@@ -1199,10 +1224,9 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
             "eval_fell")
     oc = [{k: p[k] for k in keys} for p in ours["curve"]]
     bc = brax["curve"]
-    o_max = max((p["eval_return"] for p in oc), default=float("nan"))
-    b_max = max((p["eval_return"] for p in bc), default=float("nan"))
-    target = min(o_max, b_max)
-    o_hit, b_hit = first_reach(oc, target), first_reach(bc, target)
+    target, o_max, b_max = common_return(oc, bc)
+    o_hit, b_hit = (first_reach(trained(c), target) if target is not None else None
+                    for c in (oc, bc))
     ratio = (b_hit["wall_s"] / o_hit["wall_s"]) if (o_hit and b_hit and o_hit["wall_s"] > 0) \
         else None
     summary = {"target_return": target, "ours_max_return": o_max, "brax_max_return": b_max,
@@ -1214,7 +1238,8 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
                "ratio_brax_over_ours": ratio, "ours_compile_s": ours["compile_s"]["training"],
                "brax_total_s": brax["total_s"], "brax_eval_s": brax["eval_s"],
                "brax_policy_conversion_error": brax["conversion_error"], "env_steps": steps,
-               "brax_stopped_by": brax["stopped_by"]}
+               "brax_stopped_by": brax["stopped_by"],
+               "no_ratio_because": no_ratio_reason(oc, bc, target)}
     params = {"config": _config_record(cfg), "steps_budget": plan.peer_steps,
               "ours_seconds_budget": plan.peer_seconds, "brax_kwargs": brax["kwargs"],
               "unmatched": brax["unmatched"],
@@ -1223,8 +1248,9 @@ def section_peer(plan: Plan, budget: Budget) -> dict:
               "evaluation": "both through our sac Program's compiled evaluation (brax's "
                             "policy MLP converted to our actor layout; deterministic "
                             "tanh(mean) is the same function)",
-              "target_rule": "target return = min(max ours, max brax); time to target = "
-                             "the first evaluation at or above it"}
+              "target_rule": "target return = min(max ours, max brax) over trained "
+                             "evaluations (env steps > 0); time to target = the first "
+                             "trained evaluation at or above it"}
     rows = [{"who": "ours", "status": "ok", **p} for p in oc]
     rows += [{"who": "brax", "status": "ok", **p} for p in bc]
     if brax["stopped_by"]:  # the section is "partial": brax did not reach ours' env steps
@@ -1523,7 +1549,7 @@ def evaluate_targets(sections: dict) -> list[dict]:
             t.update(value=r, note=f"brax/ours {r:.2f}x ({r / 2.0 - 1:+.0%} vs the goal)")
             t["pass"] = r >= 2.0
         else:
-            t["note"] = "no common return reached by both"
+            t["note"] = f"not measured: {peer.get('no_ratio_because') or 'no common return'}"
     else:
         t["note"] = "not measured"
     out.append(t)
@@ -1674,9 +1700,10 @@ def _md_peer(s: dict) -> str:
              _fmt(su.get("brax_seconds_to_target"))],
             ["env steps to target return", _fmt(su.get("ours_env_steps_to_target")),
              _fmt(su.get("brax_env_steps_to_target"))]]
-    txt = (f"Target return {_fmt(su.get('target_return'), 4)} (the best both reached); "
-           f"brax / ours = **{_fmt(su.get('ratio_brax_over_ours'))}x**; run to "
-           f"{_fmt(su.get('env_steps'))} env steps. {p.get('clocks', '')}.\n\n")
+    txt = (f"Target return {_fmt(su.get('target_return'), 4)} (the best both reached "
+           f"after training); brax / ours = **{_fmt(su.get('ratio_brax_over_ours'))}x**"
+           + (f" ({su['no_ratio_because']})" if su.get("no_ratio_because") else "")
+           + f"; run to {_fmt(su.get('env_steps'))} env steps. {p.get('clocks', '')}.\n\n")
     if su.get("brax_stopped_by"):
         txt += (f"brax was stopped by the {su['brax_stopped_by']} before it reached those "
                 "env steps: its numbers are a lower bound on its time.\n\n")

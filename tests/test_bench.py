@@ -325,3 +325,23 @@ def test_hlmc_commit_overrides_git(monkeypatch):
     assert bench.git_state() == ("0123abc", False)
     monkeypatch.delenv("HLMC_COMMIT")
     assert bench.git_state()[0] != "0123abc"  # git's own answer again
+
+
+def test_peer_ratio_needs_a_trained_evaluation_on_both_sides():
+    # the H100 run of session 8: brax was stopped at its first (untrained) evaluation,
+    # whose return 76.9 ours had passed at its first trained one; that is no time to target
+    ours = [{"env_steps": 0, "eval_return": 34.5, "wall_s": 5.4},
+            {"env_steps": 51_200, "eval_return": 90.0, "wall_s": 27.9},
+            {"env_steps": 102_400, "eval_return": 1600.0, "wall_s": 29.0}]
+    brax = [{"env_steps": 0, "eval_return": 76.9, "wall_s": 7.3}]
+    assert bench.common_return(ours, brax) == (None, 1600.0, None)
+    assert "brax has no evaluation after training" in bench.no_ratio_reason(ours, brax, None)
+    brax.append({"env_steps": 51_200, "eval_return": 120.0, "wall_s": 60.0})
+    target, o_max, b_max = bench.common_return(ours, brax)
+    assert (target, o_max, b_max) == (120.0, 1600.0, 120.0)
+    assert bench.no_ratio_reason(ours, brax, target) is None
+    assert bench.first_reach(bench.trained(ours), target)["env_steps"] == 102_400
+    t = bench.evaluate_targets({"peer": {"summary": {
+        "ratio_brax_over_ours": None, "no_ratio_because": "brax has no evaluation after "
+        "training (stopped at its first)"}}})
+    assert t[3]["pass"] is None and "brax has no evaluation after training" in t[3]["note"]
