@@ -234,3 +234,22 @@ def test_a_reset_at_a_start_tick_begins_on_the_reference(task):
         st = step(st, jnp.zeros(1))
     err = float(st.metrics["x_des"] - st.metrics["x"])
     assert float(st.done) == 0.0 and abs(err) < 0.1, err
+
+
+def test_a_tasks_references_do_not_depend_on_the_other_tasks_of_the_env():
+    """A reset key draws the same velocity profile in a one-task env, in Table III's
+    (velocity, balance) env and in Table II's (balance, velocity, position) env, so every
+    table evaluates on the same trials (and as ``hlmc eval``'s trial_refs does)."""
+    key = jax.random.PRNGKey(7)
+    phys = tuple(jnp.float32(v) for v in CASES["case1"].as_tuple())
+    draws = []
+    for tasks in ((), ("velocity", "balance"), ("balance", "velocity", "position")):
+        env = SatyrrEnv(task="velocity", tasks=tasks, episode_time=1.0)
+        ref = jax.jit(env.reset_with)(key, phys).info["ref"]
+        draws.append(ref if not tasks else ref[tasks.index("velocity")])
+    for d in draws[1:]:
+        jax.tree_util.tree_map(np.testing.assert_array_equal, d, draws[0])
+    again = SatyrrEnv(task="velocity", episode_time=1.0).reset_with(
+        jax.random.PRNGKey(8), phys).info["ref"]
+    assert not np.array_equal(np.asarray(jax.tree_util.tree_leaves(again)[0]),
+                              np.asarray(jax.tree_util.tree_leaves(draws[0])[0]))

@@ -269,10 +269,12 @@ class SatyrrEnv(Env):
         return self._pd_gains._replace(K=K)
 
     def _sample_refs(self, key):
+        """Every task draws from the same key (an instance runs one of them), so a task's
+        references do not depend on which other tasks the env holds: a trial key gives
+        the same velocity profile in a one-task env as in Table II's three-task one."""
         if not self.multi_task:
             return self.task.sample(key)
-        keys = jax.random.split(key, len(self.tasks))
-        return tuple(task.sample(k) for task, k in zip(self.tasks, keys, strict=True))
+        return tuple(task.sample(key) for task in self.tasks)
 
     def reference(self, ref_params, task_id, t):
         """The desired values (references.Reference) of an instance at time t (s)."""
