@@ -20,7 +20,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common as C  # noqa: E402
-from paper_values import TABLE3  # noqa: E402
+from paper_values import TABLE2, TABLE3  # noqa: E402
 from table2_benchmark import _save  # noqa: E402
 
 from hybrid_lmc_jax.training import loop  # noqa: E402
@@ -51,13 +51,27 @@ def run(sz, work):
                          for i, t in enumerate(EVAL_TASKS)}
         results[mask]["lasted"] = float(cells.lasted[idx].mean())
         records[mask] = [r for r in tr.records if r.get("obs_mask") == mask]
+    results["lqr"] = lqr_reference(tr.env_config, sz)
     return results, records, tr.train_s
+
+
+def lqr_reference(env_config, sz) -> dict:
+    """The LQR alone on the same trials, tasks and case: the baseline of every row."""
+    cells = C.evaluate_grid(env_config, None, None, [1.0], EVAL_TASKS, cases=("case1",),
+                            trials=sz.trials, lqr_only=True)
+    rm = cells.rmse[0, :, 0].mean(axis=1)  # (tasks, metrics)
+    return {t: {m: float(rm[i, k]) for k, m in enumerate(C.METRICS)}
+            for i, t in enumerate(EVAL_TASKS)}
 
 
 def table(results) -> str:
     lines = ["| task | Hybrid LMC | position (m) | velocity (m/s) | pitch (rad) |",
              "|---|---|---|---|---|"]
     for i, task in enumerate(EVAL_TASKS):
+        paper = [TABLE2[task]["case1"][m][0] for m in C.METRICS]  # the LQR's column
+        lines.append(f"| Task {i + 1} ({task}) | LQR alone | " + " | ".join(
+            f"{results['lqr'][task][m]:.3f} [{v}]" for m, v in zip(C.METRICS, paper,
+                                                                   strict=True)) + " |")
         for mask, label in ABLATIONS:
             r = results[mask][task]
             cells = [f"{C.fmt_cell(np.asarray(r[m]['seeds']), np.asarray([1.0]))} "
@@ -98,13 +112,17 @@ def main(argv=None) -> int:
     full = results["full"]["velocity"]["position"]["mean"]
     worse = [label for mask, label in ABLATIONS[:3]
              if results[mask]["velocity"]["position"]["mean"] > full]
-    summary = (f"Task 2 position RMSE with the full observation: {full:.3f} m; ablations "
-               f"worse than it: {', '.join(worse) or 'none'} (the paper: all three).\n")
+    lqr = results["lqr"]["velocity"]["position"]
+    summary = (f"Task 2 position RMSE with the full observation: {full:.3f} m "
+               f"({1 - full / lqr:+.0%} against the LQR's {lqr:.3f} m on the same trials; "
+               f"positive = better); ablations worse than it: {', '.join(worse) or 'none'} "
+               f"(the paper: all three).\n")
     text = "\n".join([
         C.header("Table III: ablation of Hybrid LMC's observation", sz, a.quick, wall,
                  train_s),
-        "Cells: ours (mean ± std over seeds) [the paper's value]. Trained on the velocity "
-        "task, case 1; evaluated on case 1.\n", table(results) + "\n",
+        "Cells: ours (mean ± std over seeds) [the paper's value; the LQR's from its Table "
+        "II]. Trained on the velocity task, case 1; evaluated on case 1.\n",
+        table(results) + "\n",
         "## Summary\n\n" + summary, "Figure: fig6c_ablation_curves.png (Fig. 6 c).\n",
         "## Discussion\n\n" + C.keep_section(md, "Discussion", "(to be written)\n")])
     C.write(a.out_dir, "table3_ablation.md", text)

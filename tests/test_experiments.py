@@ -32,6 +32,10 @@ def test_table3_quick_writes_results(out):
     _quick(table3_ablation, out)
     md = open(os.path.join(out, "table3_ablation.md")).read()
     assert "W/O history data" in md and "W Both" in md and "[0.079]" in md
+    assert "| LQR alone | " in md and "[0.147]" in md  # the LQR on the same trials
+    doc = json.load(open(os.path.join(out, "table3_ablation.json")))
+    lqr = doc["results"]["lqr"]["velocity"]["position"]
+    assert 0 < lqr < 1 and f"against the LQR's {lqr:.3f} m" in md
     assert os.path.exists(os.path.join(out, "fig6c_ablation_curves.png"))
 
 
