@@ -6,10 +6,13 @@
   buffer 1e6, 500 epochs (2e6 steps), 1,000 warm-up steps, 256x256 networks, M = 10.
 * ``fast`` (default): many envs, bigger batches and fewer, larger updates, for wall-clock
   to a good policy on one GPU; on a CPU the same shape with few envs. The accelerator
-  numbers are reasoned from DESIGN.md's measured H100 update throughput and checked at
-  one point on an H100 (experiments/results/gpu_h100_reduced/: chunks of 51,200 env
-  steps per run in 4-6.5 s for 2-12 batched runs), not tuned by a sweep;
-  ``hlmc bench --sections 3 --train ...`` (time to target) is the tool to tune them. The
+  numbers were reasoned from DESIGN.md's measured H100 update throughput, then swept on
+  an H100 (experiments/fast_preset_sweep.py; six schedules over two sessions,
+  experiments/results/gpu_h100_full/fast_preset_sweep*.md): G = 32 reached 0.95 x the
+  LQR's position RMSE first (0.90-0.92 x in 55 s, against 1.05 x for this G = 16), one
+  seed a point. Kept at G = 16: the gap is inside the seed and trial spread, and G = 32
+  doubles the update cost of every method, whose model-free baselines need all of
+  their 1M steps (the full-size tables were run with these numbers). The
   ratio of gradient steps to collected transitions (replay ratio) is what governs sample
   efficiency here. The CPU numbers keep
   a 100,000-step run on a 2-core machine within minutes to half an hour (the CPU Table IV
