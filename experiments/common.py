@@ -51,9 +51,12 @@ class Size(NamedTuple):
     overrides: dict
 
 
-def size(quick: bool, seeds: int | None = None, steps: int | None = None) -> Size:
+def size(quick: bool, seeds: int | None = None, steps: int | None = None,
+         trials: int | None = None) -> Size:
     """Full size (GPU): 5 seeds, the fast preset, 5 trials, 10 s episodes. Quick (CPU):
-    1 seed, a few envs, short episodes, a few thousand steps - minutes, not a result."""
+    1 seed, a few envs, short episodes, a few thousand steps - minutes, not a result.
+    ``trials``: the final evaluation's trials per cell (the training's own evaluation,
+    which picks the best model, keeps its trials)."""
     if quick:
         s = Size(1, 2_400, 2, 2.0, dict(num_envs=4, collect_steps=4, grad_steps=4,
                                          batch_size=32, buffer_size=20_000,
@@ -62,7 +65,18 @@ def size(quick: bool, seeds: int | None = None, steps: int | None = None) -> Siz
                                          ddpg=DDPGConfig(hidden=(32, 32))))
     else:
         s = Size(5, 1_000_000, 5, 10.0, dict(eval_trials=5))
-    return s._replace(seeds=seeds or s.seeds, steps=steps or s.steps)
+    return s._replace(seeds=seeds or s.seeds, steps=steps or s.steps, trials=trials or s.trials)
+
+
+def _positive(text: str) -> int:
+    """argparse type: an int >= 1 (argparse names the flag in its one-line error)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
 
 
 def parse_args(description: str, argv=None, extra=()) -> argparse.Namespace:
@@ -70,8 +84,12 @@ def parse_args(description: str, argv=None, extra=()) -> argparse.Namespace:
     for flag, kw in extra:
         p.add_argument(flag, **kw)
     p.add_argument("--quick", action="store_true", help="reduced size for a CPU (minutes)")
-    p.add_argument("--seeds", type=int, default=None, help="seeds per method (default 5, quick 1)")
-    p.add_argument("--steps", type=int, default=None, help="env steps per run")
+    p.add_argument("--seeds", type=_positive, default=None,
+                   help="seeds per method (default 5, quick 1)")
+    p.add_argument("--steps", type=_positive, default=None, help="env steps per run")
+    p.add_argument("--trials", type=_positive, default=None,
+                   help="evaluation trials per cell (default 5 as the paper, quick 2); five "
+                        "draws of the reference move Hybrid LMC vs the LQR by ~10 points")
     p.add_argument("--out-dir", default=os.path.join(ROOT, "experiments", "results"),
                    help="where the results .md, .json and figures go")
     p.add_argument("--work-dir", default=None, help="training outputs (default: OUT/runs)")

@@ -337,7 +337,7 @@ def main(argv=None) -> int:
     if a.export_hybrid and "hybrid_lmc" not in groups:
         print("table2: --export-hybrid needs the hybrid_lmc group in --groups", file=sys.stderr)
         return 2
-    sz = C.size(a.quick, a.seeds, a.steps)
+    sz = C.size(a.quick, a.seeds, a.steps, a.trials)
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table2")
     store = os.path.join(a.out_dir, "table2_groups")
     t0 = time.monotonic()

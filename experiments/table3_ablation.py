@@ -101,7 +101,7 @@ def plot(records, path):
 
 def main(argv=None) -> int:
     a = C.parse_args(__doc__.splitlines()[0], argv)
-    sz = C.size(a.quick, a.seeds, a.steps)
+    sz = C.size(a.quick, a.seeds, a.steps, a.trials)
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table3")
     t0 = time.monotonic()
     results, records, train_s = run(sz, work)

@@ -151,3 +151,18 @@ def test_fast_preset_sweep_interrupt_exits_130_in_one_line(capsys, monkeypatch, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "interrupted during point 1 of 2 (num_envs=8)" in err[0]
     assert os.listdir(tmp_path) == []
+
+
+def test_trials_seeds_and_steps_options_reach_the_size_and_reject_non_positive(capsys):
+    import common as C
+
+    a = C.parse_args("t", ["--trials", "20", "--seeds", "2"])
+    sz = C.size(a.quick, a.seeds, a.steps, a.trials)
+    assert (sz.trials, sz.seeds, sz.steps) == (20, 2, 1_000_000)
+    assert C.size(True, trials=None).trials == 2 and C.size(False).trials == 5
+    for bad in (["--trials", "0"], ["--steps", "-5"], ["--seeds", "two"]):
+        with pytest.raises(SystemExit) as e:
+            C.parse_args("t", bad)
+        assert e.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert bad[0] in err and ("must be >= 1" in err or "whole number" in err)
