@@ -8,7 +8,10 @@
 # DEADLINE seconds after the start (default 560: under a 600 s call limit), so the last
 # pack always happens.
 #   bench   ARGS -> hlmc bench ARGS (--budget: the seconds left less 30, unless given;
-#                   $RES/bench/bench.json, if copied there first, keeps the other sections)
+#                   the committed experiments/results/bench.json and .md are copied to
+#                   $RES/bench/ first unless a bench.json is there, so the sections not
+#                   run and the Changes log are carried over: the bench.md that comes
+#                   back is whole)
 #   table2  ARGS -> experiments/table2_benchmark.py ARGS
 #   exp     NAME ARGS -> experiments/NAME.py ARGS
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
@@ -42,6 +45,8 @@ run_stage() {
     bench) # a section cut by the deadline is lost: without --budget, each section gets the
            # time left (bench stops between measurements, brax's SAC between evaluations)
            [[ " $* " == *" --budget "* ]] || set -- "$@" --budget $((left - 30))
+           mkdir -p $RES/bench
+           [ -f $RES/bench/bench.json ] || cp experiments/results/bench.{json,md} $RES/bench/
            go bench env -u JAX_COMPILATION_CACHE_DIR \
              python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench ;;  # real compiles
     table2) go table2 python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 \

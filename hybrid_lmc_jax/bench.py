@@ -29,7 +29,8 @@ Five sections, each timed on whatever device JAX finds (warm-up and compilation 
 
 Results go to ``DIR/bench.json`` and ``DIR/bench.md`` (atomic writes, rewritten after
 every section, so a run cut short keeps what it finished). Sections not run this time are
-carried over from the ``bench.json`` already in ``DIR``; the ``## Changes`` section of
+carried over from the ``bench.json`` already in ``DIR`` if it is of the same mode (full
+or quick); the ``## Changes`` section of
 ``bench.md`` is kept verbatim. ``--quick`` runs tiny sizes and writes to
 ``experiments/results/quick`` so it never overwrites the committed GPU results.
 
@@ -1818,6 +1819,17 @@ def _load_previous(path: str) -> dict:
         return {}
 
 
+def carried_sections(prev: dict, quick: bool, run_now) -> dict:
+    """The sections of an earlier bench.json that this run keeps: those it does not run,
+    and only from a run of the same mode (a quick run keeps none of a full one's, nor
+    the other way round)."""
+    if bool(prev.get("quick")) != bool(quick):
+        return {}
+    return {name: {**s, "carried_over": True}
+            for name, s in (prev.get("sections") or {}).items()
+            if name in _RUNNERS and SECTIONS_BY_NAME[name] not in run_now}
+
+
 def _write(doc: dict, out: str, changes: str) -> None:
     from hybrid_lmc_jax.training.checkpoint import atomic_write_text
 
@@ -1920,10 +1932,7 @@ def run_bench(o: BenchOptions) -> dict:
     _log(f"{info['device_count']} x {info['card']} ({info['platform']}); commit "
          f"{env_rec['git_commit'][:10]}{' (dirty)' if env_rec['git_dirty'] else ''}; "
          f"sections {','.join(map(str, o.sections))}; out {out}")
-    sections = {}
-    for name, s in (prev.get("sections") or {}).items():
-        if name in _RUNNERS and SECTIONS_BY_NAME[name] not in o.sections:
-            sections[name] = {**s, "carried_over": True}
+    sections = carried_sections(prev, o.quick, o.sections)
     doc = {"schema": SCHEMA, "quick": o.quick, "environment": env_rec,
            "options": {"sections": list(o.sections), "reps": o.reps, "budget": o.budget,
                        "steps": o.steps, "train": dict(o.train), "devices": o.devices},

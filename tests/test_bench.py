@@ -345,3 +345,13 @@ def test_peer_ratio_needs_a_trained_evaluation_on_both_sides():
         "ratio_brax_over_ours": None, "no_ratio_because": "brax has no evaluation after "
         "training (stopped at its first)"}}})
     assert t[3]["pass"] is None and "brax has no evaluation after training" in t[3]["note"]
+
+
+def test_carried_sections_keep_the_sections_not_run_and_never_mix_modes():
+    prev = {"quick": False, "sections": {"physics": {"status": "ok"},
+                                         "updates": {"status": "ok"}, "bogus": {}}}
+    kept = bench.carried_sections(prev, False, (2,))
+    assert set(kept) == {"physics"} and kept["physics"]["carried_over"] is True
+    assert bench.carried_sections(prev, True, (2,)) == {}  # quick keeps no full section
+    assert bench.carried_sections({**prev, "quick": True}, False, ()) == {}
+    assert bench.carried_sections({}, False, (1,)) == {}
