@@ -210,6 +210,10 @@ def test_progress_fields_leave_out_return_when_no_episode_ended():
         "rew": 2.0, "ret": 600.0, "alpha": 0.2, "var_pi": 0.3, "var_h": 0.4}
     shown = loop._show([running], 0.4)
     assert "ret" not in shown and shown["rew"] == 2.5
+    calm = dict(ended, alpha_max=0.5)  # within 10 x the mean: not shown
+    assert "alpha_max" not in loop._show([calm], 0.4)
+    hot = dict(ended, alpha_max=3700.0)  # session 7's BCF member
+    assert loop._show([calm, hot], 0.4)["alpha_max"] == 3700.0
 
 
 @pytest.mark.parametrize("stagger", [True, False])

@@ -347,6 +347,9 @@ def _show(records: list[dict], sigma_h2: float) -> dict:
     if math.isfinite(ret := mean("episode_return")):
         fields["ret"] = ret
     fields.update({"alpha": mean("alpha"), "var_pi": mean("var_pi"), "var_h": sigma_h2})
+    hot = [r["alpha_max"] for r in records if math.isfinite(r.get("alpha_max", math.nan))]
+    if hot and max(hot) > 10.0 * fields["alpha"]:  # one member's temperature runs away
+        fields["alpha_max"] = max(hot)
     if "eval_rmse_position" in records[0]:
         fields["eval_ret"] = mean("eval_return")
         fields["rmse_x"] = mean("eval_rmse_position")
