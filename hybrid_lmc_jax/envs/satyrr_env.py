@@ -192,7 +192,7 @@ class SatyrrEnv(Env):
         rolling at xdot_des along yaw_des, and the episode ends at the usual time limit,
         so it is shorter. None (default): tick 0, at rest at x = 0."""
         k_ref, k_pitch = jax.random.split(rng)
-        ref = self._sample_refs(k_ref) if ref_params is None else ref_params
+        ref = self.sample_refs(k_ref) if ref_params is None else ref_params
         K = jnp.asarray(self.config.lqr_gains if gains is None else gains, jnp.float32)
         task_id = jnp.asarray(self.task_index if task_id is None else task_id, jnp.int32)
         mask_id = jnp.asarray(self.mask_index if mask_id is None else mask_id, jnp.int32)
@@ -268,10 +268,12 @@ class SatyrrEnv(Env):
     def _gains(self, K):
         return self._pd_gains._replace(K=K)
 
-    def _sample_refs(self, key):
-        """Every task draws from the same key (an instance runs one of them), so a task's
-        references do not depend on which other tasks the env holds: a trial key gives
-        the same velocity profile in a one-task env as in Table II's three-task one."""
+    def sample_refs(self, key):
+        """The reference parameters a reset draws from ``key``: one task's, or in a
+        multi-task env a tuple of every task's, all drawn from the same key (an instance
+        runs one of them), so a task's references do not depend on which other tasks the
+        env holds: a trial key gives the same velocity profile in a one-task env as in
+        Table II's three-task one."""
         if not self.multi_task:
             return self.task.sample(key)
         return tuple(task.sample(key) for task in self.tasks)

@@ -173,18 +173,11 @@ def reset_keys(key) -> tuple[jax.Array, jax.Array]:
 def trial_refs(env: SatyrrEnv, keys: jax.Array):
     """Batched reference parameters of the trials (pass them to the rollout).
 
-    Single-task env: what ``reset_with`` itself draws from these keys. Multi-task env
-    (``config.tasks``): every task's draw from that same key, so a task's trials in a
-    multi-task batch are the trials of the single-task evaluation of that task.
+    What ``reset_with`` itself draws from these keys (``SatyrrEnv.sample_refs``; in a
+    multi-task env every task's draw from that same key, so a task's trials in a
+    multi-task batch are the trials of the single-task evaluation of that task).
     """
-
-    def one(key):
-        k_ref, _ = reset_keys(key)
-        if env.multi_task:
-            return tuple(task.sample(k_ref) for task in env.tasks)
-        return env.task.sample(k_ref)
-
-    return jax.vmap(one)(keys)
+    return jax.vmap(lambda key: env.sample_refs(reset_keys(key)[0]))(keys)
 
 
 def _compiled(cfg: EnvConfig, apply: Callable, n_steps: int, record: bool, batch: int):
