@@ -71,15 +71,15 @@ def to_key(f: float) -> str:
 
 def first_good(curve: list[dict], target: float) -> dict | None:
     """The first trained evaluation with position RMSE <= ``target`` and no trial falling."""
-    for p in curve:
-        if p["env_steps"] > 0 and p["eval_rmse_position"] <= target and p["eval_fell"] == 0:
+    for p in B.trained(curve):
+        if p["eval_rmse_position"] <= target and p["eval_fell"] == 0:
             return p
     return None
 
 
 def summarize(cfg, res, lqr_rmse: float) -> dict:
     curve = res["curve"]
-    trained = [p for p in curve if p["env_steps"] > 0]
+    trained = B.trained(curve)
     best = min(trained or curve, key=lambda p: (p["eval_fell"] > 0, p["eval_rmse_position"]))
     out = {"config": {k: getattr(cfg, k) for k in KEYS},
            "compile_s": res["compile_s"]["training"], "stopped": res["stopped"],
