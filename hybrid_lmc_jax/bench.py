@@ -1754,6 +1754,20 @@ _MD = {"physics": _md_physics, "updates": _md_updates, "time_to_target": _md_ttt
        "peer": _md_peer, "memory": _md_memory, "scaling": _md_scaling}
 
 
+def _cards_line(doc: dict) -> list[str]:
+    """One line naming the card of each section when they differ (a section carried over
+    from a run on another card): every ratio is within one section, so within one card."""
+    by_card: dict[str, list[str]] = {}
+    for n, (name, _) in SECTIONS.items():
+        s = (doc.get("sections") or {}).get(name)
+        if s and s.get("card"):
+            by_card.setdefault(str(s["card"]), []).append(str(n))
+    if len(by_card) < 2:
+        return []
+    return ["- sections by card (each section's ratios are within one card): "
+            + "; ".join(f"{', '.join(ns)} on {c}" for c, ns in by_card.items())]
+
+
 def render_md(doc: dict, changes: str) -> str:
     env = doc.get("environment") or {}
     v = env.get("versions", {})
@@ -1768,6 +1782,7 @@ def render_md(doc: dict, changes: str) -> str:
              f"- mode: {'--quick (tiny sizes: the numbers mean nothing)' if doc.get('quick') else 'full'}",
              *([f"- persistent compilation cache: `{env['compilation_cache']}` (compile "
                 "times below may be cache loads)"] if env.get("compilation_cache") else []),
+             *_cards_line(doc),
              "", "Written by `hlmc bench` (`hybrid_lmc_jax/bench.py`; its docstring says how "
              "every number is measured).", "", "## Targets", ""]
     trows = [[t["name"], "PASS" if t["pass"] else "MISS" if t["pass"] is False else "n/a",

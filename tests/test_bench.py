@@ -274,6 +274,11 @@ def test_markdown_renders_errors_and_non_finite_numbers():
     assert "compilation cache" not in md
     clean["environment"]["compilation_cache"] = "/tmp/jax_cache"
     assert "- persistent compilation cache: `/tmp/jax_cache`" in bench.render_md(clean, "")
+    assert "sections by card" not in md  # no section names a card: nothing to tell apart
+    clean["sections"]["physics"]["card"] = "H100"
+    clean["sections"]["updates"]["card"] = "H200"
+    assert ("- sections by card (each section's ratios are within one card): 1 on H100; "
+            "2 on H200") in bench.render_md(clean, "")
 
 
 def test_two_wheel_reference_model():
