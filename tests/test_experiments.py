@@ -166,3 +166,35 @@ def test_trials_seeds_and_steps_options_reach_the_size_and_reject_non_positive(c
         assert e.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()[-1]
         assert bad[0] in err and ("must be >= 1" in err or "whole number" in err)
+
+
+def test_iteration_profile_bad_methods_exit_2(capsys, tmp_path):
+    import iteration_profile as P
+
+    with pytest.raises(SystemExit) as e:
+        P.main(["--quick", "--methods", "sac,lqr", "--out-dir", str(tmp_path)])
+    assert e.value.code == 2
+    assert "--methods: lqr not a trained method" in capsys.readouterr().err
+    assert os.listdir(tmp_path) == []
+
+
+def test_iteration_profile_piece_and_report(tmp_path):
+    """One piece traced for real (a tiny program: CPU host events), and the report's
+    '+' column: each row's wall time minus the row above's, none for the update phase."""
+    import iteration_profile as P
+    import jax
+    import jax.numpy as jnp
+
+    fn = jax.jit(lambda ts, key: jnp.sum(ts * jax.random.normal(key, ts.shape)))
+    row = P.profile_piece("env step", fn, jnp.ones(8), 4, 2, str(tmp_path))
+    assert row["piece"] == "env step" and row["wall_us_per_iter"] > 0
+    assert row["compile_s"] > 0 and row["kernels_per_update"] > 0
+    rows = [dict(row, piece=p, wall_us_per_iter=w)
+            for p, w in zip(P.PIECES, (100.0, 150.0, 175.0, 200.0, 300.0, 90.0))]
+    env = {"card": "cpu", "platform": "cpu", "git_commit": "abcdef0", "date": "d",
+           "versions": {"jax": "x"}}
+    md = P.report({"sac": rows}, env, {"iters": 4, "reps": 2, "configs": {"sac": {"x": 1}}})
+    assert "config: {'x': 1}" in md
+    assert "| collect, one pool | 150.0 | 50.0 |" in md
+    assert "| iteration | 300.0 | 100.0 |" in md
+    assert "| update phase | 90.0 |  |" in md

@@ -1,0 +1,218 @@
+"""Where a training iteration's time goes: ours' collect + update, piece by piece.
+
+Bench section 4 (an H200, session 9) found brax's SAC loop 18 % faster per env step than
+ours on the same env with the same update-to-data ratio (74.1k against 62.9k env steps/s
+at 512 envs, 16 gradient steps of batch 256 per 512 env steps), and ours' compilation 36
+of its 44 s to the common return. This script splits one iteration of that configuration
+(bench section 4's ``sac`` config, or any method) into nested programs, each a jitted
+``lax.scan`` of U iterations, and reports per iteration the wall time (median of
+``reps`` calls), the device's busy time and kernel count from a ``jax.profiler`` trace,
+and each program's compile time:
+
+1. ``env step``:            vmap(env.step) with zero actions (the simulator alone)
+2. ``collect, one pool``:   + the policy's actions and the reset of ended envs from one
+                            pool of fresh states made outside the program
+3. ``collect``:             + a fresh reset pool every iteration (what ``iteration`` does)
+4. ``iteration, no update``: + the buffer insert and the chunk metrics (the warm-up;
+                            its compile time includes the update branch it skips)
+5. ``iteration``:           + the update phase (G gradient steps), i.e. ``trainer.chunk``
+6. ``update phase``:        the G gradient steps alone
+
+An iteration is K env ticks of every env (``collect_steps``) and G gradient steps; the
+differences between consecutive rows are what each piece costs.
+
+    python experiments/iteration_profile.py                 # sac, M = 1 (GPU)
+    python experiments/iteration_profile.py --methods sac,hybrid_lmc
+    python experiments/iteration_profile.py --quick         # a CPU smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import common as C  # noqa: E402
+from update_profile import summarize, trace_events  # noqa: E402
+
+from hybrid_lmc_jax import bench  # noqa: E402
+from hybrid_lmc_jax.methods import METHODS  # noqa: E402
+
+PIECES = ("env step", "collect, one pool", "collect", "iteration, no update", "iteration",
+          "update phase")
+
+
+def _programs(cfg, iters: int):
+    """{piece: (jitted fn of (ts, key) -> output)} and the initial TrainState."""
+    import jax
+    import jax.numpy as jnp
+
+    from hybrid_lmc_jax.training import trainer as T
+
+    t = T.make_train(cfg)
+    env, sz, spec = t.env, t.sizes, t.spec
+    lo, hi = T.phys_range(cfg)
+    lqr_on = float(t.method.lqr_in_loop)
+    ts = t.init(jax.random.PRNGKey(0), lo, hi, env.task_index, lqr_on, env.mask_index)
+    pool0 = T._reset_pool(env, jax.random.PRNGKey(1), lo, hi, cfg.num_envs, env.task_index,
+                          lqr_on, env.mask_index)
+    zeros = jnp.zeros((cfg.num_envs, sz.act_dim), jnp.float32)
+    ticks = iters * cfg.collect_steps  # an iteration collects K ticks of every env
+
+    def env_step(ts, key):
+        def body(st, _):
+            nxt = jax.vmap(env.step)(st, zeros)
+            return nxt, jnp.mean(nxt.reward)
+        return jax.lax.scan(body, ts.env_state, None, length=ticks)
+
+    def collect(fresh: bool, ts, key):
+        def body(carry, k):
+            k_pool, k_tick = jax.random.split(k)
+            pool = (T._reset_pool(env, k_pool, ts.phys_lo, ts.phys_hi, cfg.num_envs,
+                                  ts.task_id, ts.lqr_on, ts.mask_id) if fresh else pool0)
+            return T.collect_tick(spec, env, ts.agent.actor_params, pool, carry, k_tick)
+        carry = (ts.env_state, ts.ep_return, ts.ep_length)
+        return jax.lax.scan(body, carry, jax.random.split(key, ticks))
+
+    def chunk(c, ts, key):
+        return T.chunk(c, sz, spec, env, ts.replace(key=key))
+
+    def updates(ts, key):
+        def body(ag, k):
+            ag, m = T.update_phase(cfg, sz, ag, ts.buffer, k)
+            return ag, m
+        return jax.lax.scan(body, ts.agent, jax.random.split(key, iters))
+
+    warm = dataclasses.replace(cfg, warmup_steps=2**30)  # the cond never updates
+    learn = dataclasses.replace(cfg, warmup_steps=0)
+    fns = {"env step": env_step, "collect, one pool": functools.partial(collect, False),
+           "collect": functools.partial(collect, True),
+           "iteration, no update": functools.partial(chunk, warm),
+           "iteration": functools.partial(chunk, learn), "update phase": updates}
+    return {k: jax.jit(v) for k, v in fns.items()}, ts
+
+
+def _fill(ts, cfg):
+    """The state after one learning-free chunk: a buffer with data to sample from."""
+    import jax
+
+    from hybrid_lmc_jax.training import trainer as T
+
+    t = T.make_train(dataclasses.replace(cfg, warmup_steps=2**30))
+    return jax.jit(t.chunk)(ts)[0]
+
+
+def profile_piece(name, fn, ts, iters: int, reps: int, log_dir: str) -> dict:
+    import jax
+
+    compiled, compile_s = bench.compile_ahead(fn, ts, jax.random.PRNGKey(0))
+    for i in range(2):  # warm-up
+        bench.block_ready(compiled(ts, jax.random.PRNGKey(10 + i)))
+    d = os.path.join(log_dir, name.replace(" ", "_").replace(",", ""))
+    walls = []
+    with jax.profiler.trace(d, create_perfetto_trace=True):
+        for i in range(reps):
+            t, _ = _wall(compiled, ts, jax.random.PRNGKey(20 + i))
+            walls.append(t)
+    row = summarize(trace_events(d), iters * reps, top=8)
+    row.update(piece=name, compile_s=compile_s,
+               wall_us_per_iter=1e6 * bench.median_of(walls) / iters)
+    return row
+
+
+def _wall(compiled, *args):
+    import time
+
+    t = time.perf_counter()
+    out = bench.block_ready(compiled(*args))
+    return time.perf_counter() - t, out
+
+
+def profile_method(cfg, iters: int, reps: int, log_dir: str) -> list[dict]:
+    cfg = dataclasses.replace(cfg, iters_per_chunk=iters)  # a chunk = one traced call
+    fns, ts = _programs(cfg, iters)
+    ts = _fill(ts, cfg)
+    return [profile_piece(k, fns[k], ts, iters, reps, os.path.join(log_dir, cfg.method))
+            for k in PIECES]
+
+
+def _us(x):
+    return "n/a" if x is None else f"{x:,.1f}"
+
+
+def report(results: dict, env: dict, params: dict) -> str:
+    lines = ["# Where a training iteration's time goes (trainer.chunk, piece by piece)\n",
+             f"- device: {env['card']} ({env['platform']}); commit {env['git_commit'][:7]}; "
+             f"{env['date']}; jax {env['versions'].get('jax')}",
+             f"- {params['iters']} iterations per call, {params['reps']} traced calls",
+             "- per iteration (K env ticks of every env, then G gradient steps): the median "
+             "call's wall time / U, and from the trace the device's busy time and kernel "
+             "count; + = the row's wall time minus the row above's\n"]
+    for method, rows in results.items():
+        lines += [f"## {method}\n", f"config: {params.get('configs', {}).get(method)}\n",
+                  "| piece | wall (us) | + (us) | busy (us) | kernels | "
+                  "compile (s) |", "|---|---|---|---|---|---|"]
+        prev = None
+        for r in rows:
+            w = r["wall_us_per_iter"]
+            plus = "" if prev is None or r["piece"] == "update phase" else _us(w - prev)
+            lines.append(f"| {r['piece']} | {_us(w)} | {plus} | "
+                         f"{_us(r['busy_us_per_update'])} | {r['kernels_per_update']:.1f} | "
+                         f"{r['compile_s']:.1f} |")
+            prev = w
+        for r in rows:
+            lines += [f"\n{method}, {r['piece']}: top events per iteration\n",
+                      "| us | count | name |", "|---|---|---|"]
+            lines += [f"| {t['us_per_update']:.2f} | {t['count_per_update']:.1f} | "
+                      f"`{t['name'][:90]}` |" for t in r["top"]]
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def _methods(text: str) -> list[str]:
+    out = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in out if m not in METHODS or not METHODS[m].trains]
+    if not out or bad:
+        raise argparse.ArgumentTypeError(
+            f"--methods: {', '.join(bad) or 'none given'} not a trained method "
+            f"(choose from {', '.join(m for m in METHODS if METHODS[m].trains)})")
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="a small CPU smoke run")
+    p.add_argument("--methods", type=_methods, default=["sac"],
+                   help="comma-separated trained methods (default sac: bench section 4's)")
+    p.add_argument("--iters", type=C._positive, default=None,
+                   help="iterations per traced call (default 50; --quick 3)")
+    p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
+    p.add_argument("--work-dir", default=None, help="where the traces go (default: a temp dir)")
+    a = p.parse_args(argv)
+    plan = bench.make_plan(bench.BenchOptions(quick=a.quick))
+    iters, reps = (a.iters or (3 if a.quick else 50)), (2 if a.quick else 3)
+    log_dir = a.work_dir or tempfile.mkdtemp(prefix="iteration_profile_")
+    results, configs = {}, {}
+    env = bench.environment_record(bench.device_info(), None)
+    name = "iteration_profile_quick" if a.quick else "iteration_profile"
+    for method in a.methods:  # the files are rewritten after each method: a call cut
+        cfg = bench.train_config(plan, method)  # at its time limit keeps the finished ones
+        configs[method] = bench._config_record(cfg)
+        results[method] = profile_method(cfg, iters, reps, log_dir)
+        for r in results[method]:
+            print(f"{method}: {r['piece']}: {r['wall_us_per_iter']:,.1f} us/iteration, "
+                  f"compile {r['compile_s']:.1f} s", flush=True)
+        params = {"iters": iters, "reps": reps, "configs": configs}
+        C.write(a.out_dir, name + ".json", json.dumps(bench.clean_json(
+            {"environment": env, "params": params, "results": results}), indent=1))
+        C.write(a.out_dir, name + ".md", report(results, env, params))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
