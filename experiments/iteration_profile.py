@@ -31,14 +31,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import json
 import os
 import sys
 import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common as C  # noqa: E402
-from update_profile import summarize, trace_events  # noqa: E402
+from update_profile import summarize, traced_calls, write_profile  # noqa: E402
 
 from hybrid_lmc_jax import bench  # noqa: E402
 from hybrid_lmc_jax.methods import METHODS  # noqa: E402
@@ -111,26 +110,12 @@ def profile_piece(name, fn, ts, iters: int, reps: int, log_dir: str) -> dict:
     import jax
 
     compiled, compile_s = bench.compile_ahead(fn, ts, jax.random.PRNGKey(0))
-    for i in range(2):  # warm-up
-        bench.block_ready(compiled(ts, jax.random.PRNGKey(10 + i)))
     d = os.path.join(log_dir, name.replace(" ", "_").replace(",", ""))
-    walls = []
-    with jax.profiler.trace(d, create_perfetto_trace=True):
-        for i in range(reps):
-            t, _ = _wall(compiled, ts, jax.random.PRNGKey(20 + i))
-            walls.append(t)
-    row = summarize(trace_events(d), iters * reps, top=8)
+    walls, events = traced_calls(lambda i: compiled(ts, jax.random.PRNGKey(10 + i)), reps, d)
+    row = summarize(events, iters * reps, top=8)
     row.update(piece=name, compile_s=compile_s,
                wall_us_per_iter=1e6 * bench.median_of(walls) / iters)
     return row
-
-
-def _wall(compiled, *args):
-    import time
-
-    t = time.perf_counter()
-    out = bench.block_ready(compiled(*args))
-    return time.perf_counter() - t, out
 
 
 def profile_method(cfg, iters: int, reps: int, log_dir: str) -> list[dict]:
@@ -208,9 +193,8 @@ def main(argv=None) -> int:
             print(f"{method}: {r['piece']}: {r['wall_us_per_iter']:,.1f} us/iteration, "
                   f"compile {r['compile_s']:.1f} s", flush=True)
         params = {"iters": iters, "reps": reps, "configs": configs}
-        C.write(a.out_dir, name + ".json", json.dumps(bench.clean_json(
-            {"environment": env, "params": params, "results": results}), indent=1))
-        C.write(a.out_dir, name + ".md", report(results, env, params))
+        write_profile(a.out_dir, name, {"environment": env, "params": params,
+                                        "results": results}, report(results, env, params))
     return 0
 
 

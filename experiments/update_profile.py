@@ -89,26 +89,35 @@ def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
                                        critic_dtype)
     agent = bench.block_ready(init(jax.random.PRNGKey(members)))
     compiled, compile_s = bench.compile_ahead(step, agent, buffer, jax.random.PRNGKey(0))
-    for i in range(2):  # warm-up
-        agent, _ = bench.block_ready(compiled(agent, buffer, jax.random.PRNGKey(100 + i)))
-    d = os.path.join(log_dir, f"M{members}_B{batch}")
-    walls = []
-    with jax.profiler.trace(d, create_perfetto_trace=True):
-        for i in range(reps):
-            t, (agent, _) = _wall(compiled, agent, buffer, jax.random.PRNGKey(200 + i))
-            walls.append(t)
-    row = summarize(trace_events(d), updates * reps, top=12)
+    state = {"agent": agent}
+
+    def call(i):  # each call continues from the last one's agent
+        state["agent"], metrics = compiled(state["agent"], buffer, jax.random.PRNGKey(100 + i))
+        return metrics
+
+    walls, events = traced_calls(call, reps, os.path.join(log_dir, f"M{members}_B{batch}"))
+    row = summarize(events, updates * reps, top=12)
     row.update(members=members, batch=batch, compile_s=compile_s,
                wall_us_per_update=1e6 * bench.median_of(walls) / updates)
     return row
 
 
-def _wall(compiled, *args):
+def traced_calls(call, reps: int, log_dir: str) -> tuple[list[float], list[dict]]:
+    """Two warm-up calls, then ``reps`` calls traced with ``jax.profiler``: (each traced
+    call's wall seconds, synchronized; the trace's events). ``call(i)`` runs call i."""
     import time
 
-    t = time.perf_counter()
-    out = bench.block_ready(compiled(*args))
-    return time.perf_counter() - t, out
+    import jax
+
+    for i in range(2):
+        bench.block_ready(call(i))
+    walls = []
+    with jax.profiler.trace(log_dir, create_perfetto_trace=True):
+        for i in range(reps):
+            t = time.perf_counter()
+            bench.block_ready(call(2 + i))
+            walls.append(time.perf_counter() - t)
+    return walls, trace_events(log_dir)
 
 
 def report(rows: list[dict], env: dict, params: dict) -> str:
@@ -181,10 +190,15 @@ def main(argv=None) -> int:
               "critic_dtype": a.critic_dtype}
     name = ("update_profile_quick" if a.quick else "update_profile") + (
         "" if a.critic_dtype == "float32" else "_" + a.critic_dtype)
-    C.write(a.out_dir, name + ".json", json.dumps(bench.clean_json(
-        {"environment": env, "params": params, "rows": rows}), indent=1))
-    C.write(a.out_dir, name + ".md", report(rows, env, params))
+    write_profile(a.out_dir, name, {"environment": env, "params": params, "rows": rows},
+                  report(rows, env, params))
     return 0
+
+
+def write_profile(out_dir: str, name: str, doc: dict, md: str) -> None:
+    """``name``.json (plain JSON, non-finite numbers as null) and ``name``.md."""
+    C.write(out_dir, name + ".json", json.dumps(bench.clean_json(doc), indent=1))
+    C.write(out_dir, name + ".md", md)
 
 
 if __name__ == "__main__":

@@ -190,7 +190,8 @@ def test_iteration_profile_piece_and_report(tmp_path):
     assert row["piece"] == "env step" and row["wall_us_per_iter"] > 0
     assert row["compile_s"] > 0 and row["kernels_per_update"] > 0
     rows = [dict(row, piece=p, wall_us_per_iter=w)
-            for p, w in zip(P.PIECES, (100.0, 150.0, 175.0, 200.0, 300.0, 90.0))]
+            for p, w in zip(P.PIECES, (100.0, 150.0, 175.0, 200.0, 300.0, 90.0),
+                                    strict=True)]
     env = {"card": "cpu", "platform": "cpu", "git_commit": "abcdef0", "date": "d",
            "versions": {"jax": "x"}}
     md = P.report({"sac": rows}, env, {"iters": 4, "reps": 2, "configs": {"sac": {"x": 1}}})
