@@ -119,7 +119,6 @@ def profile_piece(name, fn, ts, iters: int, reps: int, log_dir: str) -> dict:
 
 
 def profile_method(cfg, iters: int, reps: int, log_dir: str) -> list[dict]:
-    cfg = dataclasses.replace(cfg, iters_per_chunk=iters)  # a chunk = one traced call
     fns, ts = _programs(cfg, iters)
     ts = _fill(ts, cfg)
     return [profile_piece(k, fns[k], ts, iters, reps, os.path.join(log_dir, cfg.method))
@@ -186,7 +185,8 @@ def main(argv=None) -> int:
     env = bench.environment_record(bench.device_info(), None)
     name = "iteration_profile_quick" if a.quick else "iteration_profile"
     for method in a.methods:  # the files are rewritten after each method: a call cut
-        cfg = bench.train_config(plan, method)  # at its time limit keeps the finished ones
+        # at its time limit keeps the finished ones; a chunk = one traced call
+        cfg = bench.train_config(plan, method, iters_per_chunk=iters)
         configs[method] = bench._config_record(cfg)
         results[method] = profile_method(cfg, iters, reps, log_dir)
         for r in results[method]:
