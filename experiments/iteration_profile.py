@@ -96,20 +96,11 @@ def _programs(cfg, iters: int):
     return {k: jax.jit(v) for k, v in fns.items()}, ts
 
 
-def _fill(ts, cfg):
-    """The state after one learning-free chunk: a buffer with data to sample from."""
+def profile_piece(name, compiled, compile_s: float, ts, iters: int, reps: int,
+                  log_dir: str) -> dict:
+    """One compiled piece traced: its row (wall, busy and kernels per iteration)."""
     import jax
 
-    from hybrid_lmc_jax.training import trainer as T
-
-    t = T.make_train(dataclasses.replace(cfg, warmup_steps=2**30))
-    return jax.jit(t.chunk)(ts)[0]
-
-
-def profile_piece(name, fn, ts, iters: int, reps: int, log_dir: str) -> dict:
-    import jax
-
-    compiled, compile_s = bench.compile_ahead(fn, ts, jax.random.PRNGKey(0))
     d = os.path.join(log_dir, name.replace(" ", "_").replace(",", ""))
     walls, events = traced_calls(lambda i: compiled(ts, jax.random.PRNGKey(10 + i)), reps, d)
     row = summarize(events, iters * reps, top=8)
@@ -119,10 +110,20 @@ def profile_piece(name, fn, ts, iters: int, reps: int, log_dir: str) -> dict:
 
 
 def profile_method(cfg, iters: int, reps: int, log_dir: str) -> list[dict]:
+    """Every piece compiled once; the warm-up chunk also fills the replay buffer that
+    the update pieces sample from."""
+    import jax
+
     fns, ts = _programs(cfg, iters)
-    ts = _fill(ts, cfg)
-    return [profile_piece(k, fns[k], ts, iters, reps, os.path.join(log_dir, cfg.method))
-            for k in PIECES]
+    key = jax.random.PRNGKey(0)
+    compiled = {"iteration, no update": bench.compile_ahead(fns["iteration, no update"],
+                                                            ts, key)}
+    ts = bench.block_ready(compiled["iteration, no update"][0](ts, key)[0])
+    rows = []
+    for k in PIECES:
+        c, s = compiled.get(k) or bench.compile_ahead(fns[k], ts, key)
+        rows.append(profile_piece(k, c, s, ts, iters, reps, os.path.join(log_dir, cfg.method)))
+    return rows
 
 
 def _us(x):

@@ -186,9 +186,10 @@ def test_iteration_profile_piece_and_report(tmp_path):
     import jax.numpy as jnp
 
     fn = jax.jit(lambda ts, key: jnp.sum(ts * jax.random.normal(key, ts.shape)))
-    row = P.profile_piece("env step", fn, jnp.ones(8), 4, 2, str(tmp_path))
+    compiled = fn.lower(jnp.ones(8), jax.random.PRNGKey(0)).compile()
+    row = P.profile_piece("env step", compiled, 1.5, jnp.ones(8), 4, 2, str(tmp_path))
     assert row["piece"] == "env step" and row["wall_us_per_iter"] > 0
-    assert row["compile_s"] > 0 and row["kernels_per_update"] > 0
+    assert row["compile_s"] == 1.5 and row["kernels_per_update"] > 0
     rows = [dict(row, piece=p, wall_us_per_iter=w)
             for p, w in zip(P.PIECES, (100.0, 150.0, 175.0, 200.0, 300.0, 90.0),
                                     strict=True)]
