@@ -134,7 +134,9 @@ def report(results: dict, env: dict, params: dict) -> str:
     lines = ["# Where a training iteration's time goes (trainer.chunk, piece by piece)\n",
              f"- device: {env['card']} ({env['platform']}); commit {env['git_commit'][:7]}; "
              f"{env['date']}; jax {env['versions'].get('jax')}",
-             f"- {params['iters']} iterations per call, {params['reps']} traced calls",
+             f"- {params['iters']} iterations per call, {params['reps']} traced calls; "
+             f"MuJoCo solver iterations {params.get('solver_iterations')}, line search "
+             f"{params.get('ls_iterations')}",
              "- per iteration (K env ticks of every env, then G gradient steps): the median "
              "call's wall time / U, and from the trace the device's busy time and kernel "
              "count; + = the row's wall time minus the row above's\n"]
@@ -159,6 +161,14 @@ def report(results: dict, env: dict, params: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def with_solver_iterations(cfg, iterations: int | None):
+    """``cfg`` with the env's constraint solver limited to ``iterations`` (None: as is)."""
+    if iterations is None:
+        return cfg
+    sim = dataclasses.replace(cfg.env.sim, iterations=int(iterations))
+    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, sim=sim))
+
+
 def _methods(text: str) -> list[str]:
     out = [m.strip() for m in text.split(",") if m.strip()]
     bad = [m for m in out if m not in METHODS or not METHODS[m].trains]
@@ -176,6 +186,9 @@ def main(argv=None) -> int:
                    help="comma-separated trained methods (default sac: bench section 4's)")
     p.add_argument("--iters", type=C._positive, default=None,
                    help="iterations per traced call (default 50; --quick 3)")
+    p.add_argument("--solver-iterations", type=C._positive, default=None,
+                   help="MuJoCo constraint solver iterations (SimOptions.iterations; "
+                        "1 runs no solver while-loop); the files get the suffix _iterN")
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="where the traces go (default: a temp dir)")
     a = p.parse_args(argv)
@@ -184,16 +197,20 @@ def main(argv=None) -> int:
     log_dir = a.work_dir or tempfile.mkdtemp(prefix="iteration_profile_")
     results, configs = {}, {}
     env = bench.environment_record(bench.device_info(), None)
-    name = "iteration_profile_quick" if a.quick else "iteration_profile"
+    name = ("iteration_profile_quick" if a.quick else "iteration_profile") + (
+        f"_iter{a.solver_iterations}" if a.solver_iterations else "")
     for method in a.methods:  # the files are rewritten after each method: a call cut
         # at its time limit keeps the finished ones; a chunk = one traced call
-        cfg = bench.train_config(plan, method, iters_per_chunk=iters)
+        cfg = with_solver_iterations(bench.train_config(plan, method, iters_per_chunk=iters),
+                                     a.solver_iterations)
         configs[method] = bench._config_record(cfg)
         results[method] = profile_method(cfg, iters, reps, log_dir)
         for r in results[method]:
             print(f"{method}: {r['piece']}: {r['wall_us_per_iter']:,.1f} us/iteration, "
                   f"compile {r['compile_s']:.1f} s", flush=True)
-        params = {"iters": iters, "reps": reps, "configs": configs}
+        params = {"iters": iters, "reps": reps, "configs": configs,
+                  "solver_iterations": cfg.env.sim.iterations,
+                  "ls_iterations": cfg.env.sim.ls_iterations}
         write_profile(a.out_dir, name, {"environment": env, "params": params,
                                         "results": results}, report(results, env, params))
     return 0

@@ -196,7 +196,20 @@ def test_iteration_profile_piece_and_report(tmp_path):
     env = {"card": "cpu", "platform": "cpu", "git_commit": "abcdef0", "date": "d",
            "versions": {"jax": "x"}}
     md = P.report({"sac": rows}, env, {"iters": 4, "reps": 2, "configs": {"sac": {"x": 1}}})
-    assert "config: {'x': 1}" in md
+    assert "config: {'x': 1}" in md and "MuJoCo solver iterations None" in md
     assert "| collect, one pool | 150.0 | 50.0 |" in md
     assert "| iteration | 300.0 | 100.0 |" in md
     assert "| update phase | 90.0 |  |" in md
+
+
+def test_iteration_profile_solver_iterations_reach_the_env():
+    import iteration_profile as P
+
+    from hybrid_lmc_jax import bench
+    from hybrid_lmc_jax.training import trainer as T
+
+    cfg = bench.train_config(bench.make_plan(bench.BenchOptions(quick=True)), "sac")
+    assert P.with_solver_iterations(cfg, None) is cfg
+    one = P.with_solver_iterations(cfg, 1)
+    assert one.env.sim.iterations == 1 and cfg.env.sim.iterations == 4
+    assert T.env_for(one).robot.mj_model.opt.iterations == 1
