@@ -103,6 +103,8 @@ import traceback
 from collections.abc import Callable
 from typing import Any
 
+from hybrid_lmc_jax import xla_options
+
 SCHEMA = "hlmc-bench/1"
 SECTIONS: dict[int, tuple[str, str]] = {
     1: ("physics", "Physics and env throughput"),
@@ -458,6 +460,7 @@ def environment_record(info: dict, devices: int | None) -> dict:
             "versions": versions(), "git_commit": commit, "git_dirty": dirty,
             "date": _now_iso(), "python": _platform.python_version(),
             "xla_flags": os.environ.get("XLA_FLAGS", ""),
+            "trainer_xla_options": xla_options.describe(),
             "jax_platforms": os.environ.get("JAX_PLATFORMS", ""),
             # a persistent compilation cache turns compile times into cache loads
             "compilation_cache": os.environ.get("JAX_COMPILATION_CACHE_DIR") or None}
@@ -1599,6 +1602,8 @@ def _section_line(s: dict) -> str:
                 f"{str(s.get('commit'))[:10]}")
     if s.get("quick"):
         bits.append("--quick sizes")
+    if s.get("trainer_xla_options"):  # absent from sections measured before it was kept
+        bits.append(f"trainer programs compiled with {s['trainer_xla_options']}")
     if s.get("carried_over"):
         bits.append("carried over from an earlier run")
     line = "; ".join(bits) + "."
@@ -1863,7 +1868,8 @@ def _run_section(n: int, plan: Plan, env_rec: dict) -> dict:
     rec: dict[str, Any] = {"number": n, "title": title, "measured_at": _now_iso(),
                            "card": env_rec.get("card"), "commit": env_rec.get("git_commit"),
                            "quick": plan.quick, "carried_over": False,
-                           "budget_s": budget.seconds}
+                           "budget_s": budget.seconds,
+                           "trainer_xla_options": env_rec.get("trainer_xla_options")}
     try:
         out = _RUNNERS[name](plan, budget)
         rec.update(out)

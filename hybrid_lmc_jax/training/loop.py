@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hybrid_lmc_jax import xla_options
 from hybrid_lmc_jax.distributed import host_value, is_primary
 from hybrid_lmc_jax.methods import get_method
 from hybrid_lmc_jax.robot import PhysicalParams
@@ -285,14 +286,16 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
 
     sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs,
                               members, layout)
-    init = jax.jit(init_fn, out_shardings=sharding)
+    opts = xla_options.checked()
+    init = jax.jit(init_fn, out_shardings=sharding, compiler_options=opts)
     chunk = jax.jit(jax.vmap(tr.chunk), in_shardings=(sharding,),
-                    out_shardings=(sharding, None))
+                    out_shardings=(sharding, None), compiler_options=opts)
     ev = jax.vmap(tr.evaluate)
     evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi,
                                      ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
-                       in_shardings=(sharding,))
-    keep = jax.jit(jax.vmap(keep_best), in_shardings=(sharding, None), out_shardings=sharding)
+                       in_shardings=(sharding,), compiler_options=opts)
+    keep = jax.jit(jax.vmap(keep_best), in_shardings=(sharding, None), out_shardings=sharding,
+                   compiler_options=opts)
     return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout, keep)
 
 

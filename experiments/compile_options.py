@@ -1,0 +1,170 @@
+"""What XLA compiler options do to the trainer's compile time and its time per chunk.
+
+Bench section 4 (session 9, H200) spent 36.0 of ours' 44.0 s to brax's return compiling
+(init 7 s + chunk 29 s on the H100), and the iteration profile (session 10, H100) found
+the env step launch-bound: ~2,900 kernels per 512-env tick, 3.8 ms of device work in an
+11.9 ms (traced) iteration. Two kinds of option address these: less autotuning at compile
+time (``xla_gpu_autotune_level``, ``xla_gpu_enable_triton_gemm``) and CUDA-graph command
+buffers that also capture while loops and conditionals (MJX's solver and line-search
+loops), which cut the launches. This script builds bench section 4's program
+(``loop.build_program``, the fast preset, ``sac`` by default) once per variant, each in a
+fresh process with ``HLMC_XLA_OPTIONS`` set (XLA's in-process autotuning cache would
+otherwise carry over), and reports per variant: the compile seconds of init, evaluate
+and chunk, the first chunk call, the median of ``--chunks`` further chunk calls, env
+steps/s, an evaluation's seconds, and the chunk's mean reward (the variants run the same
+computation, so it should agree to float rounding). The files are rewritten after each
+variant; a variant whose process fails is recorded with its error's last line.
+
+    python experiments/compile_options.py                     # every variant (GPU)
+    python experiments/compile_options.py --variants default,autotune0
+    python experiments/compile_options.py --quick             # a CPU smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import common as C  # noqa: E402
+from update_profile import write_profile  # noqa: E402
+
+from hybrid_lmc_jax import bench, xla_options  # noqa: E402
+from hybrid_lmc_jax.methods import METHODS  # noqa: E402
+
+CMDBUF_WHILE = ("--xla_gpu_enable_command_buffer="
+                "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL")
+VARIANTS: dict[str, str] = {
+    "default": "none",
+    "autotune0": "--xla_gpu_autotune_level=0",
+    "cmdbuf_while": CMDBUF_WHILE,
+    "no_triton_gemm": "--xla_gpu_enable_triton_gemm=false",
+    "autotune0+cmdbuf_while": "--xla_gpu_autotune_level=0 " + CMDBUF_WHILE,
+}
+
+
+def measure(method: str, quick: bool, chunks: int) -> dict:
+    """In this process (HLMC_XLA_OPTIONS already set): compile and time one program."""
+    import jax
+    import numpy as np
+
+    from hybrid_lmc_jax.training import loop
+
+    plan = bench.make_plan(bench.BenchOptions(quick=quick))
+    cfg = bench.train_config(plan, method)
+    prog = loop.build_program(cfg, loop.make_runs(cfg))
+    init_c, c_init = bench.compile_ahead(prog.init)
+    ts = bench.block_ready(init_c())
+    eval_c, c_eval = bench.compile_ahead(prog.evaluate, ts)
+    chunk_c, c_chunk = bench.compile_ahead(prog.chunk, ts)
+    first, times, (ts_out, m) = bench._timed(lambda: chunk_c(ts), chunks)
+    e_first, e_times, _ = bench._timed(lambda: eval_c(ts_out), 2)
+    steps = cfg.num_envs * cfg.collect_steps * cfg.iters_per_chunk
+    med = bench.median_of(times)
+    return {"status": "ok", "options": xla_options.describe(),
+            "compile_init_s": c_init, "compile_eval_s": c_eval, "compile_chunk_s": c_chunk,
+            "compile_s": c_init + c_chunk, "first_chunk_s": first, "chunk_times_s": times,
+            "chunk_median_s": med, "env_steps_per_chunk": steps,
+            "env_steps_per_s": steps / med, "eval_median_s": bench.median_of(e_times),
+            "chunk_mean_reward": float(np.mean(jax.device_get(m["reward"]))),
+            "config": bench._config_record(cfg)}
+
+
+def run_variant(name: str, method: str, quick: bool, chunks: int) -> dict:
+    """One fresh process for one variant; its record (or its error's last line)."""
+    env = dict(os.environ, **{xla_options.ENV: VARIANTS[name]})
+    cmd = [sys.executable, os.path.abspath(__file__), "--child", "--method", method,
+           "--chunks", str(chunks)] + (["--quick"] if quick else [])
+    t = time.monotonic()
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    rec = {"variant": name, "flags": VARIANTS[name], "process_s": time.monotonic() - t}
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
+    if p.returncode == 0 and lines:
+        rec.update(json.loads(lines[-1]))
+    else:
+        err = (p.stderr.strip().splitlines() or ["no output"])[-1]
+        rec.update(status="error", error=f"exit {p.returncode}: {err[:400]}")
+    return rec
+
+
+def _f(x, fmt=".1f"):
+    return "n/a" if x is None else format(x, fmt)
+
+
+def report(rows: list[dict], env: dict, params: dict) -> str:
+    base = next((r for r in rows if r["variant"] == "default" and r["status"] == "ok"), None)
+    lines = ["# XLA compiler options: compile time and time per chunk\n",
+             f"- device: {env['card']} ({env['platform']}); commit {env['git_commit'][:7]}; "
+             f"{env['date']}; jax {env['versions'].get('jax')}",
+             f"- program: bench section 4's `{params['method']}` config (loop.build_program),"
+             f" {params['chunks']} timed chunk calls after the first; one fresh process per "
+             "variant; compile = init + chunk (what section 4's clock counts; evaluate's "
+             "compile is left out of it)\n",
+             "| variant | compile init / eval / chunk (s) | compile (s) | first chunk (s) | "
+             "chunk (s) | env steps/s | vs default | eval (s) | chunk mean reward |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if r["status"] != "ok":
+            lines.append(f"| {r['variant']} | error: {r['error']} | | | | | | | |")
+            continue
+        vs = "" if base is None else f"{base['chunk_median_s'] / r['chunk_median_s']:.2f} x"
+        lines.append(
+            f"| {r['variant']} | {_f(r['compile_init_s'])} / {_f(r['compile_eval_s'])} / "
+            f"{_f(r['compile_chunk_s'])} | {_f(r['compile_s'])} | {_f(r['first_chunk_s'], '.2f')}"
+            f" | {_f(r['chunk_median_s'], '.3f')} | {r['env_steps_per_s']:,.0f} | {vs} | "
+            f"{_f(r['eval_median_s'], '.2f')} | {r['chunk_mean_reward']:.6f} |")
+    lines += ["", "Flags:", ""] + [f"- {r['variant']}: `{r['flags']}`" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _variants(text: str) -> list[str]:
+    out = [v.strip() for v in text.split(",") if v.strip()]
+    bad = [v for v in out if v not in VARIANTS]
+    if not out or bad:
+        raise argparse.ArgumentTypeError(
+            f"--variants: {', '.join(bad) or 'none given'} unknown (choose from "
+            f"{', '.join(VARIANTS)})")
+    return out
+
+
+def _method(text: str) -> str:
+    if text not in METHODS or not METHODS[text].trains:
+        raise argparse.ArgumentTypeError(f"--method: {text!r} is not a trained method")
+    return text
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="a small CPU smoke run")
+    p.add_argument("--variants", type=_variants, default=list(VARIANTS),
+                   help=f"comma-separated, from {', '.join(VARIANTS)} (default: all)")
+    p.add_argument("--method", type=_method, default="sac")
+    p.add_argument("--chunks", type=C._positive, default=3, help="timed chunk calls")
+    p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
+    p.add_argument("--work-dir", default=None, help="unused (gpu_session.sh passes it)")
+    p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.child:
+        print(json.dumps(bench.clean_json(measure(a.method, a.quick, a.chunks))), flush=True)
+        return 0
+    env = bench.environment_record(bench.device_info(), None)
+    params = {"method": a.method, "chunks": a.chunks, "quick": a.quick}
+    name = "compile_options_quick" if a.quick else "compile_options"
+    rows = []
+    for v in a.variants:
+        rows.append(run_variant(v, a.method, a.quick, a.chunks))
+        r = rows[-1]
+        print(f"{v}: {r['status']}, " + (
+            f"compile {r['compile_s']:.1f} s, chunk {r['chunk_median_s']:.3f} s"
+            if r["status"] == "ok" else r["error"]), flush=True)
+        write_profile(a.out_dir, name, {"environment": env, "params": params, "rows": rows},
+                      report(rows, env, params))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

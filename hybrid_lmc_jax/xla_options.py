@@ -1,0 +1,68 @@
+"""XLA compiler options of the trainer's programs (init, chunk, evaluate, keep).
+
+They are set per program (``jax.jit(..., compiler_options=...)``), not process-wide
+through ``XLA_FLAGS``, so another library's programs in the same process (brax's SAC in
+``hlmc bench`` section 4) keep XLA's defaults. The environment variable
+``HLMC_XLA_OPTIONS`` overrides :data:`DEFAULTS` for one process, written like
+``XLA_FLAGS``: ``"--xla_gpu_autotune_level=0 --xla_gpu_enable_command_buffer="``;
+``"none"`` drops every default. ``experiments/compile_options.py`` measures the
+candidates (compile seconds and seconds per chunk) on the device it runs on.
+"""
+from __future__ import annotations
+
+import os
+
+ENV = "HLMC_XLA_OPTIONS"
+
+# Options applied to every trainer program unless HLMC_XLA_OPTIONS replaces them. Empty:
+# XLA's defaults (see experiments/results/*/compile_options.md for what was measured).
+DEFAULTS: dict[str, str | bool] = {}
+
+
+def parse(text: str) -> dict[str, str | bool]:
+    """``"--xla_a=1 --xla_b=x,y --xla_c=false"`` -> ``{"xla_a": "1", "xla_b": "x,y",
+    "xla_c": False}`` (XLA parses the strings; booleans must be Python bools);
+    ``"none"`` -> {}. A ValueError names the first malformed item."""
+    text = text.strip()
+    if text.lower() == "none":
+        return {}
+    out = {}
+    for item in text.split():
+        name, eq, value = item.removeprefix("--").partition("=")
+        if not eq or not name.startswith("xla_") or not name.replace("_", "").isalnum():
+            raise ValueError(f"{ENV}: {item!r} is not --xla_<name>=<value>")
+        out[name] = {"true": True, "false": False}.get(value.lower(), value)
+    return out
+
+
+def compiler_options() -> dict[str, str | bool] | None:
+    """The options for a trainer program: HLMC_XLA_OPTIONS when set, else DEFAULTS;
+    None when there are none (jax.jit's default)."""
+    text = os.environ.get(ENV)
+    opts = dict(DEFAULTS) if text is None else parse(text)
+    return opts or None
+
+
+def checked() -> dict[str, str | bool] | None:
+    """:func:`compiler_options`, validated by XLA on a one-op program: a ValueError names
+    an unknown option or a bad value before any real program is traced."""
+    import jax
+    import jax.numpy as jnp
+
+    opts = compiler_options()
+    if opts:
+        try:
+            jax.jit(lambda x: x + 1, compiler_options=opts).lower(jnp.zeros(())).compile()
+        except Exception as e:  # XLA raises JaxRuntimeError INVALID_ARGUMENT
+            raise ValueError(f"{ENV}: {str(e).splitlines()[0]}") from None
+    return opts
+
+
+def describe() -> str:
+    """One line for logs and results files."""
+    opts = compiler_options()
+    src = ENV if os.environ.get(ENV) is not None else "defaults"
+    if not opts:
+        return f"XLA defaults ({src})"
+    return " ".join(f"--{k}={str(v).lower() if isinstance(v, bool) else v}"
+                    for k, v in opts.items()) + f" ({src})"
