@@ -272,6 +272,7 @@ def _batch_sharding(layout: str, n_dev: int, batch_size: int):
 def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
                    layout: str = "auto") -> Program:
     check_runs(cfg, list(runs))
+    opts = xla_options.checked()  # a bad HLMC_XLA_OPTIONS fails before any tracing
     members = resolved_members(cfg)
     layout = layout_of(n_dev, len(runs), cfg.num_envs, members, layout)
     tr = make_train(cfg, _batch_sharding(layout, n_dev, cfg.batch_size))
@@ -286,7 +287,6 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
 
     sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs,
                               members, layout)
-    opts = xla_options.checked()
     init = jax.jit(init_fn, out_shardings=sharding, compiler_options=opts)
     chunk = jax.jit(jax.vmap(tr.chunk), in_shardings=(sharding,),
                     out_shardings=(sharding, None), compiler_options=opts)
