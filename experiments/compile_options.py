@@ -95,29 +95,57 @@ def _f(x, fmt=".1f"):
     return "n/a" if x is None else format(x, fmt)
 
 
+def summarize(rows: list[dict]) -> list[dict]:
+    """Per variant, over its processes (repeats): the median of each figure and the
+    range of the compile seconds; failed processes counted apart."""
+    out = []
+    for v in dict.fromkeys(r["variant"] for r in rows):
+        mine = [r for r in rows if r["variant"] == v]
+        ok = [r for r in mine if r["status"] == "ok"]
+        s = {"variant": v, "flags": mine[0]["flags"], "processes": len(mine),
+             "failed": len(mine) - len(ok),
+             "error": next((r["error"] for r in mine if r["status"] != "ok"), None)}
+        if ok:
+            for k in ("compile_init_s", "compile_eval_s", "compile_chunk_s", "compile_s",
+                      "first_chunk_s", "chunk_median_s", "env_steps_per_s", "eval_median_s",
+                      "chunk_mean_reward"):
+                s[k] = bench.median_of([r[k] for r in ok])
+            s["compile_range_s"] = (min(r["compile_s"] for r in ok),
+                                    max(r["compile_s"] for r in ok))
+        out.append(s)
+    return out
+
+
 def report(rows: list[dict], env: dict, params: dict) -> str:
-    base = next((r for r in rows if r["variant"] == "default" and r["status"] == "ok"), None)
+    summ = summarize(rows)
+    base = next((r for r in summ if r["variant"] == "default" and "compile_s" in r), None)
     lines = ["# XLA compiler options: compile time and time per chunk\n",
              f"- device: {env['card']} ({env['platform']}); commit {env['git_commit'][:7]}; "
              f"{env['date']}; jax {env['versions'].get('jax')}",
              f"- program: bench section 4's `{params['method']}` config (loop.build_program),"
              f" {params['chunks']} timed chunk calls after the first; one fresh process per "
-             "variant; compile = init + chunk (what section 4's clock counts; evaluate's "
-             "compile is left out of it)\n",
-             "| variant | compile init / eval / chunk (s) | compile (s) | first chunk (s) | "
-             "chunk (s) | env steps/s | vs default | eval (s) | chunk mean reward |",
+             f"variant and repeat ({params.get('repeats', 1)} a variant, run in turn), the "
+             "medians over them; compile = init + chunk (what section 4's clock counts; "
+             "evaluate's compile is left out of it)\n",
+             "| variant | compile init / eval / chunk (s) | compile (s) [range] | "
+             "first chunk (s) | chunk (s) | env steps/s | vs default | eval (s) | "
+             "chunk mean reward |",
              "|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        if r["status"] != "ok":
+    for r in summ:
+        if "compile_s" not in r:
             lines.append(f"| {r['variant']} | error: {r['error']} | | | | | | | |")
             continue
         vs = "" if base is None else f"{base['chunk_median_s'] / r['chunk_median_s']:.2f} x"
+        lo, hi = r["compile_range_s"]
+        rng = f" [{lo:.1f}-{hi:.1f}]" if r["processes"] - r["failed"] > 1 else ""
+        fail = f" ({r['failed']} of {r['processes']} failed)" if r["failed"] else ""
         lines.append(
-            f"| {r['variant']} | {_f(r['compile_init_s'])} / {_f(r['compile_eval_s'])} / "
-            f"{_f(r['compile_chunk_s'])} | {_f(r['compile_s'])} | {_f(r['first_chunk_s'], '.2f')}"
-            f" | {_f(r['chunk_median_s'], '.3f')} | {r['env_steps_per_s']:,.0f} | {vs} | "
-            f"{_f(r['eval_median_s'], '.2f')} | {r['chunk_mean_reward']:.6f} |")
-    lines += ["", "Flags:", ""] + [f"- {r['variant']}: `{r['flags']}`" for r in rows]
+            f"| {r['variant']}{fail} | {_f(r['compile_init_s'])} / {_f(r['compile_eval_s'])}"
+            f" / {_f(r['compile_chunk_s'])} | {_f(r['compile_s'])}{rng} | "
+            f"{_f(r['first_chunk_s'], '.2f')} | {_f(r['chunk_median_s'], '.3f')} | "
+            f"{r['env_steps_per_s']:,.0f} | {vs} | {_f(r['eval_median_s'], '.2f')} | "
+            f"{r['chunk_mean_reward']:.6f} |")
+    lines += ["", "Flags:", ""] + [f"- {r['variant']}: `{r['flags']}`" for r in summ]
     return "\n".join(lines) + "\n"
 
 
@@ -144,6 +172,9 @@ def main(argv=None) -> int:
                    help=f"comma-separated, from {', '.join(VARIANTS)} (default: all)")
     p.add_argument("--method", type=_method, default="sac")
     p.add_argument("--chunks", type=C._positive, default=3, help="timed chunk calls")
+    p.add_argument("--repeats", type=C._positive, default=1,
+                   help="fresh processes per variant, taken in turn (compile times vary "
+                        "by seconds between processes)")
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="unused (gpu_session.sh passes it)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -152,13 +183,14 @@ def main(argv=None) -> int:
         print(json.dumps(bench.clean_json(measure(a.method, a.quick, a.chunks))), flush=True)
         return 0
     env = bench.environment_record(bench.device_info(), None)
-    params = {"method": a.method, "chunks": a.chunks, "quick": a.quick}
+    params = {"method": a.method, "chunks": a.chunks, "quick": a.quick,
+              "repeats": a.repeats}
     name = "compile_options_quick" if a.quick else "compile_options"
     rows = []
-    for v in a.variants:
-        rows.append(run_variant(v, a.method, a.quick, a.chunks))
+    for rep, v in ((rep, v) for rep in range(a.repeats) for v in a.variants):
+        rows.append(dict(run_variant(v, a.method, a.quick, a.chunks), repeat=rep))
         r = rows[-1]
-        print(f"{v}: {r['status']}, " + (
+        print(f"{v} (repeat {rep}): {r['status']}, " + (
             f"compile {r['compile_s']:.1f} s, chunk {r['chunk_median_s']:.3f} s"
             if r["status"] == "ok" else r["error"]), flush=True)
         write_profile(a.out_dir, name, {"environment": env, "params": params, "rows": rows},

@@ -70,15 +70,20 @@ def test_compile_options_failed_variant_and_report(monkeypatch, tmp_path):
     ok = {"status": "ok", "compile_init_s": 1.0, "compile_eval_s": 2.0,
           "compile_chunk_s": 3.0, "compile_s": 4.0, "first_chunk_s": 0.5,
           "env_steps_per_s": 1000.0, "eval_median_s": 0.25, "chunk_mean_reward": 1.5}
-    rows = [dict(ok, variant="default", flags="none", chunk_median_s=0.2),
-            dict(ok, variant="autotune0", flags="--xla_gpu_autotune_level=0",
-                 chunk_median_s=0.1), rec]
+    at0 = dict(ok, variant="autotune0", flags="--xla_gpu_autotune_level=0",
+               chunk_median_s=0.1)
+    rows = [dict(ok, variant="default", flags="none", chunk_median_s=0.2), at0, rec,
+            dict(ok, variant="default", flags="none", chunk_median_s=0.3, compile_s=6.0),
+            dict(rec, variant="autotune0")]  # repeat 2: one more default, a failed autotune0
     env = {"card": "cpu", "platform": "cpu", "git_commit": "abcdef0", "date": "d",
            "versions": {"jax": "x"}}
-    md = P.report(rows, env, {"method": "sac", "chunks": 3})
+    md = P.report(rows[:3], env, {"method": "sac", "chunks": 3})
     assert "| default | 1.0 / 2.0 / 3.0 | 4.0 | 0.50 | 0.200 | 1,000 | 1.00 x |" in md
     assert "| autotune0 | 1.0 / 2.0 / 3.0 | 4.0 | 0.50 | 0.100 | 1,000 | 2.00 x |" in md
     assert "| bogus | error: exit 1: " in md
+    md = P.report(rows, env, {"method": "sac", "chunks": 3, "repeats": 2})
+    assert "| default | 1.0 / 2.0 / 3.0 | 5.0 [4.0-6.0] | 0.50 | 0.250 | 1,000 | 1.00 x |" in md
+    assert "| autotune0 (1 of 2 failed) | 1.0 / 2.0 / 3.0 | 4.0 | 0.50 | 0.100 |" in md
     with pytest.raises(SystemExit) as e:
         P.main(["--variants", "default,fast", "--out-dir", str(tmp_path)])
     assert e.value.code == 2 and os.listdir(tmp_path) == []
