@@ -61,7 +61,7 @@ def measure(method: str, quick: bool, chunks: int) -> dict:
     ts = bench.block_ready(init_c())
     eval_c, c_eval = bench.compile_ahead(prog.evaluate, ts)
     chunk_c, c_chunk = bench.compile_ahead(prog.chunk, ts)
-    first, times, (ts_out, m) = bench._timed(lambda: chunk_c(ts), chunks)
+    first, times, (ts_out, m) = bench._timed(bench.threaded(chunk_c, ts), chunks)
     e_first, e_times, _ = bench._timed(lambda: eval_c(ts_out), 2)
     steps = cfg.num_envs * cfg.collect_steps * cfg.iters_per_chunk
     med = bench.median_of(times)

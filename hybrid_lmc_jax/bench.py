@@ -376,6 +376,19 @@ def _timed(call: Callable[[], Any], reps: int) -> tuple[float, list[float], Any]
     return first, times, out
 
 
+def threaded(step, state):
+    """A call() running ``step`` on the state the previous call returned: for timing a
+    program that donates its state (``loop.build_program``'s chunk), which cannot be
+    called twice on one state. ``step(state) -> (state, out)``."""
+    box = [state]
+
+    def call():
+        box[0], out = step(box[0])
+        return box[0], out
+
+    return call
+
+
 def compile_ahead(jitted, *args):
     """(compiled, seconds): trace + lower + XLA compile, ahead of time."""
     t = time.perf_counter()
@@ -912,14 +925,13 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
     chunks = 0
     while reached is None:
         t = time.perf_counter()
-        new_ts, m = chunk_c(ts)
+        ts, m = chunk_c(ts)  # the chunk donates the state it is given
         m = _fetch(m)
         train_s += time.perf_counter() - t
         chunks += 1
         if float(np.asarray(m["params_finite"])[0]) < 1:
-            stopped = "non-finite parameters"
+            stopped = "non-finite parameters"  # ts: the state after that chunk
             break
-        ts = new_ts
         env_steps = int(np.asarray(m["env_steps"])[0])
         stop_now = None  # why training ends after this chunk, checked in this order
         if env_steps >= steps_budget:
@@ -1422,8 +1434,7 @@ def section_scaling(plan: Plan, budget: Budget) -> dict:
     def train_run(d):
         prog = loop.build_program(cfg, runs, devices=d)
         ts = prog.init()
-        compiled = prog.chunk.lower(ts).compile()
-        return lambda: compiled(ts)
+        return threaded(prog.chunk.lower(ts).compile(), ts)
 
     per_chunk = cfg.iters_per_chunk * cfg.num_envs * cfg.collect_steps * seeds
     rows += _scaling_rows(f"training, {seeds} seeds of hybrid_lmc", "env steps/s", per_chunk,

@@ -265,3 +265,53 @@ def test_member_metrics_keep_the_hottest_members_temperature():
     assert float(m["alpha_max"]) == pytest.approx(40.0)  # the mean alone hides it
     assert float(m["q_mean"]) == pytest.approx(3.0)
     assert "alpha_max" not in over_members({"q_mean": jnp.ones(3)})  # DDPG has no alpha
+
+
+def test_chunk_donates_its_state_and_writes_the_buffer_in_place():
+    """loop.build_program's chunk aliases its TrainState input to its output and its
+    compiled temp holds no second replay buffer (a ``lax.cond`` in buffer_insert made XLA
+    copy the whole buffer every iteration); the state passed in is freed."""
+    from hybrid_lmc_jax.training.memory import tree_bytes
+
+    cfg = dataclasses.replace(TINY, buffer_size=100_000)
+    prog = loop.build_program(cfg, loop.make_runs(cfg))
+    ts = prog.init()
+    compiled = prog.chunk.lower(ts).compile()
+    ma = compiled.memory_analysis()
+    buffer_bytes = tree_bytes(ts.buffer)
+    assert ma.alias_size_in_bytes >= buffer_bytes
+    assert ma.temp_size_in_bytes < buffer_bytes / 4, (ma.temp_size_in_bytes, buffer_bytes)
+    new, _ = compiled(ts)
+    assert loop._deleted(ts) and not loop._deleted(new)
+    assert int(np.asarray(new.buffer.size)[0]) == cfg.iters_per_chunk * 4 * 2
+
+
+@pytest.mark.parametrize("inside", [False, True])
+def test_interrupt_saves_the_state_unless_the_chunk_had_taken_it(tmp_path, monkeypatch, inside):
+    """Ctrl-C between chunks writes a checkpoint of the current state; Ctrl-C inside the
+    call that donated it (the state is gone) writes none and says which one is last."""
+    runs = loop.make_runs(TINY)
+    prog = loop.build_program(TINY, runs)
+    calls = []
+
+    def chunk(ts):
+        calls.append(1)
+        if len(calls) == 2:
+            if inside:
+                prog.chunk(ts)  # donates ts, then the interrupt arrives
+            raise KeyboardInterrupt
+        return prog.chunk(ts)
+
+    monkeypatch.setattr(loop, "build_program",
+                        lambda cfg, r, *device_args: prog._replace(chunk=chunk))
+    said = []
+    monkeypatch.setattr(loop.Progress, "write", lambda self, s: said.append(s))
+    out = str(tmp_path / "run")
+    res = loop.train_loop(TINY, runs, out, progress=False, log=lambda s: None)
+    assert res.interrupted
+    ck_dir = os.path.join(out, "checkpoints")
+    ckpts = sorted(os.listdir(ck_dir)) if os.path.isdir(ck_dir) else []
+    if inside:
+        assert "no checkpoint written" in said[-1] and ckpts == []
+    else:
+        assert said[-1].startswith("interrupted: checkpoint written to ") and len(ckpts) == 1

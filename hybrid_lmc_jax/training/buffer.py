@@ -98,16 +98,6 @@ def _batch_size(state: BufferState, batch) -> int:
     return n
 
 
-def _write_slice(data, batch, pos):
-    """Contiguous write at [pos, pos + n) (caller guarantees it fits)."""
-
-    def put(x, b):
-        start = (pos,) + (0,) * (x.ndim - 1)
-        return jax.lax.dynamic_update_slice(x, b, start)
-
-    return jax.tree.map(put, data, batch)
-
-
 def _write_wrapped(data, batch, pos, capacity: int, n: int):
     """Scatter write at (pos + i) mod capacity, i < n, without int32 overflow."""
     i = jnp.arange(n, dtype=jnp.int32)
@@ -119,24 +109,20 @@ def _write_wrapped(data, batch, pos, capacity: int, n: int):
 def buffer_insert(state: BufferState, batch) -> BufferState:
     """Write a batch of n transitions (leaves (n, ...), 1 <= n <= capacity) circularly.
 
-    Uses ``lax.dynamic_update_slice`` when [insert_pos, insert_pos + n) fits before the
-    end, and an index scatter with wrap-around otherwise; the oldest entries are
-    overwritten. ``size`` saturates at capacity. Batch leaves are cast to the buffer's
-    dtypes. n is static, so each distinct n compiles once.
+    One index scatter at (insert_pos + i) mod capacity, so the write wraps around the end
+    and the oldest entries are overwritten. ``size`` saturates at capacity. Batch leaves
+    are cast to the buffer's dtypes. n is static, so each distinct n compiles once.
+    A single scatter, not a ``lax.cond`` between a contiguous ``dynamic_update_slice``
+    and the wrapped scatter: XLA copied the whole buffer through that conditional (the
+    compiled chunk's temp held a second buffer, ~126 B a transition), where a scatter
+    into a donated buffer is done in place.
     """
     n = _batch_size(state, batch)
     capacity = state.capacity
     batch = jax.tree.map(lambda x, b: jnp.asarray(b, x.dtype), state.data, batch)
     pos = state.insert_pos.astype(jnp.int32)
     room = capacity - pos
-    data = jax.lax.cond(
-        n <= room,
-        lambda d, b, p: _write_slice(d, b, p),
-        lambda d, b, p: _write_wrapped(d, b, p, capacity, n),
-        state.data,
-        batch,
-        pos,
-    )
+    data = _write_wrapped(state.data, batch, pos, capacity, n)
     new_pos = jnp.where(n < room, pos + n, n - room).astype(jnp.int32)
     size = state.size.astype(jnp.int32)
     new_size = jnp.where(n >= capacity - size, capacity, size + n).astype(jnp.int32)

@@ -288,14 +288,17 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
     sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs,
                               members, layout)
     init = jax.jit(init_fn, out_shardings=sharding, compiler_options=opts)
+    # chunk and keep donate their TrainState: its buffers become the result's, so a
+    # training holds one state (not the old and the new) and the replay buffer is
+    # updated in place; the caller must not use the state it passed in
     chunk = jax.jit(jax.vmap(tr.chunk), in_shardings=(sharding,),
-                    out_shardings=(sharding, None), compiler_options=opts)
+                    out_shardings=(sharding, None), donate_argnums=0, compiler_options=opts)
     ev = jax.vmap(tr.evaluate)
     evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi,
                                      ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
                        in_shardings=(sharding,), compiler_options=opts)
     keep = jax.jit(jax.vmap(keep_best), in_shardings=(sharding, None), out_shardings=sharding,
-                   compiler_options=opts)
+                   donate_argnums=0, compiler_options=opts)
     return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout, keep)
 
 
@@ -447,14 +450,13 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
     started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
     try:
         for c in range(done_chunks, done_chunks + todo):
-            new_ts, m = prog.chunk(ts)
+            ts, m = prog.chunk(ts)  # donates the state it is given
             m = jax.device_get(m)
             problem = _finite_problem(m, runs, cfg.iters_per_chunk)
             if problem:
                 last = ckpt.latest()
                 raise TrainingStopped(f"training stopped: {problem}; last good checkpoint: "
                                       f"{last or 'none written yet'}")
-            ts = new_ts
             evals = _eval_records(prog, ts) if (c + 1) % cfg.eval_every == 0 else []
             if evals:
                 ts = prog.keep_best(ts, np.asarray(
@@ -475,13 +477,23 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
                 _save(ckpt, ts, {"chunk": c + 1})
     except KeyboardInterrupt:
         interrupted = True
-        path = _save(ckpt, ts, {"interrupted": True})
-        bar.write(f"interrupted: checkpoint written to {path}; resume with --resume {out_dir}")
+        if _deleted(ts):  # stopped inside the call that donated it: no state to save
+            bar.write(f"interrupted while a chunk was dispatched: no checkpoint written; "
+                      f"the last is {ckpt.latest() or 'none'}; resume with --resume {out_dir}")
+        else:
+            path = _save(ckpt, ts, {"interrupted": True})
+            bar.write(f"interrupted: checkpoint written to {path}; resume with --resume "
+                      f"{out_dir}")
     finally:
         bar.close()
         jsonl.close()
         tb.close()
     return TrainResult(ts, prog, interrupted, records)
+
+
+def _deleted(ts: TrainState) -> bool:
+    """Whether any of the state's arrays was donated (and so freed) by a program call."""
+    return any(getattr(x, "is_deleted", lambda: False)() for x in jax.tree_util.tree_leaves(ts))
 
 
 def _save(ckpt: CheckpointManager, ts: TrainState, meta: dict) -> str | None:
