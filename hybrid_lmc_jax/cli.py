@@ -87,6 +87,9 @@ class TrainArgs:
     batch: int | None = opt(None, "minibatch per member (preset default)")
     grad_steps: int | None = opt(None, "gradient steps per iteration (preset default)")
     buffer: int | None = opt(None, "replay buffer size (transitions)")
+    eval_batch: int | None = opt(None, "chunks whose evaluations run together in one "
+                                 "program, each of its own chunk's actor (preset default: "
+                                 "10 on a GPU, 1 on a CPU)")
     obs_mask: str = opt("full", "observation: full, no_history, no_torques, no_both (Table III)")
     lqr_gains: tuple[float, ...] | None = opt(None, "LQR gain K1,K2,K3,K4 (default: the paper's)",
                                               parse=parse_floats(4, "--lqr-gains"),

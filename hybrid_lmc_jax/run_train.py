@@ -36,7 +36,8 @@ def _config(a):
         env_kw["params"] = cases[0][1]
     over = {k: v for k, v in dict(num_envs=a.envs, total_steps=a.steps, members=a.members,
                                   batch_size=a.batch, grad_steps=a.grad_steps,
-                                  buffer_size=a.buffer).items() if v is not None}
+                                  buffer_size=a.buffer, eval_batch=a.eval_batch).items()
+            if v is not None}
     try:
         cfg = preset(a.preset, method=a.method, env=EnvConfig(**env_kw), seed=a.seed,
                      agent_selection=a.agent_selection,

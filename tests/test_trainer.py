@@ -315,3 +315,33 @@ def test_interrupt_saves_the_state_unless_the_chunk_had_taken_it(tmp_path, monke
         assert "no checkpoint written" in said[-1] and ckpts == []
     else:
         assert said[-1].startswith("interrupted: checkpoint written to ") and len(ckpts) == 1
+
+
+def test_batched_evaluations_equal_one_at_a_time(tmp_path):
+    """eval_batch = 3 evaluates the same chunks' actors as eval_batch = 1 (each its own
+    chunk's, kept before the next chunk donates the state), in one program per batch
+    (full at chunk 3, the end at chunk 4), and keeps the same best actor."""
+    runs = loop.make_runs(TINY)
+    one = loop.train_loop(dataclasses.replace(TINY, checkpoint_every=3), runs,
+                          str(tmp_path / "one"), progress=False, log=lambda s: None)
+    three = loop.train_loop(dataclasses.replace(TINY, checkpoint_every=3, eval_batch=3),
+                            runs, str(tmp_path / "three"), progress=False, log=lambda s: None)
+    assert one.program.chunk is three.program.chunk  # eval_batch is the host's business
+    assert [r["chunk"] for r in three.records] == [r["chunk"] for r in one.records] == [
+        1, 2, 3, 4]
+    for a, b in zip(one.records, three.records, strict=True):
+        assert a["env_steps"] == b["env_steps"] and a["reward"] == b["reward"]
+        for k in ("eval_return", "eval_rmse_position", "eval_fell"):
+            np.testing.assert_allclose(b[k], a[k], rtol=1e-5, atol=1e-7, err_msg=k)
+    walls = [r["wall_s"] for r in three.records]
+    assert walls == sorted(walls)
+    for f in ("best_score", "best_env_steps"):
+        np.testing.assert_allclose(np.asarray(getattr(three.state, f)),
+                                   np.asarray(getattr(one.state, f)), rtol=1e-6)
+    for a, b in zip(_leaves(one.state.best_actor), _leaves(three.state.best_actor),
+                    strict=True):
+        np.testing.assert_allclose(b, a, rtol=1e-6)
+    lines = open(os.path.join(tmp_path / "three", "metrics.jsonl")).read().splitlines()
+    assert len(lines) == 4
+    with pytest.raises(ValueError, match="eval_batch must be >= 1"):
+        dataclasses.replace(TINY, eval_batch=0)

@@ -50,6 +50,7 @@ from hybrid_lmc_jax.training.trainer import (
     TrainState,
     eval_summary,
     keep_best,
+    keep_best_of,
     make_train,
     phys_range,
     resolved_members,
@@ -144,11 +145,16 @@ class Program(NamedTuple):
     sharding: object = None  # the TrainState's shardings (see state_sharding)
     layout: str = "single"  # single, runs, envs or members (see layout_of)
     keep_best: object = None  # jitted: (TrainState, scores (runs,)) -> TrainState
+    # jitted: (TrainState, actors stacked (eval_batch, runs, ...)) -> RunningErrors
+    # (eval_batch, runs, ...): the evaluation of several chunks' actors in one program
+    evaluate_many: object = None
+    # jitted: (TrainState, actor (runs, ...), env_steps (runs,), scores (runs,)) -> TrainState
+    keep_snapshot: object = None
 
 
 # Fields that only the host loop reads: programs differing in them compile the same.
 _HOST_ONLY = {"total_steps": 1, "eval_every": 1, "checkpoint_every": 1,
-              "checkpoint_buffer": True}
+              "checkpoint_buffer": True, "eval_batch": 1}
 
 
 def build_program(cfg: TrainConfig, runs: list[Run], devices: int | None = None,
@@ -299,7 +305,14 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
                        in_shardings=(sharding,), compiler_options=opts)
     keep = jax.jit(jax.vmap(keep_best), in_shardings=(sharding, None), out_shardings=sharding,
                    donate_argnums=0, compiler_options=opts)
-    return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout, keep)
+    ev_many = jax.vmap(ev, in_axes=(0,) + (None,) * 6)  # over the kept actors
+    evaluate_many = jax.jit(lambda ts, actors: ev_many(
+        actors, ts.phys_lo, ts.phys_hi, ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
+        in_shardings=(sharding, None), compiler_options=opts)
+    keep_snapshot = jax.jit(jax.vmap(keep_best_of), in_shardings=(sharding, None, None, None),
+                            out_shardings=sharding, donate_argnums=0, compiler_options=opts)
+    return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout, keep,
+                   evaluate_many, keep_snapshot)
 
 
 def memory_plan(prog: Program) -> str:
@@ -340,6 +353,58 @@ def _eval_records(prog: Program, ts) -> list[dict]:
     acc = jax.device_get(prog.evaluate(ts))
     return [eval_summary(jax.tree_util.tree_map(lambda x, r=r: x[r], acc), prog.trainer.env)
             for r in range(len(prog.runs))]
+
+
+def _scores(evals: list[dict]) -> np.ndarray:
+    """Per run, the selection score of its evaluation (lower is better)."""
+    return np.asarray([selection_score(e["eval_rmse_position"], e["eval_fell"])
+                       for e in evals], np.float32)
+
+
+def _copy(tree):
+    """A device copy (the next chunk donates, and so frees, the arrays of its state)."""
+    return jax.tree_util.tree_map(jnp.copy, tree)
+
+
+class _PendingEvals:
+    """Chunks whose records wait for a batched evaluation (``TrainConfig.eval_batch``):
+    the actor of each evaluated chunk is copied when the chunk ends, and
+    :meth:`drain` evaluates the kept actors in one ``evaluate_many`` call (padded to
+    ``size`` with the last, so one compilation serves every batch), keeps the best of
+    them in order, and returns each chunk with its evaluations."""
+
+    def __init__(self, prog: Program, size: int):
+        self.prog, self.size, self.items = prog, size, []
+
+    def add(self, c: int, m: dict, wall: float, actor=None) -> None:
+        self.items.append((c, m, wall, actor))
+
+    def full(self) -> bool:
+        return sum(a is not None for *_, a in self.items) >= self.size
+
+    def drain(self, ts):
+        """(ts with the best kept actor, [(chunk, metrics, wall, evals) in order])."""
+        actors = [a for *_, a in self.items if a is not None]
+        evals = iter(_evals_many(self.prog, ts, actors, self.size) if actors else [])
+        out = []
+        for c, m, wall, actor in self.items:
+            ev = next(evals) if actor is not None else []
+            if ev:
+                ts = self.prog.keep_snapshot(ts, actor, np.asarray(m["env_steps"]),
+                                             _scores(ev))
+            out.append((c, m, ev, wall))
+        self.items = []
+        return ts, out
+
+
+def _evals_many(prog: Program, ts, actors: list, size: int) -> list[list[dict]]:
+    """Per kept actor, per run, the evaluation summary (one evaluate_many call)."""
+    padded = actors + [actors[-1]] * (size - len(actors))
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
+    acc = jax.device_get(prog.evaluate_many(ts, stacked))
+    env = prog.trainer.env
+    return [[eval_summary(jax.tree_util.tree_map(lambda x, k=k, r=r: x[k, r], acc), env)
+             for r in range(len(prog.runs))] for k in range(len(actors))]
 
 
 def _show(records: list[dict], sigma_h2: float) -> dict:
@@ -448,32 +513,49 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
         None if progress is None else not progress), initial=done_chunks * per_chunk)
     t0, interrupted = time.monotonic(), False
     started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
+    pend = _PendingEvals(prog, cfg.eval_batch)
+
+    def emit(c: int, m: dict, evals: list[dict], wall: float) -> None:
+        recs = _records(m, runs, evals)
+        for rec in recs:
+            rec.update(chunk=c + 1, wall_s=wall, started=started)
+            if not is_primary():
+                continue
+            jsonl.log(rec)
+            tb.log(int(rec["env_steps"]), {f"{rec['run']}/{k}": v for k, v in rec.items()
+                                           if isinstance(v, float) and math.isfinite(v)})
+        records.extend(recs)
+        bar.update(per_chunk, **_show(recs, cfg.sigma_h2), devices=prog.devices)
+
+    def drain(ts):
+        ts, done = pend.drain(ts)
+        for item in done:
+            emit(*item)
+        return ts
+
     try:
         for c in range(done_chunks, done_chunks + todo):
             ts, m = prog.chunk(ts)  # donates the state it is given
             m = jax.device_get(m)
             problem = _finite_problem(m, runs, cfg.iters_per_chunk)
             if problem:
+                ts = drain(ts)  # the chunks before it keep their evaluations
                 last = ckpt.latest()
                 raise TrainingStopped(f"training stopped: {problem}; last good checkpoint: "
                                       f"{last or 'none written yet'}")
-            evals = _eval_records(prog, ts) if (c + 1) % cfg.eval_every == 0 else []
-            if evals:
-                ts = prog.keep_best(ts, np.asarray(
-                    [selection_score(e["eval_rmse_position"], e["eval_fell"]) for e in evals],
-                    np.float32))
-            recs = _records(m, runs, evals)
-            wall = time.monotonic() - t0
-            for rec in recs:
-                rec.update(chunk=c + 1, wall_s=wall, started=started)
-                if not is_primary():
-                    continue
-                jsonl.log(rec)
-                tb.log(int(rec["env_steps"]), {f"{rec['run']}/{k}": v for k, v in rec.items()
-                                               if isinstance(v, float) and math.isfinite(v)})
-            records.extend(recs)
-            bar.update(per_chunk, **_show(recs, cfg.sigma_h2), devices=prog.devices)
-            if (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks:
+            due = (c + 1) % cfg.eval_every == 0
+            save = (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks
+            if cfg.eval_batch == 1:
+                evals = _eval_records(prog, ts) if due else []
+                if evals:
+                    ts = prog.keep_best(ts, _scores(evals))
+                emit(c, m, evals, time.monotonic() - t0)
+            else:
+                pend.add(c, m, time.monotonic() - t0, _copy(ts.agent.actor_params) if due
+                         else None)
+                if pend.full() or save or c + 1 == done_chunks + todo:
+                    ts = drain(ts)
+            if save:
                 _save(ckpt, ts, {"chunk": c + 1})
     except KeyboardInterrupt:
         interrupted = True
@@ -481,6 +563,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
             bar.write(f"interrupted while a chunk was dispatched: no checkpoint written; "
                       f"the last is {ckpt.latest() or 'none'}; resume with --resume {out_dir}")
         else:
+            ts = drain(ts)  # the finished chunks' batched evaluations, then their state
             path = _save(ckpt, ts, {"interrupted": True})
             bar.write(f"interrupted: checkpoint written to {path}; resume with --resume "
                       f"{out_dir}")

@@ -12,7 +12,11 @@
   LQR's position RMSE first (0.90-0.92 x in 55 s, against 1.05 x for this G = 16), one
   seed a point. Kept at G = 16: the gap is inside the seed and trial spread, and G = 32
   doubles the update cost of every method, whose model-free baselines need all of
-  their 1M steps (the full-size tables were run with these numbers). The
+  their 1M steps (the full-size tables were run with these numbers). On a GPU the
+  evaluations of 10 chunks run together (``eval_batch``): one evaluation is 1,000
+  sequential ticks of a few envs, latency-bound (~3 s against ~1 s of training a chunk
+  on the H100), so 10 at once are predicted to cost little more than one (not yet
+  measured on a GPU). The
   ratio of gradient steps to collected transitions (replay ratio) is what governs sample
   efficiency here. The CPU numbers keep
   a 100,000-step run on a 2-core machine within minutes to half an hour (the CPU Table IV
@@ -50,7 +54,7 @@ def preset(name: str, **overrides) -> TrainConfig:
             base = TrainConfig(num_envs=512, collect_steps=1, grad_steps=16, batch_size=256,
                                buffer_size=1_000_000, warmup_steps=10_000,
                                total_steps=1_000_000, iters_per_chunk=100, eval_every=1,
-                               checkpoint_every=10)
+                               checkpoint_every=10, eval_batch=10)
         else:
             base = TrainConfig(num_envs=8, collect_steps=4, grad_steps=8, batch_size=128,
                                buffer_size=200_000, warmup_steps=2_000, total_steps=100_000,

@@ -90,6 +90,11 @@ class TrainConfig:
     ddpg: DDPGConfig = DDPGConfig()
     iters_per_chunk: int = 50  # iterations per jitted chunk (host work in between)
     eval_every: int = 1  # chunks between evaluations
+    # evaluations run together: the actors of up to eval_batch evaluated chunks are kept
+    # and evaluated in one program (vmapped), before a checkpoint and at the end at the
+    # latest; each is still the actor of its own chunk. The evaluation's 1,000 sequential
+    # ticks are latency-bound on a GPU, so E of them cost about what one does.
+    eval_batch: int = 1
     eval_trials: int = 8
     checkpoint_every: int = 5  # chunks between checkpoints
     checkpoint_buffer: bool = True  # include the replay buffer (needed for exact resume)
@@ -102,7 +107,8 @@ class TrainConfig:
             raise ValueError(f"agent_selection must be 'all' or 'random_one', got "
                              f"{self.agent_selection!r}")
         for name in ("num_envs", "collect_steps", "grad_steps", "batch_size", "buffer_size",
-                     "iters_per_chunk", "eval_trials", "total_steps"):
+                     "iters_per_chunk", "eval_trials", "total_steps", "eval_every",
+                     "eval_batch"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.members is not None and self.members < 1:
@@ -433,12 +439,18 @@ def selection_score(eval_rmse_position, eval_fell):
 def keep_best(ts: TrainState, score) -> TrainState:
     """Keep the current actor as the best one when ``score`` (this evaluation's
     :func:`selection_score`) is lower than the best so far (one run; vmap over runs)."""
+    return keep_best_of(ts, ts.agent.actor_params, ts.env_steps, score)
+
+
+def keep_best_of(ts: TrainState, actor, env_steps, score) -> TrainState:
+    """:func:`keep_best` for an actor kept from an earlier chunk (ended at ``env_steps``),
+    evaluated later in a batch (``TrainConfig.eval_batch``)."""
     better = score < ts.best_score
     pick = functools.partial(jnp.where, better)
-    return ts.replace(best_actor=jax.tree_util.tree_map(pick, ts.agent.actor_params,
-                                                        ts.best_actor),
+    steps = jnp.asarray(env_steps).astype(ts.best_env_steps.dtype)
+    return ts.replace(best_actor=jax.tree_util.tree_map(pick, actor, ts.best_actor),
                       best_score=jnp.where(better, score, ts.best_score),
-                      best_env_steps=jnp.where(better, ts.env_steps, ts.best_env_steps))
+                      best_env_steps=jnp.where(better, steps, ts.best_env_steps))
 
 
 def evaluated(ts: TrainState) -> jax.Array:
