@@ -161,12 +161,11 @@ def report(results: dict, env: dict, params: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def with_solver_iterations(cfg, iterations: int | None):
-    """``cfg`` with the env's constraint solver limited to ``iterations`` (None: as is)."""
-    if iterations is None:
-        return cfg
-    sim = dataclasses.replace(cfg.env.sim, iterations=int(iterations))
-    return dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, sim=sim))
+def plan_for(quick: bool, solver_iterations: int | None):
+    """Bench's plan, with the env's constraint solver limited to ``solver_iterations``
+    (None: MuJoCo's default of SimOptions)."""
+    train = None if solver_iterations is None else f"solver_iterations={solver_iterations}"
+    return bench.make_plan(bench.options(quick=quick, train=train))
 
 
 def _methods(text: str) -> list[str]:
@@ -192,7 +191,7 @@ def main(argv=None) -> int:
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="where the traces go (default: a temp dir)")
     a = p.parse_args(argv)
-    plan = bench.make_plan(bench.BenchOptions(quick=a.quick))
+    plan = plan_for(a.quick, a.solver_iterations)
     iters, reps = (a.iters or (3 if a.quick else 50)), (2 if a.quick else 3)
     log_dir = a.work_dir or tempfile.mkdtemp(prefix="iteration_profile_")
     results, configs = {}, {}
@@ -201,8 +200,7 @@ def main(argv=None) -> int:
         f"_iter{a.solver_iterations}" if a.solver_iterations else "")
     for method in a.methods:  # the files are rewritten after each method: a call cut
         # at its time limit keeps the finished ones; a chunk = one traced call
-        cfg = with_solver_iterations(bench.train_config(plan, method, iters_per_chunk=iters),
-                                     a.solver_iterations)
+        cfg = bench.train_config(plan, method, iters_per_chunk=iters)
         configs[method] = bench._config_record(cfg)
         results[method] = profile_method(cfg, iters, reps, log_dir)
         for r in results[method]:

@@ -179,7 +179,9 @@ def parse_sections(text: str | tuple | list) -> tuple[int, ...]:
 # TrainConfig fields --train may set (scalars), plus these nested / env ones
 _EXTRA_KEYS = {"hidden": "SAC hidden widths, e.g. 256x256",
                "critic_dtype": "SAC critics' matmul dtype, float32 or bfloat16",
-               "episode_time": "episode length in s (env)"}
+               "episode_time": "episode length in s (env)",
+               "solver_iterations": "MuJoCo constraint solver iterations (SimOptions; "
+                                    "sections 1, 3-5)"}
 
 
 def _train_field_types() -> dict[str, type]:
@@ -227,6 +229,8 @@ def parse_train_overrides(text: str | None) -> tuple[tuple[str, Any], ...]:
             continue
         if k == "episode_time":
             tp = float
+        elif k == "solver_iterations":
+            tp = int
         elif k in types_:
             tp = types_[k]
         else:
@@ -241,8 +245,18 @@ def parse_train_overrides(text: str | None) -> tuple[tuple[str, Any], ...]:
                 val = tp(float(v)) if tp is int and re.fullmatch(r"[0-9.eE+]+", v) else tp(v)
         except ValueError:
             raise BenchError(f"--train: {k} must be {tp.__name__}, got {v!r}") from None
+        if k == "solver_iterations" and val < 1:
+            raise BenchError(f"--train: solver_iterations must be >= 1, got {v!r}")
         out[k] = val
     return tuple(out.items())
+
+
+def sim_options(plan: Plan):
+    """The env's SimOptions with the plan's ``solver_iterations`` (when given)."""
+    from hybrid_lmc_jax.robot import SimOptions
+
+    it = dict(plan.train_overrides).get("solver_iterations")
+    return SimOptions() if it is None else SimOptions(iterations=int(it))
 
 
 def options(quick=False, sections="1,2,3,4,5", out_dir=None, reps=3, devices=None,
@@ -637,7 +651,8 @@ def section_physics(plan: Plan, budget: Budget) -> dict:
     from hybrid_lmc_jax.robot import get_case
 
     case1 = get_case("case1")
-    env = SatyrrEnv(EnvConfig(task="velocity", params=case1, lqr_in_loop=True))
+    env = SatyrrEnv(EnvConfig(task="velocity", params=case1, lqr_in_loop=True,
+                              sim=sim_options(plan)))
     ref = TwoWheelReference(env.config.sim)
     sub = env.n_substeps
     ticks = plan.env_ticks
@@ -819,7 +834,9 @@ def train_config(plan: Plan, method: str, **extra):
     ov.update(extra)
     sac_kw = {k: ov.pop(k) for k in ("hidden", "critic_dtype") if k in ov}
     episode_time = ov.pop("episode_time", None)
-    env_kw: dict[str, Any] = {"task": "velocity", "params": get_case("case1")}
+    ov.pop("solver_iterations", None)
+    env_kw: dict[str, Any] = {"task": "velocity", "params": get_case("case1"),
+                              "sim": sim_options(plan)}
     if episode_time is not None:
         env_kw["episode_time"] = float(episode_time)
     if get_method(method).fusion != "fused":
@@ -836,7 +853,7 @@ def _config_record(cfg) -> dict:
     rec = {k: getattr(cfg, k) for k in keys}
     rec.update(hidden=list(cfg.sac.hidden), critic_dtype=cfg.sac.critic_dtype, lr=cfg.sac.lr,
                gamma=cfg.sac.gamma, polyak=cfg.sac.polyak, episode_time=cfg.env.episode_time,
-               task=cfg.env.task)
+               task=cfg.env.task, solver_iterations=cfg.env.sim.iterations)
     return rec
 
 

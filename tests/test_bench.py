@@ -196,6 +196,18 @@ def test_train_override_critic_dtype_reaches_the_sac_config():
     assert bench.train_config(plan, "sac").sac.critic_dtype == "float32"
 
 
+def test_train_override_solver_iterations_reaches_the_env():
+    ov = bench.parse_train_overrides("solver_iterations=1")
+    plan = bench.make_plan(bench.options(quick=True))
+    one = dataclasses.replace(plan, train_overrides=ov)
+    assert bench.train_config(one, "sac").env.sim.iterations == 1
+    assert bench.sim_options(one).iterations == 1
+    assert bench.train_config(plan, "sac").env.sim.iterations == 4
+    for bad in ("solver_iterations=0", "solver_iterations=two"):
+        with pytest.raises(bench.BenchError, match="solver_iterations must be"):
+            bench.parse_train_overrides(bad)
+
+
 def test_quick_and_full_write_to_different_folders():
     assert bench.options(quick=True).out != bench.options().out
     assert bench.options(quick=True).out == bench.DEFAULT_OUT_QUICK

@@ -208,8 +208,7 @@ def test_iteration_profile_solver_iterations_reach_the_env():
     from hybrid_lmc_jax import bench
     from hybrid_lmc_jax.training import trainer as T
 
-    cfg = bench.train_config(bench.make_plan(bench.BenchOptions(quick=True)), "sac")
-    assert P.with_solver_iterations(cfg, None) is cfg
-    one = P.with_solver_iterations(cfg, 1)
+    cfg = bench.train_config(P.plan_for(True, None), "sac")
+    one = bench.train_config(P.plan_for(True, 1), "sac")
     assert one.env.sim.iterations == 1 and cfg.env.sim.iterations == 4
     assert T.env_for(one).robot.mj_model.opt.iterations == 1
