@@ -15,6 +15,9 @@
 #   table2  ARGS -> experiments/table2_benchmark.py ARGS
 #   exp     NAME ARGS -> experiments/NAME.py ARGS
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
+# The environment passes through, e.g. the trainer's XLA options for every stage:
+#   HLMC_XLA_OPTIONS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,\
+#   CUDNN,WHILE,CONDITIONAL" bash experiments/gpu_session.sh bench --sections 4
 set -o pipefail
 # a warm machine (a call within idle_release_s of the last) keeps /tmp: the wheels, the
 # training work dirs (a stopped table resumes its checkpoints) and the compilation cache
