@@ -350,7 +350,11 @@ def _records(m: dict, runs: list[Run], extra: list[dict]) -> list[dict]:
 
 
 def _eval_records(prog: Program, ts) -> list[dict]:
-    acc = jax.device_get(prog.evaluate(ts))
+    return _run_summaries(prog, jax.device_get(prog.evaluate(ts)))
+
+
+def _run_summaries(prog: Program, acc) -> list[dict]:
+    """Per run, the summary of an evaluation's accumulators (leaves batched over runs)."""
     return [eval_summary(jax.tree_util.tree_map(lambda x, r=r: x[r], acc), prog.trainer.env)
             for r in range(len(prog.runs))]
 
@@ -402,9 +406,8 @@ def _evals_many(prog: Program, ts, actors: list, size: int) -> list[list[dict]]:
     padded = actors + [actors[-1]] * (size - len(actors))
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
     acc = jax.device_get(prog.evaluate_many(ts, stacked))
-    env = prog.trainer.env
-    return [[eval_summary(jax.tree_util.tree_map(lambda x, k=k, r=r: x[k, r], acc), env)
-             for r in range(len(prog.runs))] for k in range(len(actors))]
+    return [_run_summaries(prog, jax.tree_util.tree_map(lambda x, k=k: x[k], acc))
+            for k in range(len(actors))]
 
 
 def _show(records: list[dict], sigma_h2: float) -> dict:
