@@ -286,10 +286,12 @@ def test_chunk_donates_its_state_and_writes_the_buffer_in_place():
     assert int(np.asarray(new.buffer.size)[0]) == cfg.iters_per_chunk * 4 * 2
 
 
-@pytest.mark.parametrize("inside", [False, True])
-def test_interrupt_saves_the_state_unless_the_chunk_had_taken_it(tmp_path, monkeypatch, inside):
-    """Ctrl-C between chunks writes a checkpoint of the current state; Ctrl-C inside the
-    call that donated it (the state is gone) writes none and says which one is last."""
+@pytest.mark.parametrize("inside,eval_batch", [(False, 1), (True, 1), (False, 3)])
+def test_interrupt_saves_the_state_unless_the_chunk_had_taken_it(tmp_path, monkeypatch, inside,
+                                                                 eval_batch):
+    """Ctrl-C between chunks writes a checkpoint of the current state (with batched
+    evaluations, after the finished chunks' pending ones ran); Ctrl-C inside the call
+    that donated it (the state is gone) writes none and says which one is last."""
     runs = loop.make_runs(TINY)
     prog = loop.build_program(TINY, runs)
     calls = []
@@ -307,8 +309,12 @@ def test_interrupt_saves_the_state_unless_the_chunk_had_taken_it(tmp_path, monke
     said = []
     monkeypatch.setattr(loop.Progress, "write", lambda self, s: said.append(s))
     out = str(tmp_path / "run")
-    res = loop.train_loop(TINY, runs, out, progress=False, log=lambda s: None)
+    res = loop.train_loop(dataclasses.replace(TINY, eval_batch=eval_batch), runs, out,
+                          progress=False, log=lambda s: None)
     assert res.interrupted
+    # the chunk before the interrupt is logged with its evaluation
+    assert [r["chunk"] for r in res.records] == [1]
+    assert all("eval_rmse_position" in r for r in res.records)
     ck_dir = os.path.join(out, "checkpoints")
     ckpts = sorted(os.listdir(ck_dir)) if os.path.isdir(ck_dir) else []
     if inside:

@@ -566,8 +566,10 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
             bar.write(f"interrupted while a chunk was dispatched: no checkpoint written; "
                       f"the last is {ckpt.latest() or 'none'}; resume with --resume {out_dir}")
         else:
-            ts = drain(ts)  # the finished chunks' batched evaluations, then their state
             path = _save(ckpt, ts, {"interrupted": True})
+            if pend.items:  # then the finished chunks' batched evaluations (a kill during
+                ts = drain(ts)  # them keeps the checkpoint above) and the state again
+                path = _save(ckpt, ts, {"interrupted": True})
             bar.write(f"interrupted: checkpoint written to {path}; resume with --resume "
                       f"{out_dir}")
     finally:
