@@ -323,15 +323,22 @@ def test_interrupt_saves_the_state_unless_the_chunk_had_taken_it(tmp_path, monke
         assert said[-1].startswith("interrupted: checkpoint written to ") and len(ckpts) == 1
 
 
-def test_batched_evaluations_equal_one_at_a_time(tmp_path):
+def test_batched_evaluations_equal_one_at_a_time(tmp_path, monkeypatch):
     """eval_batch = 3 evaluates the same chunks' actors as eval_batch = 1 (each its own
     chunk's, kept before the next chunk donates the state), in one program per batch
-    (full at chunk 3, the end at chunk 4), and keeps the same best actor."""
+    (full at chunk 3, the end at chunk 4), and keeps the same best actor; the progress
+    bar still advances when each chunk ends, the evaluation fields follow with the batch."""
     runs = loop.make_runs(TINY)
     one = loop.train_loop(dataclasses.replace(TINY, checkpoint_every=3), runs,
                           str(tmp_path / "one"), progress=False, log=lambda s: None)
+    bar = []
+    update = loop.Progress.update
+    monkeypatch.setattr(loop.Progress, "update", lambda self, n, **f: (
+        bar.append((n, "rmse_x" in f)), update(self, n, **f))[1])
     three = loop.train_loop(dataclasses.replace(TINY, checkpoint_every=3, eval_batch=3),
                             runs, str(tmp_path / "three"), progress=False, log=lambda s: None)
+    per = TINY.iters_per_chunk * TINY.num_envs * TINY.collect_steps
+    assert bar == [(per, False)] * 3 + [(0, True)] * 3 + [(per, False), (0, True)]
     assert one.program.chunk is three.program.chunk  # eval_batch is the host's business
     assert [r["chunk"] for r in three.records] == [r["chunk"] for r in one.records] == [
         1, 2, 3, 4]

@@ -518,7 +518,8 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
     started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
     pend = _PendingEvals(prog, cfg.eval_batch)
 
-    def emit(c: int, m: dict, evals: list[dict], wall: float) -> None:
+    def emit(c: int, m: dict, evals: list[dict], wall: float, advance: bool = True) -> None:
+        """Write chunk c's records; the bar advances unless it did when the chunk ended."""
         recs = _records(m, runs, evals)
         for rec in recs:
             rec.update(chunk=c + 1, wall_s=wall, started=started)
@@ -528,12 +529,13 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
             tb.log(int(rec["env_steps"]), {f"{rec['run']}/{k}": v for k, v in rec.items()
                                            if isinstance(v, float) and math.isfinite(v)})
         records.extend(recs)
-        bar.update(per_chunk, **_show(recs, cfg.sigma_h2), devices=prog.devices)
+        bar.update(per_chunk if advance else 0, **_show(recs, cfg.sigma_h2),
+                   devices=prog.devices)
 
     def drain(ts):
         ts, done = pend.drain(ts)
         for item in done:
-            emit(*item)
+            emit(*item, advance=False)
         return ts
 
     try:
@@ -556,6 +558,8 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
             else:
                 pend.add(c, m, time.monotonic() - t0, _copy(ts.agent.actor_params) if due
                          else None)
+                bar.update(per_chunk, **_show(_records(m, runs, []), cfg.sigma_h2),
+                           devices=prog.devices)  # the evaluation fields come with drain
                 if pend.full() or save or c + 1 == done_chunks + todo:
                     ts = drain(ts)
             if save:
