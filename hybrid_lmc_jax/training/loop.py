@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hybrid_lmc_jax import xla_options
+from hybrid_lmc_jax.agents.ensemble import stack_members
 from hybrid_lmc_jax.distributed import host_value, is_primary
 from hybrid_lmc_jax.methods import get_method
 from hybrid_lmc_jax.robot import PhysicalParams
@@ -378,7 +379,14 @@ class _PendingEvals:
     them in order, and returns each chunk with its evaluations."""
 
     def __init__(self, prog: Program, size: int):
-        self.prog, self.size, self.items = prog, size, []
+        self.prog, self.size, self.items, self.run = prog, size, [], None
+
+    def prepare(self, ts) -> None:
+        """Compile the batched evaluation now, on ``size`` copies of the current actor,
+        so no drain waits for the compiler (the one a Ctrl-C or a job's deadline starts
+        has seconds before a kill)."""
+        actors = stack_members([_copy(ts.agent.actor_params)] * self.size)
+        self.run = self.prog.evaluate_many.lower(ts, actors).compile()
 
     def add(self, c: int, m: dict, wall: float, actor=None) -> None:
         self.items.append((c, m, wall, actor))
@@ -389,7 +397,7 @@ class _PendingEvals:
     def drain(self, ts):
         """(ts with the best kept actor, [(chunk, metrics, wall, evals) in order])."""
         actors = [a for *_, a in self.items if a is not None]
-        evals = iter(_evals_many(self.prog, ts, actors, self.size) if actors else [])
+        evals = iter(self._evaluate(ts, actors) if actors else [])
         out = []
         for c, m, wall, actor in self.items:
             ev = next(evals) if actor is not None else []
@@ -401,13 +409,15 @@ class _PendingEvals:
         return ts, out
 
 
-def _evals_many(prog: Program, ts, actors: list, size: int) -> list[list[dict]]:
-    """Per kept actor, per run, the evaluation summary (one evaluate_many call)."""
-    padded = actors + [actors[-1]] * (size - len(actors))
-    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *padded)
-    acc = jax.device_get(prog.evaluate_many(ts, stacked))
-    return [_run_summaries(prog, jax.tree_util.tree_map(lambda x, k=k: x[k], acc))
-            for k in range(len(actors))]
+    def _evaluate(self, ts, actors: list) -> list[list[dict]]:
+        """Per kept actor, per run, the evaluation summary (one batched call)."""
+        if self.run is None:
+            self.prepare(ts)
+        padded = actors + [actors[-1]] * (self.size - len(actors))
+        acc = jax.device_get(self.run(ts, stack_members(padded)))
+        return [_run_summaries(self.prog, jax.tree_util.tree_map(lambda x, k=k: x[k], acc))
+                for k in range(len(actors))]
+
 
 
 def _show(records: list[dict], sigma_h2: float) -> dict:
@@ -517,6 +527,8 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
     t0, interrupted = time.monotonic(), False
     started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
     pend = _PendingEvals(prog, cfg.eval_batch)
+    if cfg.eval_batch > 1 and todo > 0:
+        pend.prepare(ts)
 
     def emit(c: int, m: dict, evals: list[dict], wall: float, advance: bool = True) -> None:
         """Write chunk c's records; the bar advances unless it did when the chunk ended."""
