@@ -109,9 +109,15 @@ def profile_piece(name, compiled, compile_s: float, ts, iters: int, reps: int,
     return row
 
 
-def profile_method(cfg, iters: int, reps: int, log_dir: str) -> list[dict]:
-    """Every piece compiled once; the warm-up chunk also fills the replay buffer that
-    the update pieces sample from."""
+def piece_key(name: str) -> str:
+    """'collect, one pool' -> 'collect_one_pool' (the --pieces spelling)."""
+    return name.replace(",", "").replace(" ", "_")
+
+
+def profile_method(cfg, iters: int, reps: int, log_dir: str,
+                   pieces: tuple[str, ...] = PIECES) -> list[dict]:
+    """Every piece of ``pieces`` compiled once; the warm-up chunk also fills the replay
+    buffer that the update pieces sample from."""
     import jax
 
     fns, ts = _programs(cfg, iters)
@@ -120,7 +126,7 @@ def profile_method(cfg, iters: int, reps: int, log_dir: str) -> list[dict]:
                                                             ts, key)}
     ts = bench.block_ready(compiled["iteration, no update"][0](ts, key)[0])
     rows = []
-    for k in PIECES:
+    for k in pieces:
         c, s = compiled.get(k) or bench.compile_ahead(fns[k], ts, key)
         rows.append(profile_piece(k, c, s, ts, iters, reps, os.path.join(log_dir, cfg.method)))
     return rows
@@ -144,14 +150,16 @@ def report(results: dict, env: dict, params: dict) -> str:
         lines += [f"## {method}\n", f"config: {params.get('configs', {}).get(method)}\n",
                   "| piece | wall (us) | + (us) | busy (us) | kernels | "
                   "compile (s) |", "|---|---|---|---|---|---|"]
-        prev = None
+        prev = None  # (piece, wall) of the row above; '+' only against the piece before
         for r in rows:
-            w = r["wall_us_per_iter"]
-            plus = "" if prev is None or r["piece"] == "update phase" else _us(w - prev)
+            w, i = r["wall_us_per_iter"], PIECES.index(r["piece"])
+            nested = prev is not None and r["piece"] != "update phase" and i > 0 and \
+                prev[0] == PIECES[i - 1]
+            plus = _us(w - prev[1]) if nested else ""
             lines.append(f"| {r['piece']} | {_us(w)} | {plus} | "
                          f"{_us(r['busy_us_per_update'])} | {r['kernels_per_update']:.1f} | "
                          f"{r['compile_s']:.1f} |")
-            prev = w
+            prev = (r["piece"], w)
         for r in rows:
             lines += [f"\n{method}, {r['piece']}: top events per iteration\n",
                       "| us | count | name |", "|---|---|---|"]
@@ -166,6 +174,17 @@ def plan_for(quick: bool, solver_iterations: int | None):
     (None: MuJoCo's default of SimOptions)."""
     train = None if solver_iterations is None else f"solver_iterations={solver_iterations}"
     return bench.make_plan(bench.options(quick=quick, train=train))
+
+
+def _pieces(text: str) -> tuple[str, ...]:
+    keys = {piece_key(p): p for p in PIECES}
+    got = [k.strip() for k in text.split(",") if k.strip()]
+    bad = [k for k in got if k not in keys]
+    if not got or bad:
+        raise argparse.ArgumentTypeError(
+            f"--pieces: {', '.join(bad) or 'none given'} unknown (choose from "
+            f"{', '.join(keys)})")
+    return tuple(p for p in PIECES if piece_key(p) in got)  # in nesting order
 
 
 def _methods(text: str) -> list[str]:
@@ -185,6 +204,9 @@ def main(argv=None) -> int:
                    help="comma-separated trained methods (default sac: bench section 4's)")
     p.add_argument("--iters", type=C._positive, default=None,
                    help="iterations per traced call (default 50; --quick 3)")
+    p.add_argument("--pieces", type=_pieces, default=PIECES,
+                   help="comma-separated subset, e.g. iteration,update_phase (default: all "
+                        "six; '+' is shown only against the piece nested just inside)")
     p.add_argument("--solver-iterations", type=C._positive, default=None,
                    help="MuJoCo constraint solver iterations (SimOptions.iterations; "
                         "1 runs no solver while-loop); the files get the suffix _iterN")
@@ -202,7 +224,7 @@ def main(argv=None) -> int:
         # at its time limit keeps the finished ones; a chunk = one traced call
         cfg = bench.train_config(plan, method, iters_per_chunk=iters)
         configs[method] = bench._config_record(cfg)
-        results[method] = profile_method(cfg, iters, reps, log_dir)
+        results[method] = profile_method(cfg, iters, reps, log_dir, a.pieces)
         for r in results[method]:
             print(f"{method}: {r['piece']}: {r['wall_us_per_iter']:,.1f} us/iteration, "
                   f"compile {r['compile_s']:.1f} s", flush=True)

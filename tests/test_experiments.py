@@ -200,6 +200,20 @@ def test_iteration_profile_piece_and_report(tmp_path):
     assert "| collect, one pool | 150.0 | 50.0 |" in md
     assert "| iteration | 300.0 | 100.0 |" in md
     assert "| update phase | 90.0 |  |" in md
+    sub = [r for r in rows if r["piece"] in ("collect", "iteration")]  # not nested: no '+'
+    md = P.report({"sac": sub}, env, {"iters": 4, "reps": 2, "configs": {}})
+    assert "| iteration | 300.0 |  |" in md
+
+
+def test_iteration_profile_pieces_option(capsys, tmp_path):
+    import iteration_profile as P
+
+    assert P._pieces("update_phase, iteration") == ("iteration", "update phase")
+    assert P._pieces("collect_one_pool") == ("collect, one pool",)
+    with pytest.raises(SystemExit) as e:
+        P.main(["--quick", "--pieces", "iteration,nope", "--out-dir", str(tmp_path)])
+    assert e.value.code == 2 and "--pieces: nope unknown" in capsys.readouterr().err
+    assert os.listdir(tmp_path) == []
 
 
 def test_iteration_profile_solver_iterations_reach_the_env():
