@@ -1813,6 +1813,8 @@ def render_md(doc: dict, changes: str) -> str:
              f"- date: {env.get('date')}",
              "- versions: " + ", ".join(f"{k} {x}" for k, x in v.items()),
              f"- mode: {'--quick (tiny sizes: the numbers mean nothing)' if doc.get('quick') else 'full'}",
+             "- figure: `bench.png`, one panel a section (`python -m "
+             "hybrid_lmc_jax.bench_plots bench.json` redraws it)",
              *([f"- persistent compilation cache: `{env['compilation_cache']}` (compile "
                 "times below may be cache loads)"] if env.get("compilation_cache") else []),
              *_cards_line(doc),
@@ -1887,6 +1889,12 @@ def _write(doc: dict, out: str, changes: str) -> None:
     atomic_write_text(os.path.join(out, "bench.json"),
                       json.dumps(clean, indent=1, allow_nan=False) + "\n")
     atomic_write_text(os.path.join(out, "bench.md"), render_md(clean, changes))
+    try:  # the figure is a view of the files above: its failure loses no result
+        from hybrid_lmc_jax.bench_plots import write_bench_png
+
+        write_bench_png(clean, os.path.join(out, "bench.png"))
+    except Exception as e:  # noqa: BLE001
+        _log(f"bench.png not written: {_err(e)}")
 
 
 def _run_section(n: int, plan: Plan, env_rec: dict) -> dict:

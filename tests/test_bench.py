@@ -125,7 +125,7 @@ def test_quick_bench_writes_json_and_md_and_keeps_changes(tmp_path):
               "--out-dir", str(out)])
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "hlmc bench summary" in r.stdout
-    assert sorted(os.listdir(out)) == ["bench.json", "bench.md"]  # no temp files left
+    assert sorted(os.listdir(out)) == ["bench.json", "bench.md", "bench.png"]  # no temps
     doc = json.loads((out / "bench.json").read_text())
     assert doc["schema"] == bench.SCHEMA and doc["quick"] is True
     _check_environment(doc["environment"])
@@ -372,3 +372,23 @@ def test_carried_sections_keep_the_sections_not_run_and_never_mix_modes():
     assert bench.carried_sections(prev, True, (2,)) == {}  # quick keeps no full section
     assert bench.carried_sections({**prev, "quick": True}, False, ()) == {}
     assert bench.carried_sections({}, False, (1,)) == {}
+
+
+def test_bench_figure_draws_every_section_or_says_why(tmp_path, capsys):
+    from hybrid_lmc_jax import bench_plots as BP
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with open(os.path.join(root, "experiments", "results", "bench.json")) as f:
+        doc = json.load(f)  # the committed GPU measurements
+    doc["sections"].pop("peer")
+    doc["sections"]["memory"]["status"] = "error"
+    fig = BP.bench_figure(doc)
+    axes = fig.axes
+    assert [a.get_title() for a in axes[:5]] == [t for _, t, _ in BP.PANELS]
+    assert len(axes[0].lines) == 2  # the env and the reference
+    assert [t.get_text() for t in axes[3].texts] == ["not run"]
+    assert [t.get_text() for t in axes[4].texts] == ["status error"]
+    path = BP.write_bench_png(doc, str(tmp_path / "b.png"))
+    assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    assert BP.main([str(tmp_path / "missing.json")]) == 1
+    assert "cannot read" in capsys.readouterr().err
