@@ -79,6 +79,19 @@ def _positive(text: str) -> int:
     return v
 
 
+def choice_list(flag: str, text: str, allowed) -> list[str]:
+    """``"a, b"`` -> ``["a", "b"]`` when each is one of ``allowed``; otherwise an
+    ArgumentTypeError (argparse's one line, exit 2) naming the ones that are not."""
+    allowed = list(allowed)
+    out = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in out if x not in allowed]
+    if not out or bad:
+        raise argparse.ArgumentTypeError(
+            f"{flag}: {', '.join(bad) or 'none given'} unknown (choose from "
+            f"{', '.join(allowed)})")
+    return out
+
+
 def parse_args(description: str, argv=None, extra=()) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=description)
     for flag, kw in extra:

@@ -150,13 +150,7 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
 
 
 def _variants(text: str) -> list[str]:
-    out = [v.strip() for v in text.split(",") if v.strip()]
-    bad = [v for v in out if v not in VARIANTS]
-    if not out or bad:
-        raise argparse.ArgumentTypeError(
-            f"--variants: {', '.join(bad) or 'none given'} unknown (choose from "
-            f"{', '.join(VARIANTS)})")
-    return out
+    return C.choice_list("--variants", text, VARIANTS)
 
 
 def _method(text: str) -> str:

@@ -177,13 +177,7 @@ def plan_for(quick: bool, solver_iterations: int | None):
 
 
 def _pieces(text: str) -> tuple[str, ...]:
-    keys = {piece_key(p): p for p in PIECES}
-    got = [k.strip() for k in text.split(",") if k.strip()]
-    bad = [k for k in got if k not in keys]
-    if not got or bad:
-        raise argparse.ArgumentTypeError(
-            f"--pieces: {', '.join(bad) or 'none given'} unknown (choose from "
-            f"{', '.join(keys)})")
+    got = C.choice_list("--pieces", text, map(piece_key, PIECES))
     return tuple(p for p in PIECES if piece_key(p) in got)  # in nesting order
 
 
