@@ -28,7 +28,8 @@ Five sections, each timed on whatever device JAX finds (warm-up and compilation 
    a CPU, the planned bytes of the training state instead, labelled so.
 
 Results go to ``DIR/bench.json`` and ``DIR/bench.md`` (atomic writes, rewritten after
-every section, so a run cut short keeps what it finished). Sections not run this time are
+every section, so a run cut short keeps what it finished), and ``DIR/bench.png``, one
+panel a section (:mod:`hybrid_lmc_jax.bench_plots`). Sections not run this time are
 carried over from the ``bench.json`` already in ``DIR`` if it is of the same mode (full
 or quick); the ``## Changes`` section of
 ``bench.md`` is kept verbatim. ``--quick`` runs tiny sizes and writes to
@@ -53,10 +54,12 @@ JSON layout (``schema`` = ``hlmc-bench/1``)::
     {"schema", "quick", "options",
      "environment": {card, platform, device_count, devices_used, versions{jax, jaxlib,
        mujoco, mujoco-mjx, brax, flax, optax}, git_commit, git_dirty, date, python,
-       xla_flags, jax_platforms, compilation_cache (JAX_COMPILATION_CACHE_DIR or null)},
+       xla_flags, trainer_xla_options (HLMC_XLA_OPTIONS, see xla_options), jax_platforms,
+       compilation_cache (JAX_COMPILATION_CACHE_DIR or null)},
      "sections": {NAME: {"number", "title", "status": ok|partial|error|interrupted,
        "error", "traceback"?, "seconds", "budget_s", "measured_at", "card", "commit",
-       "quick", "carried_over", "params": {...}, "rows": [...], "summary": {...}}},
+       "trainer_xla_options", "quick", "carried_over", "params": {...}, "rows": [...],
+       "summary": {...}}},
      "targets": [{"name", "goal", "value", "pass": true|false|null, "note"}]}
 
     physics rows:  model (env|reference), envs, ticks_per_call, physics_steps_per_call,
