@@ -34,7 +34,7 @@ import common as C  # noqa: E402
 from update_profile import write_profile  # noqa: E402
 
 from hybrid_lmc_jax import bench, xla_options  # noqa: E402
-from hybrid_lmc_jax.methods import METHODS  # noqa: E402
+from hybrid_lmc_jax.methods import TRAINED_METHODS  # noqa: E402
 
 CMDBUF_WHILE = ("--xla_gpu_enable_command_buffer="
                 "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL")
@@ -154,7 +154,7 @@ def _variants(text: str) -> list[str]:
 
 
 def _method(text: str) -> str:
-    if text not in METHODS or not METHODS[text].trains:
+    if text not in TRAINED_METHODS:
         raise argparse.ArgumentTypeError(f"--method: {text!r} is not a trained method")
     return text
 

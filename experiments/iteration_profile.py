@@ -40,7 +40,7 @@ import common as C  # noqa: E402
 from update_profile import summarize, traced_calls, write_profile  # noqa: E402
 
 from hybrid_lmc_jax import bench  # noqa: E402
-from hybrid_lmc_jax.methods import METHODS  # noqa: E402
+from hybrid_lmc_jax.methods import TRAINED_METHODS  # noqa: E402
 
 PIECES = ("env step", "collect, one pool", "collect", "iteration, no update", "iteration",
           "update phase")
@@ -183,11 +183,11 @@ def _pieces(text: str) -> tuple[str, ...]:
 
 def _methods(text: str) -> list[str]:
     out = [m.strip() for m in text.split(",") if m.strip()]
-    bad = [m for m in out if m not in METHODS or not METHODS[m].trains]
+    bad = [m for m in out if m not in TRAINED_METHODS]
     if not out or bad:
         raise argparse.ArgumentTypeError(
             f"--methods: {', '.join(bad) or 'none given'} not a trained method "
-            f"(choose from {', '.join(m for m in METHODS if METHODS[m].trains)})")
+            f"(choose from {', '.join(TRAINED_METHODS)})")
     return out
 
 

@@ -37,6 +37,7 @@ METHODS: dict[str, Method] = {
     "hybrid_lmc": Method("hybrid_lmc", "sac", 10, "fused", True),
 }
 METHOD_NAMES = tuple(METHODS)
+TRAINED_METHODS = tuple(n for n, m in METHODS.items() if m.trains)  # all but the LQR
 
 
 def get_method(name: str) -> Method:
