@@ -22,9 +22,8 @@ from hybrid_lmc_jax.evaluation.plots import _figure, save_figure
 MIB = 2.0 ** 20
 
 
-def _missing(ax, title: str, sec: dict | None) -> None:
+def _missing(ax, sec: dict | None) -> None:
     why = "not run" if not sec else f"status {sec.get('status')}"
-    ax.set_title(title)
     ax.text(0.5, 0.5, why, ha="center", va="center", transform=ax.transAxes)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -48,7 +47,6 @@ def physics_panel(ax, sec: dict) -> None:
     ax.set_xscale("log", base=2)
     ax.set_xlabel("envs")
     ax.set_ylabel("M physics steps / s")
-    ax.set_title("1. physics throughput")
     ax.legend(fontsize=8)
 
 
@@ -63,7 +61,6 @@ def updates_panel(ax, sec: dict) -> None:
     ax.axhline(1.5, color="k", ls=":", lw=1, label="target at batch 256 (1.5 x)")
     ax.set_xlabel("ensemble members M")
     ax.set_ylabel("cost per update / M = 1")
-    ax.set_title("2. ensemble update cost")
     ax.legend(fontsize=8)
 
 
@@ -81,7 +78,6 @@ def time_to_target_panel(ax, sec: dict) -> None:
     ax.set_ylim(bottom=0)
     ax.set_xlabel("s (compilation in, evaluation out)")
     ax.set_ylabel("position RMSE (m)")
-    ax.set_title("3. time to target")
     ax.legend(fontsize=8)
 
 
@@ -97,7 +93,6 @@ def peer_panel(ax, sec: dict) -> None:
         ax.axhline(target, color="k", ls=":", lw=1, label="common return")
     ax.set_xlabel("s (compilation in, evaluation out)")
     ax.set_ylabel("evaluation return")
-    ax.set_title("4. ours vs brax's SAC")
     ax.legend(fontsize=8)
 
 
@@ -114,7 +109,6 @@ def memory_panel(ax, sec: dict) -> None:
     ax.set_xticks(list(xs), labels, rotation=30, ha="right", fontsize=7)
     ax.set_xlabel("envs x buffer transitions")
     ax.set_ylabel("MiB")
-    ax.set_title("5. device memory of a training")
     ax.legend(fontsize=8)
 
 
@@ -131,11 +125,12 @@ def bench_figure(doc: dict):
     sections = doc.get("sections") or {}
     for ax, (name, title, draw) in zip(list(axes.flat)[:len(PANELS)], PANELS, strict=True):
         sec = sections.get(name)
+        ax.set_title(title)
         if _usable(sec):
             draw(ax, sec)
             ax.grid(alpha=0.3)
         else:
-            _missing(ax, title, sec)
+            _missing(ax, sec)
     env = doc.get("environment") or {}
     cards = sorted({s.get("card") for s in sections.values() if s.get("card")})
     axes.flat[-1].axis("off")
