@@ -93,7 +93,8 @@ class TrainConfig:
     # evaluations run together: the actors of up to eval_batch evaluated chunks are kept
     # and evaluated in one program (vmapped), before a checkpoint and at the end at the
     # latest; each is still the actor of its own chunk. The evaluation's 1,000 sequential
-    # ticks are latency-bound on a GPU, so E of them cost about what one does.
+    # ticks are latency-bound on a GPU, so E of them are predicted to cost little more
+    # than one (not yet measured on a GPU).
     eval_batch: int = 1
     eval_trials: int = 8
     checkpoint_every: int = 5  # chunks between checkpoints
