@@ -79,7 +79,7 @@ def _positive(text: str) -> int:
     return v
 
 
-def choice_list(flag: str, text: str, allowed) -> list[str]:
+def choice_list(flag: str, text: str, allowed, problem: str = "unknown") -> list[str]:
     """``"a, b"`` -> ``["a", "b"]`` when each is one of ``allowed``; otherwise an
     ArgumentTypeError (argparse's one line, exit 2) naming the ones that are not."""
     allowed = list(allowed)
@@ -87,7 +87,7 @@ def choice_list(flag: str, text: str, allowed) -> list[str]:
     bad = [x for x in out if x not in allowed]
     if not out or bad:
         raise argparse.ArgumentTypeError(
-            f"{flag}: {', '.join(bad) or 'none given'} unknown (choose from "
+            f"{flag}: {', '.join(bad) or 'none given'} {problem} (choose from "
             f"{', '.join(allowed)})")
     return out
 

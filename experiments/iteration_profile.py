@@ -182,13 +182,7 @@ def _pieces(text: str) -> tuple[str, ...]:
 
 
 def _methods(text: str) -> list[str]:
-    out = [m.strip() for m in text.split(",") if m.strip()]
-    bad = [m for m in out if m not in TRAINED_METHODS]
-    if not out or bad:
-        raise argparse.ArgumentTypeError(
-            f"--methods: {', '.join(bad) or 'none given'} not a trained method "
-            f"(choose from {', '.join(TRAINED_METHODS)})")
-    return out
+    return C.choice_list("--methods", text, TRAINED_METHODS, "not a trained method")
 
 
 def main(argv=None) -> int:
