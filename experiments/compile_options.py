@@ -44,11 +44,19 @@ VARIANTS: dict[str, str] = {
     "cmdbuf_while": CMDBUF_WHILE,
     "no_triton_gemm": "--xla_gpu_enable_triton_gemm=false",
     "autotune0+cmdbuf_while": "--xla_gpu_autotune_level=0 " + CMDBUF_WHILE,
+    "concurrent": "none",
+    "cmdbuf_while+concurrent": CMDBUF_WHILE,
 }
+# variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):
+# each XLA compile starts in a thread as soon as its program is lowered
+CONCURRENT = {"concurrent", "cmdbuf_while+concurrent"}
 
 
-def measure(method: str, quick: bool, chunks: int) -> dict:
-    """In this process (HLMC_XLA_OPTIONS already set): compile and time one program."""
+def measure(method: str, quick: bool, chunks: int, concurrent: bool = False) -> dict:
+    """In this process (HLMC_XLA_OPTIONS already set): compile and time one program.
+    ``compile_s`` is the wall clock from the first trace to the last executable that
+    section 4's clock waits for (init and chunk; with ``concurrent`` the evaluation's
+    compile overlaps them)."""
     import jax
     import numpy as np
 
@@ -57,17 +65,21 @@ def measure(method: str, quick: bool, chunks: int) -> dict:
     plan = bench.make_plan(bench.BenchOptions(quick=quick))
     cfg = bench.train_config(plan, method)
     prog = loop.build_program(cfg, loop.make_runs(cfg))
-    init_c, c_init = bench.compile_ahead(prog.init)
+    t = time.perf_counter()
+    progs = loop.compile_programs(prog, ("init", "chunk", "evaluate"), concurrent)
+    wall = time.perf_counter() - t
+    (init_c, c_init), (chunk_c, c_chunk), (eval_c, c_eval) = (
+        progs[k] for k in ("init", "chunk", "evaluate"))
     ts = bench.block_ready(init_c())
-    eval_c, c_eval = bench.compile_ahead(prog.evaluate, ts)
-    chunk_c, c_chunk = bench.compile_ahead(prog.chunk, ts)
     first, times, (ts_out, m) = bench._timed(bench.threaded(chunk_c, ts), chunks)
     e_first, e_times, _ = bench._timed(lambda: eval_c(ts_out), 2)
     steps = cfg.num_envs * cfg.collect_steps * cfg.iters_per_chunk
     med = bench.median_of(times)
     return {"status": "ok", "options": xla_options.describe(),
             "compile_init_s": c_init, "compile_eval_s": c_eval, "compile_chunk_s": c_chunk,
-            "compile_s": c_init + c_chunk, "first_chunk_s": first, "chunk_times_s": times,
+            "compile_s": wall if concurrent else c_init + c_chunk,
+            "compile_all_s": wall, "concurrent": concurrent, "first_chunk_s": first,
+            "chunk_times_s": times,
             "chunk_median_s": med, "env_steps_per_chunk": steps,
             "env_steps_per_s": steps / med, "eval_median_s": bench.median_of(e_times),
             "chunk_mean_reward": float(np.mean(jax.device_get(m["reward"]))),
@@ -78,7 +90,8 @@ def run_variant(name: str, method: str, quick: bool, chunks: int) -> dict:
     """One fresh process for one variant; its record (or its error's last line)."""
     env = dict(os.environ, **{xla_options.ENV: VARIANTS[name]})
     cmd = [sys.executable, os.path.abspath(__file__), "--child", "--method", method,
-           "--chunks", str(chunks)] + (["--quick"] if quick else [])
+           "--chunks", str(chunks)] + (["--quick"] if quick else []) + (
+        ["--concurrent"] if name in CONCURRENT else [])
     t = time.monotonic()
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
     rec = {"variant": name, "flags": VARIANTS[name], "process_s": time.monotonic() - t}
@@ -107,6 +120,7 @@ def summarize(rows: list[dict]) -> list[dict]:
              "error": next((r["error"] for r in mine if r["status"] != "ok"), None)}
         if ok:
             for k in ("compile_init_s", "compile_eval_s", "compile_chunk_s", "compile_s",
+                      "compile_all_s",
                       "first_chunk_s", "chunk_median_s", "env_steps_per_s", "eval_median_s",
                       "chunk_mean_reward"):
                 s[k] = bench.median_of([r[k] for r in ok])
@@ -126,14 +140,17 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
              f" {params['chunks']} timed chunk calls after the first; one fresh process per "
              f"variant and repeat ({params.get('repeats', 1)} a variant, run in turn), the "
              "medians over them; compile = init + chunk (what section 4's clock counts; "
-             "evaluate's compile is left out of it)\n",
-             "| variant | compile init / eval / chunk (s) | compile (s) [range] | "
+             "evaluate's compile is left out of it), or for the `concurrent` variants "
+             "(`loop.compile_programs`: each XLA compile starts in a thread as soon as its "
+             "program is lowered) the wall clock until all three are compiled; all three "
+             "= the wall clock of init, chunk and evaluate's compiles\n",
+             "| variant | compile init / eval / chunk (s) | compile (s) [range] | all three (s) | "
              "first chunk (s) | chunk (s) | env steps/s | vs default | eval (s) | "
              "chunk mean reward |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in summ:
         if "compile_s" not in r:
-            lines.append(f"| {r['variant']} | error: {r['error']} | | | | | | | |")
+            lines.append(f"| {r['variant']} | error: {r['error']} | | | | | | | | |")
             continue
         vs = "" if base is None else f"{base['chunk_median_s'] / r['chunk_median_s']:.2f} x"
         lo, hi = r["compile_range_s"]
@@ -142,6 +159,7 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
         lines.append(
             f"| {r['variant']}{fail} | {_f(r['compile_init_s'])} / {_f(r['compile_eval_s'])}"
             f" / {_f(r['compile_chunk_s'])} | {_f(r['compile_s'])}{rng} | "
+            f"{_f(r.get('compile_all_s'))} | "
             f"{_f(r['first_chunk_s'], '.2f')} | {_f(r['chunk_median_s'], '.3f')} | "
             f"{r['env_steps_per_s']:,.0f} | {vs} | {_f(r['eval_median_s'], '.2f')} | "
             f"{r['chunk_mean_reward']:.6f} |")
@@ -172,9 +190,11 @@ def main(argv=None) -> int:
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="unused (gpu_session.sh passes it)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--concurrent", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.child:
-        print(json.dumps(bench.clean_json(measure(a.method, a.quick, a.chunks))), flush=True)
+        rec = measure(a.method, a.quick, a.chunks, a.concurrent)
+        print(json.dumps(bench.clean_json(rec)), flush=True)
         return 0
     env = bench.environment_record(bench.device_info(), None)
     params = {"method": a.method, "chunks": a.chunks, "quick": a.quick,

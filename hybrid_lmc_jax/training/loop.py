@@ -316,6 +316,61 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
                    evaluate_many, keep_snapshot)
 
 
+def state_spec(prog: Program):
+    """The TrainState's shapes, dtypes and shardings, without allocating it."""
+    return jax.tree_util.tree_map(
+        lambda s, sh: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh),
+        jax.eval_shape(prog.init), prog.sharding)
+
+
+def program_args(prog: Program, name: str, eval_batch: int = 1) -> tuple:
+    """The abstract arguments of program ``name`` (``init``, ``chunk``, ``evaluate``,
+    ``evaluate_many`` for ``eval_batch`` actors, ``keep_best``)."""
+    ts = state_spec(prog)
+    runs = len(prog.runs)
+    if name == "init":
+        return ()
+    if name in ("chunk", "evaluate"):
+        return (ts,)
+    if name == "keep_best":
+        return (ts, jax.ShapeDtypeStruct((runs,), jnp.float32))
+    if name == "evaluate_many":
+        actors = jax.tree_util.tree_map(
+            lambda s: jax.ShapeDtypeStruct((eval_batch,) + s.shape, s.dtype),
+            ts.agent.actor_params)
+        return ts, actors
+    raise ValueError(f"no program {name!r}")
+
+
+def compile_programs(prog: Program, names: tuple[str, ...], concurrent: bool = True,
+                     eval_batch: int = 1) -> dict[str, tuple[object, float]]:
+    """{name: (compiled, seconds from its trace to its executable)} for the Program's
+    ``names``, compiled ahead of time. Tracing and lowering hold Python's lock and run
+    one after the other; with ``concurrent`` each program's XLA compile starts in a
+    thread as soon as it is lowered, so the compiles overlap each other and the next
+    program's tracing (XLA releases the lock while it compiles)."""
+    import concurrent.futures as cf
+
+    out: dict[str, tuple[object, float]] = {}
+    with cf.ThreadPoolExecutor(max(1, len(names)) if concurrent else 1) as pool:
+        futures = {}
+        for name in names:
+            t = time.perf_counter()
+            lowered = getattr(prog, name).lower(*program_args(prog, name, eval_batch))
+            futures[name] = (pool.submit(_compile_at, lowered), t)
+            if not concurrent:
+                futures[name][0].result()
+        for name, (fut, t) in futures.items():
+            compiled, done = fut.result()
+            out[name] = (compiled, done - t)
+    return out
+
+
+def _compile_at(lowered) -> tuple[object, float]:
+    compiled = lowered.compile()
+    return compiled, time.perf_counter()
+
+
 def memory_plan(prog: Program) -> str:
     """Check, before anything is allocated, that the runs' state fits the device."""
     shapes = jax.eval_shape(prog.init)
