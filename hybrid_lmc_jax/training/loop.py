@@ -19,12 +19,14 @@ good checkpoint stays as it was.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import functools
 import itertools
 import json
 import math
 import os
+import threading
 import time
 from typing import NamedTuple
 
@@ -349,8 +351,6 @@ def compile_programs(prog: Program, names: tuple[str, ...], concurrent: bool = T
     one after the other; with ``concurrent`` each program's XLA compile starts in a
     thread as soon as it is lowered, so the compiles overlap each other and the next
     program's tracing (XLA releases the lock while it compiles)."""
-    import concurrent.futures as cf
-
     out: dict[str, tuple[object, float]] = {}
     with cf.ThreadPoolExecutor(max(1, len(names)) if concurrent else 1) as pool:
         futures = {}
@@ -405,8 +405,10 @@ def _records(m: dict, runs: list[Run], extra: list[dict]) -> list[dict]:
     return out
 
 
-def _eval_records(prog: Program, ts) -> list[dict]:
-    return _run_summaries(prog, jax.device_get(prog.evaluate(ts)))
+def _eval_records(prog: Program, ts, evaluate=None) -> list[dict]:
+    """Per run, the evaluation summary of ``ts`` (``evaluate``: a compiled
+    ``prog.evaluate``, e.g. an :class:`_EvalAhead`)."""
+    return _run_summaries(prog, jax.device_get((evaluate or prog.evaluate)(ts)))
 
 
 def _run_summaries(prog: Program, acc) -> list[dict]:
@@ -426,6 +428,42 @@ def _copy(tree):
     return jax.tree_util.tree_map(jnp.copy, tree)
 
 
+def _spec(tree):
+    """The arrays' shapes, dtypes and shardings: what lowering needs, not their data."""
+    return jax.tree_util.tree_map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), tree)
+
+
+class _EvalAhead:
+    """The evaluation program (``evaluate``, or ``evaluate_many`` of ``size`` actors),
+    traced and compiled in a background thread from the start of training: the chunks
+    compile and run meanwhile (XLA releases Python's lock while it compiles, and the
+    device runs a chunk while the host waits for it), so the first evaluation waits only
+    for what is left of the evaluation's compile, not for all of it. Calling it waits for
+    the compile, then runs the compiled program."""
+
+    def __init__(self, prog: Program, ts, size: int = 1):
+        if size == 1:
+            fn, args = prog.evaluate, (_spec(ts),)
+        else:  # the actors as _PendingEvals stacks them: (size, runs, ...)
+            fn = prog.evaluate_many
+            args = (_spec(ts), _spec(stack_members([ts.agent.actor_params] * size)))
+        self._future: cf.Future = cf.Future()
+
+        def work():
+            try:
+                self._future.set_result(fn.lower(*args).compile())
+            except BaseException as e:  # raised where the evaluation is called
+                self._future.set_exception(e)
+
+        # a daemon: a training that stops before its first evaluation does not wait for
+        # the compile at exit
+        threading.Thread(target=work, name="hlmc-eval-compile", daemon=True).start()
+
+    def __call__(self, *args):
+        return self._future.result()(*args)
+
+
 class _PendingEvals:
     """Chunks whose records wait for a batched evaluation (``TrainConfig.eval_batch``):
     the actor of each evaluated chunk is copied when the chunk ends, and
@@ -433,15 +471,9 @@ class _PendingEvals:
     ``size`` with the last, so one compilation serves every batch), keeps the best of
     them in order, and returns each chunk with its evaluations."""
 
-    def __init__(self, prog: Program, size: int):
-        self.prog, self.size, self.items, self.run = prog, size, [], None
-
-    def prepare(self, ts) -> None:
-        """Compile the batched evaluation now, on ``size`` copies of the current actor,
-        so no drain waits for the compiler (the one a Ctrl-C or a job's deadline starts
-        has seconds before a kill)."""
-        actors = stack_members([_copy(ts.agent.actor_params)] * self.size)
-        self.run = self.prog.evaluate_many.lower(ts, actors).compile()
+    def __init__(self, prog: Program, size: int, run: _EvalAhead | None = None):
+        """``run``: the batched evaluation compiled ahead (made on first use if None)."""
+        self.prog, self.size, self.items, self.run = prog, size, [], run
 
     def add(self, c: int, m: dict, wall: float, actor=None) -> None:
         self.items.append((c, m, wall, actor))
@@ -467,7 +499,7 @@ class _PendingEvals:
     def _evaluate(self, ts, actors: list) -> list[list[dict]]:
         """Per kept actor, per run, the evaluation summary (one batched call)."""
         if self.run is None:
-            self.prepare(ts)
+            self.run = _EvalAhead(self.prog, ts, self.size)
         padded = actors + [actors[-1]] * (self.size - len(actors))
         acc = jax.device_get(self.run(ts, stack_members(padded)))
         return [_run_summaries(self.prog, jax.tree_util.tree_map(lambda x, k=k: x[k], acc))
@@ -581,9 +613,11 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
         None if progress is None else not progress), initial=done_chunks * per_chunk)
     t0, interrupted = time.monotonic(), False
     started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
-    pend = _PendingEvals(prog, cfg.eval_batch)
-    if cfg.eval_batch > 1 and todo > 0:
-        pend.prepare(ts)
+    # the evaluation compiles in the background while the chunks compile and run (a
+    # drain, an interrupt's included, waits for what is left of it)
+    due_any = any((c + 1) % cfg.eval_every == 0 for c in range(done_chunks, done_chunks + todo))
+    ahead = _EvalAhead(prog, ts, cfg.eval_batch) if due_any else None
+    pend = _PendingEvals(prog, cfg.eval_batch, ahead if cfg.eval_batch > 1 else None)
 
     def emit(c: int, m: dict, evals: list[dict], wall: float, advance: bool = True) -> None:
         """Write chunk c's records; the bar advances unless it did when the chunk ended."""
@@ -618,7 +652,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
             due = (c + 1) % cfg.eval_every == 0
             save = (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks
             if cfg.eval_batch == 1:
-                evals = _eval_records(prog, ts) if due else []
+                evals = _eval_records(prog, ts, ahead) if due else []
                 if evals:
                     ts = prog.keep_best(ts, _scores(evals))
                 emit(c, m, evals, time.monotonic() - t0)
