@@ -89,6 +89,9 @@ def measure(method: str, quick: bool, chunks: int, concurrent: bool = False) -> 
 def run_variant(name: str, method: str, quick: bool, chunks: int) -> dict:
     """One fresh process for one variant; its record (or its error's last line)."""
     env = dict(os.environ, **{xla_options.ENV: VARIANTS[name]})
+    # real compiles: a persistent compilation cache (gpu_session.sh sets one for its
+    # other stages) would hand a later variant with the same programs the earlier's
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
     cmd = [sys.executable, os.path.abspath(__file__), "--child", "--method", method,
            "--chunks", str(chunks)] + (["--quick"] if quick else []) + (
         ["--concurrent"] if name in CONCURRENT else [])
