@@ -123,10 +123,10 @@ def summarize(rows: list[dict]) -> list[dict]:
              "error": next((r["error"] for r in mine if r["status"] != "ok"), None)}
         if ok:
             for k in ("compile_init_s", "compile_eval_s", "compile_chunk_s", "compile_s",
-                      "compile_all_s",
-                      "first_chunk_s", "chunk_median_s", "env_steps_per_s", "eval_median_s",
-                      "chunk_mean_reward"):
-                s[k] = bench.median_of([r[k] for r in ok])
+                      "compile_all_s", "first_chunk_s", "chunk_median_s", "env_steps_per_s",
+                      "eval_median_s", "chunk_mean_reward"):
+                have = [r[k] for r in ok if k in r]  # rows of older files lack some
+                s[k] = bench.median_of(have) if have else None
             s["compile_range_s"] = (min(r["compile_s"] for r in ok),
                                     max(r["compile_s"] for r in ok))
         out.append(s)

@@ -899,11 +899,13 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
     of time; evaluate after every ``eval_every``-th chunk (and after the last) with the
     Program's own evaluation.
 
-    Point 0 evaluates the untrained policy (compiled init, before the chunk is compiled).
+    Init and chunk compile as ``loop.train_loop`` compiles them: together, each XLA
+    compile in its own thread (``HLMC_COMPILE_AHEAD=0``: one after the other); then the
+    evaluation compiles and point 0 evaluates the untrained policy.
     Clocks: ``wall_s`` runs from before the program is built, evaluation time (its
-    compilation included) taken out; ``wall_no_compile_s`` also leaves out the compilation
-    of init and chunk; ``train_s`` counts chunk executions only; ``wall_with_eval_s`` is
-    the plain wall clock.
+    compilation included) taken out; ``wall_no_compile_s`` also leaves out the wall clock
+    of compiling init and chunk; ``train_s`` counts chunk executions only;
+    ``wall_with_eval_s`` is the plain wall clock.
     """
     import jax
     import numpy as np
@@ -915,10 +917,14 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
     prog = loop.build_program(cfg, runs, devices)
     plan_line = loop.memory_plan(prog)
     env = prog.trainer.env
-    init_c, c_init = compile_ahead(prog.init)
+    together = xla_options.compile_ahead()
+    t = time.perf_counter()
+    progs = loop.compile_programs(prog, ("init", "chunk"), concurrent=together)
+    c_train = time.perf_counter() - t  # the wall clock of both compiles
+    (init_c, c_init), (chunk_c, c_chunk) = progs["init"], progs["chunk"]
     ts = block_ready(init_c())
     eval_c, c_eval = compile_ahead(prog.evaluate, ts)
-    eval_s, train_s, c_chunk = c_eval, 0.0, 0.0
+    eval_s, train_s = c_eval, 0.0
     curve: list[dict] = []
     stopped, reached = "steps budget", None
 
@@ -930,7 +936,7 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
         eval_s += time.perf_counter() - t
         wall = time.monotonic() - t0
         point = {"chunk": chunk, "env_steps": env_steps, "wall_s": wall - eval_s,
-                 "wall_no_compile_s": wall - eval_s - c_init - c_chunk, "train_s": train_s,
+                 "wall_no_compile_s": wall - eval_s - c_train, "train_s": train_s,
                  "wall_with_eval_s": wall, **rec}
         curve.append(point)
         _log(f"{tag}chunk {chunk}: {env_steps:,} env steps, {point['wall_s']:.1f} s, "
@@ -940,8 +946,6 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
     point = evaluate(0, 0)  # the untrained policy, as brax's SAC evaluates at step 0
     if stop is not None and stop(point):
         stopped, reached = "target", point
-    else:
-        chunk_c, c_chunk = compile_ahead(prog.chunk, ts)
     chunks = 0
     while reached is None:
         t = time.perf_counter()
@@ -971,7 +975,8 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
             break
     out = Curve(memory_plan=plan_line, eval_s=eval_s, curve=curve, stopped=stopped,
                 reached=reached, compile_s={"init": c_init, "chunk": c_chunk,
-                                            "evaluate": c_eval, "training": c_init + c_chunk})
+                                            "evaluate": c_eval, "training": c_train,
+                                            "together": together})
     if keep_state:
         out.state, out.evaluate, out.env = ts, eval_c, env
     return out

@@ -59,10 +59,25 @@ def checked() -> dict[str, str | bool] | None:
 
 
 def describe() -> str:
-    """One line for logs and results files."""
+    """One line for logs and results files (with ``HLMC_COMPILE_AHEAD=0`` when set)."""
     opts = compiler_options()
     src = ENV if os.environ.get(ENV) is not None else "defaults"
-    if not opts:
-        return f"XLA defaults ({src})"
-    return " ".join(f"--{k}={str(v).lower() if isinstance(v, bool) else v}"
-                    for k, v in opts.items()) + f" ({src})"
+    text = f"XLA defaults ({src})" if not opts else " ".join(
+        f"--{k}={str(v).lower() if isinstance(v, bool) else v}"
+        for k, v in opts.items()) + f" ({src})"
+    ahead = os.environ.get(AHEAD_ENV, "1").strip()
+    return text if ahead == "1" else f"{text}; {AHEAD_ENV}={ahead}"
+
+
+AHEAD_ENV = "HLMC_COMPILE_AHEAD"
+
+
+def compile_ahead() -> bool:
+    """Whether ``loop.train_loop`` compiles its chunk and evaluation in background
+    threads (``HLMC_COMPILE_AHEAD``: ``1``, the default, or ``0`` to compile each program
+    on the main thread when it is first called, as before; for measuring the one against
+    the other). A ValueError names any other value."""
+    text = os.environ.get(AHEAD_ENV, "1").strip()
+    if text not in ("0", "1"):
+        raise ValueError(f"{AHEAD_ENV}: {text!r} is not 0 or 1")
+    return text == "1"

@@ -173,7 +173,10 @@ def test_short_hybrid_lmc_run_improves_and_does_not_recompile(tmp_path):
                           log=lambda s: None)
     end = res.records[-1]["eval_return"]
     assert end > start, (start, end)
-    assert prog.chunk._cache_size() == 1  # one compilation for all chunks
+    # the loop runs programs compiled ahead (a compiled executable never recompiles: a
+    # changed input would raise), so jit compiled nothing more: evaluate once, for the
+    # untrained evaluation above
+    assert prog.chunk._cache_size() == 0
     assert prog.evaluate._cache_size() == 1
 
 
@@ -358,3 +361,36 @@ def test_batched_evaluations_equal_one_at_a_time(tmp_path, monkeypatch):
     assert len(lines) == 4
     with pytest.raises(ValueError, match="eval_batch must be >= 1"):
         dataclasses.replace(TINY, eval_batch=0)
+
+
+def test_compile_ahead_gives_the_same_training_and_can_be_turned_off(tmp_path, monkeypatch):
+    """By default the chunk and the evaluation compile in background threads; with
+    HLMC_COMPILE_AHEAD=0 each compiles when first called; the records are the same. Any
+    other value is refused in one line before a file is written."""
+    made = []
+
+    class Counted(loop._Ahead):
+        def __init__(self, jitted, args, name):
+            made.append(name)
+            super().__init__(jitted, args, name)
+
+    monkeypatch.setattr(loop, "_Ahead", Counted)
+    runs = loop.make_runs(TINY)
+
+    def train(name):
+        return loop.train_loop(TINY, runs, str(tmp_path / name), progress=False,
+                               max_chunks=2, log=lambda s: None).records
+
+    ahead = train("ahead")
+    assert made == ["chunk", "evaluate"]
+    monkeypatch.setenv("HLMC_COMPILE_AHEAD", "0")
+    plain = train("plain")
+    assert made == ["chunk", "evaluate"]  # nothing more compiled in the background
+    assert len(ahead) == len(plain) == 2
+    for a, b in zip(ahead, plain, strict=True):
+        for k in ("reward", "critic_loss", "eval_return", "eval_rmse_position"):
+            np.testing.assert_allclose(b[k], a[k], rtol=1e-6, err_msg=k)
+    monkeypatch.setenv("HLMC_COMPILE_AHEAD", "yes")
+    with pytest.raises(ValueError, match="^HLMC_COMPILE_AHEAD: 'yes' is not 0 or 1$"):
+        train("bad")
+    assert not os.path.exists(tmp_path / "bad")

@@ -68,7 +68,7 @@ def test_compile_options_failed_variant_and_report(monkeypatch, tmp_path):
     assert rec["status"] == "error" and rec["variant"] == "bogus"
     assert "HLMC_XLA_OPTIONS" in rec["error"] and "xla_not_an_option" in rec["error"]
     ok = {"status": "ok", "compile_init_s": 1.0, "compile_eval_s": 2.0,
-          "compile_chunk_s": 3.0, "compile_s": 4.0, "first_chunk_s": 0.5,
+          "compile_chunk_s": 3.0, "compile_s": 4.0, "compile_all_s": 6.0, "first_chunk_s": 0.5,
           "env_steps_per_s": 1000.0, "eval_median_s": 0.25, "chunk_mean_reward": 1.5}
     at0 = dict(ok, variant="autotune0", flags="--xla_gpu_autotune_level=0",
                chunk_median_s=0.1)
@@ -78,12 +78,28 @@ def test_compile_options_failed_variant_and_report(monkeypatch, tmp_path):
     env = {"card": "cpu", "platform": "cpu", "git_commit": "abcdef0", "date": "d",
            "versions": {"jax": "x"}}
     md = P.report(rows[:3], env, {"method": "sac", "chunks": 3})
-    assert "| default | 1.0 / 2.0 / 3.0 | 4.0 | 0.50 | 0.200 | 1,000 | 1.00 x |" in md
-    assert "| autotune0 | 1.0 / 2.0 / 3.0 | 4.0 | 0.50 | 0.100 | 1,000 | 2.00 x |" in md
+    assert "| default | 1.0 / 2.0 / 3.0 | 4.0 | 6.0 | 0.50 | 0.200 | 1,000 | 1.00 x |" in md
+    assert "| autotune0 | 1.0 / 2.0 / 3.0 | 4.0 | 6.0 | 0.50 | 0.100 | 1,000 | 2.00 x |" in md
     assert "| bogus | error: exit 1: " in md
     md = P.report(rows, env, {"method": "sac", "chunks": 3, "repeats": 2})
-    assert "| default | 1.0 / 2.0 / 3.0 | 5.0 [4.0-6.0] | 0.50 | 0.250 | 1,000 | 1.00 x |" in md
-    assert "| autotune0 (1 of 2 failed) | 1.0 / 2.0 / 3.0 | 4.0 | 0.50 | 0.100 |" in md
+    assert ("| default | 1.0 / 2.0 / 3.0 | 5.0 [4.0-6.0] | 6.0 | 0.50 | 0.250 | 1,000 | "
+            "1.00 x |") in md
+    assert "| autotune0 (1 of 2 failed) | 1.0 / 2.0 / 3.0 | 4.0 | 6.0 | 0.50 | 0.100 |" in md
+    old = [{k: v for k, v in r.items() if k != "compile_all_s"} for r in rows[:2]]
+    assert "| default | 1.0 / 2.0 / 3.0 | 4.0 | n/a | 0.50 |" in P.report(
+        old, env, {"method": "sac", "chunks": 3})  # a file written before that column
     with pytest.raises(SystemExit) as e:
         P.main(["--variants", "default,fast", "--out-dir", str(tmp_path)])
     assert e.value.code == 2 and os.listdir(tmp_path) == []
+
+
+def test_compile_ahead_switch_is_parsed_and_recorded(monkeypatch):
+    monkeypatch.delenv(X.AHEAD_ENV, raising=False)
+    monkeypatch.delenv(X.ENV, raising=False)
+    assert X.compile_ahead() and X.describe() == "XLA defaults (defaults)"
+    monkeypatch.setenv(X.AHEAD_ENV, " 0 ")
+    assert not X.compile_ahead()
+    assert X.describe() == "XLA defaults (defaults); HLMC_COMPILE_AHEAD=0"
+    monkeypatch.setenv(X.AHEAD_ENV, "off")
+    with pytest.raises(ValueError, match="^HLMC_COMPILE_AHEAD: 'off' is not 0 or 1$"):
+        X.compile_ahead()

@@ -407,7 +407,7 @@ def _records(m: dict, runs: list[Run], extra: list[dict]) -> list[dict]:
 
 def _eval_records(prog: Program, ts, evaluate=None) -> list[dict]:
     """Per run, the evaluation summary of ``ts`` (``evaluate``: a compiled
-    ``prog.evaluate``, e.g. an :class:`_EvalAhead`)."""
+    ``prog.evaluate``, e.g. an :class:`_Ahead`)."""
     return _run_summaries(prog, jax.device_get((evaluate or prog.evaluate)(ts)))
 
 
@@ -434,34 +434,50 @@ def _spec(tree):
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), tree)
 
 
-class _EvalAhead:
-    """The evaluation program (``evaluate``, or ``evaluate_many`` of ``size`` actors),
-    traced and compiled in a background thread from the start of training: the chunks
-    compile and run meanwhile (XLA releases Python's lock while it compiles, and the
-    device runs a chunk while the host waits for it), so the first evaluation waits only
-    for what is left of the evaluation's compile, not for all of it. Calling it waits for
-    the compile, then runs the compiled program."""
+class _Ahead:
+    """A jitted program traced and compiled in a background thread; calling it waits for
+    the compile, then runs the compiled program. XLA releases Python's lock while it
+    compiles, so other programs compile meanwhile, and the device runs chunks while the
+    host waits for them (on a 16-core H200 host, init + chunk + evaluate compiled
+    together took 35.5 s against 54.9 s one after the other, gpu_h200/compile_options.md).
+    A training that stops before it needs the program waits for the compile
+    (:meth:`settle`) rather than exit while XLA compiles: a compile on the main thread
+    held a Ctrl-C until it finished too."""
 
-    def __init__(self, prog: Program, ts, size: int = 1):
-        if size == 1:
-            fn, args = prog.evaluate, (_spec(ts),)
-        else:  # the actors as _PendingEvals stacks them: (size, runs, ...)
-            fn = prog.evaluate_many
-            args = (_spec(ts), _spec(stack_members([ts.agent.actor_params] * size)))
+    def __init__(self, jitted, args: tuple, name: str):
         self._future: cf.Future = cf.Future()
+        if not hasattr(jitted, "lower"):  # not jitted (a wrapped program): run as it is
+            self._future.set_result(jitted)
+            return
 
         def work():
             try:
-                self._future.set_result(fn.lower(*args).compile())
-            except BaseException as e:  # raised where the evaluation is called
+                self._future.set_result(jitted.lower(*args).compile())
+            except BaseException as e:  # raised where the program is called
                 self._future.set_exception(e)
 
-        # a daemon: a training that stops before its first evaluation does not wait for
-        # the compile at exit
-        threading.Thread(target=work, name="hlmc-eval-compile", daemon=True).start()
+        threading.Thread(target=work, name=f"hlmc-compile-{name}", daemon=True).start()
+
+    @classmethod
+    def evaluation(cls, prog: Program, ts, size: int = 1) -> _Ahead:
+        """``evaluate``, or ``evaluate_many`` of ``size`` actors stacked as
+        :class:`_PendingEvals` stacks them, for states like ``ts``."""
+        if size == 1:
+            return cls(prog.evaluate, (_spec(ts),), "evaluate")
+        actors = _spec(stack_members([ts.agent.actor_params] * size))
+        return cls(prog.evaluate_many, (_spec(ts), actors), "evaluate_many")
 
     def __call__(self, *args):
         return self._future.result()(*args)
+
+    def settle(self) -> None:
+        """Wait for the compile to end, whatever its outcome (a Ctrl-C included)."""
+        while True:
+            try:
+                cf.wait([self._future])
+                return
+            except KeyboardInterrupt:
+                continue
 
 
 class _PendingEvals:
@@ -471,7 +487,7 @@ class _PendingEvals:
     ``size`` with the last, so one compilation serves every batch), keeps the best of
     them in order, and returns each chunk with its evaluations."""
 
-    def __init__(self, prog: Program, size: int, run: _EvalAhead | None = None):
+    def __init__(self, prog: Program, size: int, run: _Ahead | None = None):
         """``run``: the batched evaluation compiled ahead (made on first use if None)."""
         self.prog, self.size, self.items, self.run = prog, size, [], run
 
@@ -499,7 +515,7 @@ class _PendingEvals:
     def _evaluate(self, ts, actors: list) -> list[list[dict]]:
         """Per kept actor, per run, the evaluation summary (one batched call)."""
         if self.run is None:
-            self.run = _EvalAhead(self.prog, ts, self.size)
+            self.run = _Ahead.evaluation(self.prog, ts, self.size)
         padded = actors + [actors[-1]] * (self.size - len(actors))
         acc = jax.device_get(self.run(ts, stack_members(padded)))
         return [_run_summaries(self.prog, jax.tree_util.tree_map(lambda x, k=k: x[k], acc))
@@ -580,6 +596,18 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
                log=print, devices: int | None = None, layout: str = "auto") -> TrainResult:
     """Train all ``runs`` to ``cfg.total_steps`` (or ``max_chunks`` more chunks) on
     ``devices`` devices (default: all), laid out as ``layout`` (see :func:`layout_of`)."""
+    ahead: dict[str, _Ahead] = {}  # programs compiling in the background
+    try:
+        return _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices,
+                           layout, ahead)
+    finally:  # however it ends, no XLA compile is left running
+        for a in ahead.values():
+            a.settle()
+
+
+def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, layout,
+                ahead: dict) -> TrainResult:
+    on = xla_options.compile_ahead()  # a bad HLMC_COMPILE_AHEAD fails before any file
     os.makedirs(out_dir, exist_ok=True)
     if not resume and has_training(out_dir):
         raise FileExistsError(f"{out_dir} already holds a training (checkpoints/): resume it "
@@ -591,6 +619,11 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
         f"method {cfg.method}, M={prog.trainer.sizes.members}, {cfg.num_envs} envs")
     ckpt = CheckpointManager(os.path.join(out_dir, "checkpoints"), keep=3,
                              exclude=() if cfg.checkpoint_buffer else ("buffer",))
+    # the chunk compiles in the background while init compiles and runs (a resumed
+    # training may have nothing left to do, so it starts the chunk's compile after the
+    # restore), and the evaluation while the chunks compile and run
+    if on and not resume:
+        ahead["chunk"] = _Ahead(prog.chunk, (state_spec(prog),), "chunk")
     ts = prog.init()
     if resume:
         restored = ckpt.restore(ts)
@@ -613,11 +646,15 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
         None if progress is None else not progress), initial=done_chunks * per_chunk)
     t0, interrupted = time.monotonic(), False
     started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
-    # the evaluation compiles in the background while the chunks compile and run (a
-    # drain, an interrupt's included, waits for what is left of it)
-    due_any = any((c + 1) % cfg.eval_every == 0 for c in range(done_chunks, done_chunks + todo))
-    ahead = _EvalAhead(prog, ts, cfg.eval_batch) if due_any else None
-    pend = _PendingEvals(prog, cfg.eval_batch, ahead if cfg.eval_batch > 1 else None)
+    if on and todo > 0 and "chunk" not in ahead:
+        ahead["chunk"] = _Ahead(prog.chunk, (state_spec(prog),), "chunk")
+    if on and any((c + 1) % cfg.eval_every == 0
+                  for c in range(done_chunks, done_chunks + todo)):
+        ahead["evaluate"] = _Ahead.evaluation(prog, ts, cfg.eval_batch)  # a drain waits
+    run_chunk = ahead.get("chunk", prog.chunk)
+    evaluate = ahead.get("evaluate") if cfg.eval_batch == 1 else None
+    pend = _PendingEvals(prog, cfg.eval_batch, ahead.get("evaluate") if cfg.eval_batch > 1
+                         else None)
 
     def emit(c: int, m: dict, evals: list[dict], wall: float, advance: bool = True) -> None:
         """Write chunk c's records; the bar advances unless it did when the chunk ended."""
@@ -641,7 +678,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
 
     try:
         for c in range(done_chunks, done_chunks + todo):
-            ts, m = prog.chunk(ts)  # donates the state it is given
+            ts, m = run_chunk(ts)  # donates the state it is given
             m = jax.device_get(m)
             problem = _finite_problem(m, runs, cfg.iters_per_chunk)
             if problem:
@@ -652,7 +689,7 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
             due = (c + 1) % cfg.eval_every == 0
             save = (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks
             if cfg.eval_batch == 1:
-                evals = _eval_records(prog, ts, ahead) if due else []
+                evals = _eval_records(prog, ts, evaluate) if due else []
                 if evals:
                     ts = prog.keep_best(ts, _scores(evals))
                 emit(c, m, evals, time.monotonic() - t0)
