@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 
+from hybrid_lmc_jax import xla_options
 from hybrid_lmc_jax.choices import check_method, check_task, physical_cases
 from hybrid_lmc_jax.cliutil import UserError
 
@@ -158,9 +159,12 @@ def train_command(a) -> int:
         except ValueError as e:
             raise UserError(str(e)) from None
         out = a.out
-    try:  # device count and layout checked before anything is compiled or written
+    try:  # device count, layout and the compile settings checked before anything is
+        # compiled or written
         layout_of(resolve_devices(a.devices), len(runs), cfg.num_envs, resolved_members(cfg),
                   a.layout)
+        xla_options.checked()
+        xla_options.compile_ahead()
     except ValueError as e:
         raise UserError(str(e)) from None
     _check_writable(out)

@@ -339,3 +339,16 @@ def test_train_writes_its_outputs_and_exports_the_best_evaluation(capsys, tmp_pa
     training = json.loads(info)["policy"]["training"]
     assert training["selected"].startswith("best")
     assert training["selected_env_steps"] == int(best["env_steps"])
+
+
+@pytest.mark.parametrize("var,value,says", [
+    ("HLMC_COMPILE_AHEAD", "yes", "HLMC_COMPILE_AHEAD: 'yes' is not 0 or 1"),
+    ("HLMC_XLA_OPTIONS", "--xla_not_an_option=1", "HLMC_XLA_OPTIONS: ")])
+def test_train_refuses_bad_compile_settings_before_writing(capsys, tmp_path, monkeypatch, var,
+                                                          value, says):
+    monkeypatch.setenv(var, value)
+    out = tmp_path / "run"
+    code, text, err = _run(["train", "--method", "sac", "--envs", "4", "--steps", "1000",
+                            "--out", out, "--no-progress"], capsys)
+    assert code == 2 and says in err and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
