@@ -48,7 +48,7 @@ VARIANTS: dict[str, str] = {
     "cmdbuf_while+concurrent": CMDBUF_WHILE,
 }
 # variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):
-# each XLA compile starts in a thread as soon as its program is lowered
+# each program traced and compiled in its own thread
 CONCURRENT = {"concurrent", "cmdbuf_while+concurrent"}
 
 
@@ -144,8 +144,8 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
              f"variant and repeat ({params.get('repeats', 1)} a variant, run in turn), the "
              "medians over them; compile = init + chunk (what section 4's clock counts; "
              "evaluate's compile is left out of it), or for the `concurrent` variants "
-             "(`loop.compile_programs`: each XLA compile starts in a thread as soon as its "
-             "program is lowered) the wall clock until all three are compiled; all three "
+             "(`loop.compile_programs`: each program traced and compiled in its own "
+             "thread) the wall clock until all three are compiled; all three "
              "= the wall clock of init, chunk and evaluate's compiles\n",
              "| variant | compile init / eval / chunk (s) | compile (s) [range] | all three (s) | "
              "first chunk (s) | chunk (s) | env steps/s | vs default | eval (s) | "

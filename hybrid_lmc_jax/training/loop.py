@@ -325,50 +325,27 @@ def state_spec(prog: Program):
         jax.eval_shape(prog.init), prog.sharding)
 
 
-def program_args(prog: Program, name: str, eval_batch: int = 1) -> tuple:
-    """The abstract arguments of program ``name`` (``init``, ``chunk``, ``evaluate``,
-    ``evaluate_many`` for ``eval_batch`` actors, ``keep_best``)."""
-    ts = state_spec(prog)
-    runs = len(prog.runs)
+def program_args(prog: Program, name: str) -> tuple:
+    """The abstract arguments of program ``name``: ``init`` (none), ``chunk`` or
+    ``evaluate`` (the state)."""
     if name == "init":
         return ()
     if name in ("chunk", "evaluate"):
-        return (ts,)
-    if name == "keep_best":
-        return (ts, jax.ShapeDtypeStruct((runs,), jnp.float32))
-    if name == "evaluate_many":
-        actors = jax.tree_util.tree_map(
-            lambda s: jax.ShapeDtypeStruct((eval_batch,) + s.shape, s.dtype),
-            ts.agent.actor_params)
-        return ts, actors
+        return (state_spec(prog),)
     raise ValueError(f"no program {name!r}")
 
 
-def compile_programs(prog: Program, names: tuple[str, ...], concurrent: bool = True,
-                     eval_batch: int = 1) -> dict[str, tuple[object, float]]:
+def compile_programs(prog: Program, names: tuple[str, ...], concurrent: bool = True
+                     ) -> dict[str, tuple[object, float]]:
     """{name: (compiled, seconds from its trace to its executable)} for the Program's
-    ``names``, compiled ahead of time. Tracing and lowering hold Python's lock and run
-    one after the other; with ``concurrent`` each program's XLA compile starts in a
-    thread as soon as it is lowered, so the compiles overlap each other and the next
-    program's tracing (XLA releases the lock while it compiles)."""
-    out: dict[str, tuple[object, float]] = {}
-    with cf.ThreadPoolExecutor(max(1, len(names)) if concurrent else 1) as pool:
-        futures = {}
-        for name in names:
-            t = time.perf_counter()
-            lowered = getattr(prog, name).lower(*program_args(prog, name, eval_batch))
-            futures[name] = (pool.submit(_compile_at, lowered), t)
-            if not concurrent:
-                futures[name][0].result()
-        for name, (fut, t) in futures.items():
-            compiled, done = fut.result()
-            out[name] = (compiled, done - t)
-    return out
-
-
-def _compile_at(lowered) -> tuple[object, float]:
-    compiled = lowered.compile()
-    return compiled, time.perf_counter()
+    ``names``, compiled ahead of time: with ``concurrent`` all at once, each in its own
+    thread (:class:`_Ahead`), else one after the other."""
+    ahead = {}
+    for name in names:
+        ahead[name] = _Ahead(getattr(prog, name), program_args(prog, name), name)
+        if not concurrent:
+            ahead[name].settle()
+    return {name: (a.result(), a.seconds) for name, a in ahead.items()}
 
 
 def memory_plan(prog: Program) -> str:
@@ -446,13 +423,17 @@ class _Ahead:
 
     def __init__(self, jitted, args: tuple, name: str):
         self._future: cf.Future = cf.Future()
+        self.seconds = 0.0  # from the start of its trace to its executable
         if not hasattr(jitted, "lower"):  # not jitted (a wrapped program): run as it is
             self._future.set_result(jitted)
             return
+        t = time.perf_counter()
 
         def work():
             try:
-                self._future.set_result(jitted.lower(*args).compile())
+                compiled = jitted.lower(*args).compile()
+                self.seconds = time.perf_counter() - t
+                self._future.set_result(compiled)
             except BaseException as e:  # raised where the program is called
                 self._future.set_exception(e)
 
@@ -467,8 +448,12 @@ class _Ahead:
         actors = _spec(stack_members([ts.agent.actor_params] * size))
         return cls(prog.evaluate_many, (_spec(ts), actors), "evaluate_many")
 
+    def result(self):
+        """The compiled program (waits for its compile; raises what the compile raised)."""
+        return self._future.result()
+
     def __call__(self, *args):
-        return self._future.result()(*args)
+        return self.result()(*args)
 
     def settle(self) -> None:
         """Wait for the compile to end, whatever its outcome (a Ctrl-C included)."""
