@@ -93,8 +93,9 @@ class TrainConfig:
     # evaluations run together: the actors of up to eval_batch evaluated chunks are kept
     # and evaluated in one program (vmapped), before a checkpoint and at the end at the
     # latest; each is still the actor of its own chunk. The evaluation's 1,000 sequential
-    # ticks are latency-bound on a GPU, so E of them are predicted to cost little more
-    # than one (not yet measured on a GPU).
+    # ticks are latency-bound on a GPU: on one H200, 10 of them for Table II's 5-run
+    # hybrid_lmc group took ~5.2 s, against ~3 s for one on the H100
+    # (experiments/results/gpu_h200/table2_hybrid_lmc_s11/).
     eval_batch: int = 1
     eval_trials: int = 8
     checkpoint_every: int = 5  # chunks between checkpoints
