@@ -4,6 +4,7 @@ exact resume, memory refusal before allocation, and the non-finite stop."""
 import dataclasses
 import functools
 import os
+import time
 from types import SimpleNamespace
 
 import jax
@@ -338,6 +339,9 @@ def test_batched_evaluations_equal_one_at_a_time(tmp_path, monkeypatch):
     update = loop.Progress.update
     monkeypatch.setattr(loop.Progress, "update", lambda self, n, **f: (
         bar.append((n, "rmse_x" in f)), update(self, n, **f))[1])
+    drain = loop._PendingEvals.drain
+    monkeypatch.setattr(loop._PendingEvals, "drain", lambda self, ts: (
+        time.sleep(1.0), drain(self, ts))[1])  # a slow batch of evaluations
     three = loop.train_loop(dataclasses.replace(TINY, checkpoint_every=3, eval_batch=3),
                             runs, str(tmp_path / "three"), progress=False, log=lambda s: None)
     per = TINY.iters_per_chunk * TINY.num_envs * TINY.collect_steps
@@ -351,6 +355,7 @@ def test_batched_evaluations_equal_one_at_a_time(tmp_path, monkeypatch):
             np.testing.assert_allclose(b[k], a[k], rtol=1e-5, atol=1e-7, err_msg=k)
     walls = [r["wall_s"] for r in three.records]
     assert walls == sorted(walls)
+    assert walls[2] - walls[1] >= 1.0  # chunk 3's wall_s counts its batch's evaluations
     for f in ("best_score", "best_env_steps"):
         np.testing.assert_allclose(np.asarray(getattr(three.state, f)),
                                    np.asarray(getattr(one.state, f)), rtol=1e-6)

@@ -633,8 +633,8 @@ def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, 
     started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
     if on and todo > 0 and "chunk" not in ahead:
         ahead["chunk"] = _Ahead(prog.chunk, (state_spec(prog),), "chunk")
-    if on and any((c + 1) % cfg.eval_every == 0
-                  for c in range(done_chunks, done_chunks + todo)):
+    chunks = range(done_chunks, done_chunks + todo)
+    if on and any(_eval_due(c, cfg) for c in chunks):
         ahead["evaluate"] = _Ahead.evaluation(prog, ts, cfg.eval_batch)  # a drain waits
     run_chunk = ahead.get("chunk", prog.chunk)
     evaluate = ahead.get("evaluate") if cfg.eval_batch == 1 else None
@@ -657,12 +657,14 @@ def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, 
 
     def drain(ts):
         ts, done = pend.drain(ts)
+        if done:  # the last chunk's wall_s counts the batch's evaluations, as eval_batch 1's
+            done[-1] = (*done[-1][:3], time.monotonic() - t0)  # counts its own
         for item in done:
             emit(*item, advance=False)
         return ts
 
     try:
-        for c in range(done_chunks, done_chunks + todo):
+        for c in chunks:
             ts, m = run_chunk(ts)  # donates the state it is given
             m = jax.device_get(m)
             problem = _finite_problem(m, runs, cfg.iters_per_chunk)
@@ -671,7 +673,7 @@ def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, 
                 last = ckpt.latest()
                 raise TrainingStopped(f"training stopped: {problem}; last good checkpoint: "
                                       f"{last or 'none written yet'}")
-            due = (c + 1) % cfg.eval_every == 0
+            due = _eval_due(c, cfg)
             save = (c + 1) % cfg.checkpoint_every == 0 or c + 1 == sz.chunks
             if cfg.eval_batch == 1:
                 evals = _eval_records(prog, ts, evaluate) if due else []
@@ -704,6 +706,11 @@ def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, 
         jsonl.close()
         tb.close()
     return TrainResult(ts, prog, interrupted, records)
+
+
+def _eval_due(c: int, cfg: TrainConfig) -> bool:
+    """Is chunk ``c`` (0-based) followed by an evaluation?"""
+    return (c + 1) % cfg.eval_every == 0
 
 
 def _deleted(ts: TrainState) -> bool:
