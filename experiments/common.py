@@ -188,16 +188,18 @@ class Cells(NamedTuple):
 
 def evaluate_grid(env_config: EnvConfig, spec, actor_params, lqr_on, eval_tasks,
                   cases=CASE_NAMES, trials: int = 5, seed: int = 123, gains=None,
-                  lqr_only: bool = False, mask_id=None) -> Cells:
+                  lqr_only: bool = False, mask_id=None, policy=None) -> Cells:
     """Deterministic evaluation of P policies (actor params batched over P; lqr_on (P,))
     on tasks x cases x trials in one jitted call. ``gains`` (P, 4) tests other LQR gains
     than the trained one; ``mask_id`` (P,) the observation mask of each policy in a
-    multi-mask env. The same trial keys (initial lean, reference draw) serve every policy
-    and case, as the paper compares methods on the same 5 trials."""
+    multi-mask env; ``policy`` a hand-made ``(params, obs, tau_lqr, key) -> action``
+    instead of ``spec``'s network. The same trial keys (initial lean, reference draw)
+    serve every policy and case, as the paper compares methods on the same 5 trials."""
     tasks = tuple(dict.fromkeys(tuple(env_config.tasks or (env_config.task,)) + tuple(eval_tasks)))
     env_cfg = dataclasses.replace(env_config, tasks=tasks, task=tasks[0], randomize=None)
-    env, fn = _eval_fn(env_cfg, None if lqr_only else spec, len(eval_tasks) * len(cases),
-                       trials)
+    if policy is None:
+        policy = lqr_policy if lqr_only or spec is None else _network_policy(spec)
+    env, fn = _eval_fn(env_cfg, policy, len(eval_tasks) * len(cases), trials)
     t_ids = jnp.asarray([tasks.index(t) for t in eval_tasks], jnp.int32)
     phys = case_batch(cases)
     nt, nc, n = len(eval_tasks), len(cases), trials
@@ -218,11 +220,15 @@ def evaluate_grid(env_config: EnvConfig, spec, actor_params, lqr_on, eval_tasks,
                  tm.lasted.reshape(shape), tm.ret.reshape(shape), traj, env.dt)
 
 
+_network_policy = functools.lru_cache(maxsize=16)(policy_apply)  # one function per spec,
+# so _eval_fn's cache serves every call for it
+
+
 @functools.lru_cache(maxsize=16)
-def _eval_fn(env_cfg: EnvConfig, spec, n_cells: int, trials: int):
+def _eval_fn(env_cfg: EnvConfig, policy, n_cells: int, trials: int):
     """The jitted evaluation of P policies on n_cells x trials (compiled once per shape)."""
     env = SatyrrEnv(env_cfg)
-    run = make_rollout(env, lqr_policy if spec is None else policy_apply(spec), record=True)
+    run = make_rollout(env, policy, record=True)
     first = jnp.arange(n_cells) * trials  # trial 0 of every (task, case): kept for plots
 
     def one(params, lqr, gain, mask, ks, ph, tid):
