@@ -82,6 +82,26 @@ def sweep_gains(env_cfg, gains: np.ndarray, trials: int) -> dict:
                 lasted=cells.lasted[:, 0, 0].mean(-1).tolist())
 
 
+def pretrained_cell(env_cfg, trials: int) -> dict | None:
+    """The shipped pretrained Hybrid LMC (Table II's best seed, its best model) on the
+    sweep's evaluation: position RMSE, return, lasted; None when not shipped."""
+    import jax
+
+    from hybrid_lmc_jax.evaluation.evaluate import exported_setup
+    from hybrid_lmc_jax.export import load_policy
+
+    try:
+        loaded = load_policy("pretrained")
+    except ValueError:
+        return None
+    _, apply, params, _ = exported_setup(loaded, task="velocity", tasks=())
+    batched = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], params)
+    cells = C.evaluate_grid(env_cfg, None, batched, [1.0], ("velocity",), cases=("case1",),
+                            trials=trials, policy=apply)
+    return dict(position=float(cells.rmse[0, 0, 0, :, 0].mean()),
+                ret=float(cells.ret[0, 0, 0].mean()), lasted=float(cells.lasted[0, 0, 0].mean()))
+
+
 def pick(sweep: dict) -> dict[str, list]:
     """The grid's gain of lowest position RMSE and of highest return (no trial fell)."""
     ok = np.asarray(sweep["lasted"]) > 0.999
@@ -122,7 +142,7 @@ def table2_hybrid() -> dict | None:
                 for task in EVAL_TASKS} for m in ("lqr", "hybrid_lmc")}
 
 
-def sweep_table(sweep: dict, top: int = 12) -> str:
+def sweep_table(sweep: dict, pre: dict | None, top: int = 12) -> str:
     pos, ret, lasted = (np.asarray(sweep[k]) for k in ("position", "ret", "lasted"))
     order = [0] + [int(i) for i in np.argsort(np.where(lasted > 0.999, pos, np.inf))
                    if i != 0][:top]
@@ -131,6 +151,10 @@ def sweep_table(sweep: dict, top: int = 12) -> str:
         tag = " (paper)" if i == 0 else ""
         lines.append(f"| {[int(v) for v in sweep['gain'][i]]}{tag} | {pos[i]:.3f} | "
                      f"{pos[i] / pos[0]:.2f} | {ret[i]:.0f} | {lasted[i]:.2f} |")
+    if pre:
+        lines.append(f"| pretrained Hybrid LMC (on the paper's K) | {pre['position']:.3f} | "
+                     f"{pre['position'] / pos[0]:.2f} | {pre['ret']:.0f} | "
+                     f"{pre['lasted']:.2f} |")
     return "\n".join(lines)
 
 
@@ -156,7 +180,7 @@ def cells_table(cells: dict, t2: dict | None) -> str:
     return "\n".join(lines)
 
 
-def plot(sweep: dict, path: str) -> None:
+def plot(sweep: dict, pre: dict | None, path: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -168,6 +192,9 @@ def plot(sweep: dict, path: str) -> None:
     ax.scatter(pos[ok], ret[ok], s=14, label="LQR with a grid gain")
     ax.scatter(pos[~ok], ret[~ok], s=14, marker="x", label="a trial fell")
     ax.scatter(pos[:1], ret[:1], s=60, marker="*", c="k", label="paper's K")
+    if pre:
+        ax.scatter([pre["position"]], [pre["ret"]], s=60, marker="D", c="tab:red",
+                   label="pretrained Hybrid LMC")
     ax.axvline(0.6 * pos[0], ls="--", c="gray", lw=1, label="0.6 x paper LQR")
     ax.set_xlabel("position RMSE (m), Task 2 case 1")
     ax.set_ylabel("eq. (6) return, 10 s episode")
@@ -183,17 +210,18 @@ def main(argv=None) -> int:
     env_cfg = C.train_config("sac", C.TASKS, sz).env  # Table II's LQR column's env
     t0 = time.monotonic()
     gains = gain_grid(QUICK_GRID if a.quick else GRID, env_cfg.lqr_gains)
-    sweep = sweep_gains(C.train_config("hybrid_lmc", ("velocity",), sz).env, gains,
-                        sz.trials)
+    sweep_env = C.train_config("hybrid_lmc", ("velocity",), sz).env
+    sweep = sweep_gains(sweep_env, gains, sz.trials)
+    pre = pretrained_cell(sweep_env, sz.trials)
     picked = pick(sweep)
     cells = residual_cells(env_cfg, env_cfg.lqr_gains, picked, sz.trials)
     wall = time.monotonic() - t0
     t2 = None if a.quick else table2_hybrid()
-    doc = dict(sweep=sweep, picked=picked, cells=cells, table2=t2, trials=sz.trials,
+    doc = dict(sweep=sweep, pretrained=pre, picked=picked, cells=cells, table2=t2, trials=sz.trials,
                episode_time=sz.episode_time, action_scale=env_cfg.action_scale,
                wall_s=wall, quick=a.quick)
     C.write(a.out_dir, "residual_headroom.json", json.dumps(doc, indent=1) + "\n")
-    plot(sweep, os.path.join(a.out_dir, "residual_headroom.png"))
+    plot(sweep, pre, os.path.join(a.out_dir, "residual_headroom.png"))
     md = os.path.join(a.out_dir, "residual_headroom.md")
     discussion = C.keep_section(md, "Discussion", "(to be written after reading the "
                                 "numbers)\n")
@@ -204,8 +232,10 @@ def main(argv=None) -> int:
               f"every policy's action). Trials: {sz.trials} per cell, the tables' keys.\n\n"
             + "## 1. The LQR alone with other gains (Task 2, case 1)\n\n"
             + "The paper's gain and the grid's 12 lowest position RMSEs without a fall "
-              f"({len(gains)} gains; `residual_headroom.png` shows all).\n\n"
-            + sweep_table(sweep) + "\n\n"
+              f"({len(gains)} gains; `residual_headroom.png` shows all), and the shipped "
+              "pretrained Hybrid LMC (`hlmc eval --policy pretrained`) on the same "
+              "trials.\n\n"
+            + sweep_table(sweep, pre) + "\n\n"
             + "## 2. Gain-change residuals on the paper's LQR (position RMSE, m; x LQR)\n\n"
             + "".join(f"- {k}: K_g = {[int(v) for v in g]}\n" for k, g in picked.items())
             + "\n" + cells_table(cells, t2) + "\n\n## Discussion\n\n" + discussion)
