@@ -275,10 +275,11 @@ def size_mode(sz: Size, quick: bool) -> str:
 
 
 def header(title: str, sz: Size, quick: bool, wall_s: float, train_s: float = 0.0,
-           mode: str | None = None) -> str:
+           mode: str | None = None, trains: bool = True) -> str:
     """``train_s``: the trainings' chunks over all invocations (Trained.train_s, summed),
     which differs from ``wall_s`` when finished or stopped trainings were reused. ``mode``
-    replaces the size line (full / reduced / quick) for runs that are not a table's."""
+    replaces the size line (full / reduced / quick) for runs that are not a table's;
+    ``trains=False`` (a script that only evaluates) leaves out the training lines."""
     dev = jax.devices()[0]
     mode = mode or size_mode(sz, quick)
     return (f"# {title}\n\n"
@@ -286,11 +287,12 @@ def header(title: str, sz: Size, quick: bool, wall_s: float, train_s: float = 0.
             f"({jax.default_backend()}), host {platform.node() or 'unknown'}\n"
             f"- commit: {git_commit()}\n"
             f"- date: {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}\n"
-            f"- seeds: {sz.seeds}; env steps per run: {sz.steps:,}; evaluation trials: "
-            f"{sz.trials}; episode: {sz.episode_time:g} s\n"
-            f"- wall-clock: {wall_s:.0f} s in this invocation (training, compilation and "
-            f"evaluation); the trainings' chunks took {train_s:.0f} s over all invocations "
-            f"(their metrics.jsonl)\n")
+            + (f"- seeds: {sz.seeds}; env steps per run: {sz.steps:,}; " if trains else "- ")
+            + f"evaluation trials: {sz.trials}; episode: {sz.episode_time:g} s\n"
+            + (f"- wall-clock: {wall_s:.0f} s in this invocation (training, compilation and "
+               f"evaluation); the trainings' chunks took {train_s:.0f} s over all "
+               f"invocations (their metrics.jsonl)\n" if trains else
+               f"- wall-clock: {wall_s:.0f} s (compilation and evaluation; nothing trained)\n"))
 
 
 def write(out_dir: str, name: str, text: str) -> str:

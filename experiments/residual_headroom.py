@@ -227,7 +227,8 @@ def main(argv=None) -> int:
                                 "numbers)\n")
     text = (C.header("Residual headroom: hand-made residuals within the action bound",
                      sz, a.quick, wall, mode=("QUICK (CPU smoke run, not a result)" if a.quick
-                                              else "full-size evaluation, no training"))
+                                              else "full-size evaluation, no training"),
+                     trains=False)
             + f"\nAction bound: |tau_phi| <= {env_cfg.action_scale:g} N m (the env clips "
               f"every policy's action). Trials: {sz.trials} per cell, the tables' keys.\n\n"
             + "## 1. The LQR alone with other gains (Task 2, case 1)\n\n"

@@ -51,4 +51,5 @@ def test_quick_writes_results_with_the_paper_gain_first(tmp_path):
     assert doc["sweep"]["position"][i] == min(ok)
     md = open(tmp_path / "residual_headroom.md").read()
     assert "| [-100, -315, -40, -40] (paper) |" in md and "## Discussion" in md
+    assert "nothing trained" in md and "env steps per run" not in md  # it trains nothing
     assert os.path.getsize(tmp_path / "residual_headroom.png") > 0
