@@ -12,6 +12,11 @@ the LQR plus a small residual: 1.12 x the LQR's RMSE on this evaluation, H100 an
     python experiments/fast_preset_sweep.py                 # GPU: the default grid
     python experiments/fast_preset_sweep.py --quick         # CPU smoke run (two tiny points)
     python experiments/fast_preset_sweep.py --points "num_envs=512,grad_steps=16;num_envs=2048"
+    python experiments/fast_preset_sweep.py --points "sigma_h2=0.4;sigma_h2=4;members=1"
+
+A point may set any TrainConfig field (the second line: the fast preset with another
+LQR prior variance, eq. (3), or one member); fields outside the schedule are shown in
+the table's "other settings" column and in the labels.
 """
 
 from __future__ import annotations
@@ -77,11 +82,16 @@ def first_good(curve: list[dict], target: float) -> dict | None:
     return None
 
 
-def summarize(cfg, res, lqr_rmse: float) -> dict:
+def summarize(cfg, res, lqr_rmse: float, over=()) -> dict:
+    """The point's figures; ``over``: its overrides, those outside the schedule's KEYS
+    (sigma_h2, members, ...) kept as ``other`` so that points differing only there are
+    told apart in the table, the plot and the ranking."""
     curve = res["curve"]
     trained = B.trained(curve)
     best = min(trained or curve, key=lambda p: (p["eval_fell"] > 0, p["eval_rmse_position"]))
     out = {"config": {k: getattr(cfg, k) for k in KEYS},
+           "other": {k: (list(v) if isinstance(v, tuple) else v) for k, v in over
+                     if k not in KEYS},
            "compile_s": res["compile_s"]["training"], "stopped": res["stopped"],
            "env_steps": curve[-1]["env_steps"], "wall_s": curve[-1]["wall_s"],
            "env_steps_per_s": (trained[-1]["env_steps"] / trained[-1]["train_s"]
@@ -105,10 +115,15 @@ def run_point(plan, over, seconds: float, steps: int, budget, eval_every: int = 
     return cfg, res
 
 
-def _label(cfg_rec: dict) -> str:
-    r = cfg_rec
+def _other(summary: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in summary.get("other", {}).items())
+
+
+def _label(summary: dict) -> str:
+    r = summary["config"]
+    other = _other(summary)
     return (f"N={r['num_envs']} K={r['collect_steps']} G={r['grad_steps']} "
-            f"B={r['batch_size']}")
+            f"B={r['batch_size']}" + (f" {other}" if other else ""))
 
 
 def plot(points, lqr_rmse: float, path: str) -> str:
@@ -119,7 +134,7 @@ def plot(points, lqr_rmse: float, path: str) -> str:
     for p in points:
         xs = [c["wall_s"] for c in p["curve"]]
         ys = [c["eval_rmse_position"] / lqr_rmse for c in p["curve"]]
-        ax.plot(xs, ys, marker=".", label=_label(p["summary"]["config"]))
+        ax.plot(xs, ys, marker=".", label=_label(p["summary"]))
     for f, style in zip(GOOD_FACTORS, ("--", ":"), strict=True):
         ax.axhline(f, color="k", ls=style, lw=0.8, label=f"{f:g} x LQR")
     ax.set_yscale("log")
@@ -141,15 +156,15 @@ def replay_ratio(c: dict) -> float:
 
 def table(points) -> str:
     to = " | ".join(f"to <= {f:g} x LQR" for f in GOOD_FACTORS)
-    lines = ["| N envs | K | G | batch | replay ratio | compile s | env steps/s | env steps run "
+    lines = ["| N envs | K | G | batch | other settings | replay ratio | compile s | env steps/s | env steps run "
              f"| best RMSE / LQR (at s) | {to} | stopped |",
-             "|" + "---|" * (10 + len(GOOD_FACTORS))]
+             "|" + "---|" * (11 + len(GOOD_FACTORS))]
     for p in points:
         s, c = p["summary"], p["summary"]["config"]
         rate = f"{s['env_steps_per_s']:,.0f}" if s["env_steps_per_s"] else "-"
         lines.append(
             f"| {c['num_envs']} | {c['collect_steps']} | {c['grad_steps']} | {c['batch_size']} "
-            f"| {replay_ratio(c):g} | {s['compile_s']:.0f} | {rate} | {s['env_steps']:,} | "
+            f"| {_other(s) or '-'} | {replay_ratio(c):g} | {s['compile_s']:.0f} | {rate} | {s['env_steps']:,} | "
             f"{s['best_ratio_to_lqr']:.3f}{' (fell)' if s['best_fell'] else ''} "
             f"({s['best_at_s']:.0f}) | "
             + " | ".join(_s(s[to_key(f)]) for f in GOOD_FACTORS) + f" | {s['stopped']} |")
@@ -170,7 +185,7 @@ def ranking(points) -> str:
            if when is not None else
            f"no point reached {f0:g} x the LQR's within the budget; this one came closest, "
            f"{best['best_ratio_to_lqr']:.3f} x the LQR's")
-    return f"Fastest to a good policy: {_label(best['config'])} ({how}).\n"
+    return f"Fastest to a good policy: {_label(best)} ({how}).\n"
 
 
 def main(argv=None) -> int:
@@ -212,7 +227,7 @@ def main(argv=None) -> int:
             print(f"{NAME}: interrupted during point {i + 1} of {len(points)} ({what}); "
                   f"the {len(out)} finished points are in {a.out_dir}", file=sys.stderr)
             return 130
-        out.append({"summary": summarize(cfg, res, lqr["eval_rmse_position"]),
+        out.append({"summary": summarize(cfg, res, lqr["eval_rmse_position"], over),
                     "curve": res["curve"], "memory_plan": res["memory_plan"]})
         # after every point: a run stopped later (a job's time limit) keeps these
         md = write_results(a, out, lqr, cfg, seconds, steps, time.monotonic() - t0,

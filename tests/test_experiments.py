@@ -113,7 +113,9 @@ def test_fast_preset_sweep_quick_writes_results(tmp_path):
     assert [c["env_steps"] for c in p["curve"]] == [0, 160, 240]
     assert p["summary"]["stopped"] == "steps budget"
     md = open(os.path.join(out, "fast_preset_sweep.md")).read()
-    assert "| 8 | 2 | 2 | 32 |" in md and "Fastest to a good policy" in md
+    assert p["summary"]["other"] == {"iters_per_chunk": 5}  # outside the schedule's keys
+    assert "| 8 | 2 | 2 | 32 | iters_per_chunk=5 |" in md and "Fastest to a good policy" in md
+    assert "N=8 K=2 G=2 B=32 iters_per_chunk=5" in md  # the ranking names it too
     assert "evaluated after every 2 chunks and after the last" in md
     assert open(os.path.join(out, "fast_preset_sweep.png"), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
 
