@@ -69,6 +69,21 @@ def test_mixture_of_one_member_is_that_member():
     np.testing.assert_allclose(var_pi, var[0], rtol=1e-6)
 
 
+def test_weighted_mixture_one_hot_is_the_member_and_integer_weights_repeat_members():
+    rng = np.random.default_rng(11)
+    mu, var = _members(rng, 4, (6, 1))
+    mu_j, var_j = jnp.asarray(mu), jnp.asarray(var)
+    mu_2, var_2 = mixture_moments(mu_j, var_j, jnp.asarray([0.0, 0.0, 1.0, 0.0]))
+    np.testing.assert_allclose(mu_2, mu[2], rtol=1e-6)
+    np.testing.assert_allclose(var_2, var[2], rtol=1e-6)
+    # weights (2, 1, 0, 1): the uniform mixture of members 0, 0, 1, 3
+    mu_w, var_w = mixture_moments(mu_j, var_j, jnp.asarray([2.0, 1.0, 0.0, 1.0]))
+    idx = [0, 0, 1, 3]
+    mu_ref, var_ref = _np_mixture(mu[idx], var[idx])
+    np.testing.assert_allclose(mu_w, mu_ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(var_w, var_ref, rtol=1e-5, atol=1e-6)
+
+
 def test_identical_members_keep_their_variance_and_spread_adds_variance():
     # two members N(-1, 0.25), N(+1, 0.25): mu_Pi = 0, var_Pi = 0.25 + 1 = 1.25
     mu = jnp.array([[-1.0], [1.0]])

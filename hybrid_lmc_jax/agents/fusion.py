@@ -17,6 +17,8 @@ use ``hybrid_sample``; the additive tau_LQR of eq. (2) is the controller's job.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -31,7 +33,8 @@ def _check_members(mu_m: jax.Array, var_m: jax.Array) -> None:
     assert mu_m.shape == var_m.shape, f"mu_m {mu_m.shape} != var_m {var_m.shape}"
 
 
-def mixture_moments(mu_m: jax.Array, var_m: jax.Array) -> tuple[jax.Array, jax.Array]:
+def mixture_moments(mu_m: jax.Array, var_m: jax.Array,
+                    weights: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
     """Mean and variance of the uniform Gaussian mixture Pi, eqs. (4)-(5).
 
     mu_m, var_m: (M, ..., act_dim), member axis first. Returns mu_Pi, var_Pi (..., act_dim).
@@ -39,11 +42,18 @@ def mixture_moments(mu_m: jax.Array, var_m: jax.Array) -> tuple[jax.Array, jax.A
         var_Pi = mean_m(var_m) + mean_m((mu_m - mu_Pi)^2),
     which avoids float cancellation and shows var_Pi >= mean_m(var_m) >= min_m(var_m);
     the VAR_EPS floor only guards the degenerate all-zero case. With M = 1 it returns
-    the member's own (mu, var).
+    the member's own (mu, var). ``weights`` (M,), nonnegative, not all zero: the mixture
+    of the members in those proportions instead of the paper's uniform one (a one-hot
+    weight gives that member's own moments; analysis only, the methods use uniform).
     """
     _check_members(mu_m, var_m)
-    mu_pi = jnp.mean(mu_m, axis=0)
-    var_pi = jnp.mean(var_m, axis=0) + jnp.mean(jnp.square(mu_m - mu_pi), axis=0)
+    if weights is None:
+        mean = functools.partial(jnp.mean, axis=0)
+    else:
+        w = jnp.reshape(weights / jnp.sum(weights), (-1,) + (1,) * (mu_m.ndim - 1))
+        mean = lambda x: jnp.sum(w * x, axis=0)  # noqa: E731
+    mu_pi = mean(mu_m)
+    var_pi = mean(var_m) + mean(jnp.square(mu_m - mu_pi))
     return mu_pi, jnp.maximum(var_pi, VAR_EPS)
 
 
