@@ -22,6 +22,7 @@ in one compiled evaluation.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -81,7 +82,7 @@ def rules(members: int, sigma_h2: float) -> list[tuple[str, np.ndarray, float]]:
 
 
 def load(path: str):
-    """(spec, params) of a fused policy file; RulesError for any other."""
+    """(spec, params, env config) of a fused policy file; RulesError for any other."""
     from hybrid_lmc_jax.evaluation.evaluate import exported_params
     from hybrid_lmc_jax.export import load_policy
 
@@ -92,7 +93,7 @@ def load(path: str):
     if loaded.spec.method.fusion != "fused":
         raise RulesError(f"{path}: method {loaded.spec.method.name} has no ensemble to fuse "
                          f"(use a bcf or hybrid_lmc export)")
-    return loaded.spec, exported_params(loaded)
+    return loaded.spec, exported_params(loaded), loaded.env_config
 
 
 def evaluate(spec, params, env_cfg, trials: int) -> tuple[list[str], dict]:
@@ -179,11 +180,13 @@ def main(argv=None) -> int:
     a = C.parse_args(__doc__.splitlines()[0], argv, extra)
     sz = C.size(a.quick, trials=a.trials)
     try:
-        spec, params = load(a.policy)
+        spec, params, trained_env = load(a.policy)
     except RulesError as e:
         print(f"{NAME}: {e}", file=sys.stderr)
         return 2
-    env_cfg = C.train_config("hybrid_lmc", EVAL_TASKS, sz).env
+    # the policy's own env (observation mask, LQR gains, action bound) on the tables' tasks
+    env_cfg = dataclasses.replace(trained_env, task=EVAL_TASKS[0], tasks=EVAL_TASKS,
+                                  episode_time=sz.episode_time)
     t0 = time.monotonic()
     names, res = evaluate(spec, params, env_cfg, sz.trials)
     wall = time.monotonic() - t0

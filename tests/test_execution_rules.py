@@ -30,7 +30,7 @@ def _obs_and_tau(n=16, obs_dim=15):
 
 
 def test_rule_policy_is_the_fused_action_and_a_one_hot_rule_is_that_member():
-    spec, params = ER.load("pretrained")
+    spec, params, _ = ER.load("pretrained")
     obs, tau = _obs_and_tau(obs_dim=np.asarray(params["obs_mean"]).shape[0])
     key = jax.random.PRNGKey(0)
     rule = jax.vmap(ER.rule_policy(spec), in_axes=(None, 0, 0, None))
