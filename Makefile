@@ -12,10 +12,13 @@ TEST_WORKERS ?= 2
 
 .PHONY: install test test-fast train lint wheelhouse reproduce bench clean
 
-$(STAMP): pyproject.toml
+# the simulator stack pinned to the set the GPU wheelhouse carries (requirements/gpu-extra.txt
+# as constraints), so that the CPU suite and the GPU runs use the same mujoco and mjx;
+# pyproject.toml keeps ranges for `pip install .`
+$(STAMP): pyproject.toml requirements/gpu-extra.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -c requirements/gpu-extra.txt -e '.[dev]'
 	touch $(STAMP)
 
 install: $(STAMP)
