@@ -111,17 +111,16 @@ def evaluate(spec, params, env_cfg, trials: int) -> tuple[list[str], dict]:
                             policy=rule_policy(spec))
     lqr = C.evaluate_grid(env_cfg, None, np.zeros((1,)), [1.0], EVAL_TASKS, trials=trials,
                           lqr_only=True)
-    names = ["lqr"] + [n for n, _, _ in rs]
+    def policy_cells(c, i):
+        return {t: {case: dict(position=float(c.rmse[i, a, b, :, 0].mean()),
+                               ret=float(c.ret[i, a, b].mean()),
+                               lasted=float(c.lasted[i, a, b].mean()))
+                    for b, case in enumerate(C.CASE_NAMES)}
+                for a, t in enumerate(EVAL_TASKS)}
 
-    def cell(c, i, a, b):
-        return dict(position=float(c.rmse[i, a, b, :, 0].mean()), ret=float(c.ret[i, a, b].mean()),
-                    lasted=float(c.lasted[i, a, b].mean()))
-
-    out = {name: {t: {case: cell(lqr if i == 0 else cells, max(i - 1, 0), a, b)
-                      for b, case in enumerate(C.CASE_NAMES)}
-                  for a, t in enumerate(EVAL_TASKS)}
-           for i, name in enumerate(names)}
-    return names, out
+    out = {"lqr": policy_cells(lqr, 0)}
+    out.update({name: policy_cells(cells, i) for i, (name, _, _) in enumerate(rs)})
+    return list(out), out
 
 
 def headroom() -> dict | None:
@@ -202,9 +201,10 @@ def main(argv=None) -> int:
                      mode="QUICK (CPU smoke run, not a result)" if a.quick
                      else "full-size evaluation, no training", trains=False)
             + f"\nPolicy: {a.policy} ({spec.method.name}, "
-              f"{sum(n.startswith('member') for n in names)} members). Position RMSE (m) and its ratio to the LQR's on the same trials; the return is eq. (6) "
-              f"summed over one episode; lasted: the smallest mean fraction of the episode "
-              f"over the cells.\n\n" + table(names, res) + "\n\n"
+              f"{sum(n.startswith('member') for n in names)} members). Position RMSE (m) "
+              f"and its ratio to the LQR's on the same trials; the return is eq. (6) summed "
+              f"over one episode; lasted: the smallest mean fraction of the episode over the "
+              f"cells.\n\n" + table(names, res) + "\n\n"
             + (f"residual_headroom's highest-return LQR gain {room['gain']} on Task 2 case "
                f"1: position {room['position']:.3f} m, return {room['ret']:.0f}.\n\n"
                if room else "")

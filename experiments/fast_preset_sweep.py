@@ -156,15 +156,16 @@ def replay_ratio(c: dict) -> float:
 
 def table(points) -> str:
     to = " | ".join(f"to <= {f:g} x LQR" for f in GOOD_FACTORS)
-    lines = ["| N envs | K | G | batch | other settings | replay ratio | compile s | env steps/s | env steps run "
-             f"| best RMSE / LQR (at s) | {to} | stopped |",
+    lines = ["| N envs | K | G | batch | other settings | replay ratio | compile s "
+             f"| env steps/s | env steps run | best RMSE / LQR (at s) | {to} | stopped |",
              "|" + "---|" * (11 + len(GOOD_FACTORS))]
     for p in points:
         s, c = p["summary"], p["summary"]["config"]
         rate = f"{s['env_steps_per_s']:,.0f}" if s["env_steps_per_s"] else "-"
         lines.append(
             f"| {c['num_envs']} | {c['collect_steps']} | {c['grad_steps']} | {c['batch_size']} "
-            f"| {_other(s) or '-'} | {replay_ratio(c):g} | {s['compile_s']:.0f} | {rate} | {s['env_steps']:,} | "
+            f"| {_other(s) or '-'} | {replay_ratio(c):g} | {s['compile_s']:.0f} | {rate} "
+            f"| {s['env_steps']:,} | "
             f"{s['best_ratio_to_lqr']:.3f}{' (fell)' if s['best_fell'] else ''} "
             f"({s['best_at_s']:.0f}) | "
             + " | ".join(_s(s[to_key(f)]) for f in GOOD_FACTORS) + f" | {s['stopped']} |")
