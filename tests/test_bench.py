@@ -392,3 +392,19 @@ def test_bench_figure_draws_every_section_or_says_why(tmp_path, capsys):
     assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     assert BP.main([str(tmp_path / "missing.json")]) == 1
     assert "cannot read" in capsys.readouterr().err
+
+
+def test_git_state_ignores_written_results_but_not_code(monkeypatch, tmp_path):
+    monkeypatch.delenv("HLMC_COMMIT", raising=False)
+    git = ["git", "-c", "user.name=t", "-c", "user.email=t@t", "-C", str(tmp_path)]
+    (tmp_path / "experiments" / "results").mkdir(parents=True)
+    (tmp_path / "experiments" / "results" / "x.json").write_text("{}")
+    (tmp_path / "code.py").write_text("a = 1\n")
+    for cmd in (["init", "-q"], ["add", "."], ["commit", "-qm", "c"]):
+        subprocess.run(git + cmd, check=True)
+    head = subprocess.run(git + ["rev-parse", "HEAD"], capture_output=True, text=True).stdout
+    assert bench.git_state(str(tmp_path)) == (head.strip(), False)
+    (tmp_path / "experiments" / "results" / "x.json").write_text('{"a": 1}')
+    assert bench.git_state(str(tmp_path)) == (head.strip(), False)  # a run's own output
+    (tmp_path / "code.py").write_text("a = 2\n")
+    assert bench.git_state(str(tmp_path)) == (head.strip(), True)
