@@ -185,6 +185,11 @@ _EXTRA_KEYS = {"hidden": "SAC hidden widths, e.g. 256x256",
                "episode_time": "episode length in s (env)",
                "solver_iterations": "MuJoCo constraint solver iterations (SimOptions; "
                                     "sections 1, 3-5)"}
+# SACConfig's scalar hyperparameters, each with the open interval it must lie in (lo, hi)
+_SAC_FLOATS = {"lr": (0.0, math.inf), "init_alpha": (0.0, math.inf), "gamma": (0.0, 1.0),
+               "polyak": (0.0, 1.0), "reward_scale": (0.0, math.inf)}
+for _k in _SAC_FLOATS:
+    _EXTRA_KEYS[_k] = f"SAC {_k} (SACConfig)"
 
 
 def _train_field_types() -> dict[str, type]:
@@ -230,6 +235,9 @@ def parse_train_overrides(text: str | None) -> tuple[tuple[str, Any], ...]:
                 raise BenchError(f"--train: critic_dtype: {e}") from None
             out[k] = v
             continue
+        if k in _SAC_FLOATS:
+            out[k] = _sac_float(k, v)
+            continue
         if k == "episode_time":
             tp = float
         elif k == "solver_iterations":
@@ -252,6 +260,17 @@ def parse_train_overrides(text: str | None) -> tuple[tuple[str, Any], ...]:
             raise BenchError(f"--train: solver_iterations must be >= 1, got {v!r}")
         out[k] = val
     return tuple(out.items())
+
+
+def _sac_float(key: str, text: str) -> float:
+    lo, hi = _SAC_FLOATS[key]
+    try:
+        v = float(text)
+    except ValueError:
+        raise BenchError(f"--train: {key} must be a number, got {text!r}") from None
+    if not lo < v < hi:
+        raise BenchError(f"--train: {key} must lie in ({lo:g}, {hi:g}), got {text!r}")
+    return v
 
 
 def sim_options(plan: Plan):
@@ -843,7 +862,7 @@ def train_config(plan: Plan, method: str, **extra):
 
     ov = dict(plan.train_overrides)
     ov.update(extra)
-    sac_kw = {k: ov.pop(k) for k in ("hidden", "critic_dtype") if k in ov}
+    sac_kw = {k: ov.pop(k) for k in ("hidden", "critic_dtype", *_SAC_FLOATS) if k in ov}
     episode_time = ov.pop("episode_time", None)
     ov.pop("solver_iterations", None)
     env_kw: dict[str, Any] = {"task": "velocity", "params": get_case("case1"),
@@ -863,6 +882,7 @@ def _config_record(cfg) -> dict:
             "buffer_size", "warmup_steps", "iters_per_chunk", "eval_trials", "seed")
     rec = {k: getattr(cfg, k) for k in keys}
     rec.update(hidden=list(cfg.sac.hidden), critic_dtype=cfg.sac.critic_dtype, lr=cfg.sac.lr,
+               init_alpha=cfg.sac.init_alpha, reward_scale=cfg.sac.reward_scale,
                gamma=cfg.sac.gamma, polyak=cfg.sac.polyak, episode_time=cfg.env.episode_time,
                task=cfg.env.task, solver_iterations=cfg.env.sim.iterations)
     return rec

@@ -285,9 +285,10 @@ class BenchArgs:
                                "(checked between measurements)", metavar="S")
     steps: int | None = opt(None, "env-step budget of the training runs of sections 3 and 4")
     train: str | None = opt(None, "TrainConfig overrides for sections 3-5, e.g. "
-                            "num_envs=2048,batch_size=1024,hidden=256x256 (and "
+                            "num_envs=2048,batch_size=1024,hidden=256x256; SAC's lr, "
+                            "init_alpha, gamma, polyak, reward_scale, critic_dtype; and "
                             "solver_iterations=N, which section 1's env and reference "
-                            "also take)", metavar="K=V,...")
+                            "also take", metavar="K=V,...")
 
 
 def cmd_bench(a: BenchArgs) -> int:

@@ -196,6 +196,18 @@ def test_train_override_critic_dtype_reaches_the_sac_config():
     assert bench.train_config(plan, "sac").sac.critic_dtype == "float32"
 
 
+def test_train_override_sac_hyperparameters_reach_the_sac_config():
+    ov = bench.parse_train_overrides("lr=3e-4,init_alpha=0.1,gamma=0.98,num_envs=8")
+    assert dict(ov) == {"lr": 3e-4, "init_alpha": 0.1, "gamma": 0.98, "num_envs": 8}
+    plan = dataclasses.replace(bench.make_plan(bench.options(quick=True)), train_overrides=ov)
+    cfg = bench.train_config(plan, "hybrid_lmc")
+    assert (cfg.sac.lr, cfg.sac.init_alpha, cfg.sac.gamma) == (3e-4, 0.1, 0.98)
+    assert cfg.num_envs == 8 and cfg.sac.polyak == 0.995  # the others keep the preset's
+    for bad in ("gamma=1.5", "lr=0", "init_alpha=-1", "lr=abc", "polyak=1"):
+        with pytest.raises(bench.BenchError, match=bad.split("=")[0]):
+            bench.parse_train_overrides(bad)
+
+
 def test_train_override_solver_iterations_reaches_the_env():
     ov = bench.parse_train_overrides("solver_iterations=1")
     plan = bench.make_plan(bench.options(quick=True))
