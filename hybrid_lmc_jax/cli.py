@@ -84,6 +84,9 @@ class TrainArgs:
     steps: int | None = opt(None, "env steps per run (preset default)")
     seeds: int = opt(1, "seeds trained together in one program (vmapped)")
     members: int | None = opt(None, "ensemble size M for bcf / hybrid_lmc (default 10)")
+    sigma_h2: float | None = opt(None, "eq. (3)'s LQR prior variance sigma_H^2 for bcf / "
+                                 "hybrid_lmc (default: the paper's 0.4); larger gives the "
+                                 "ensemble more say", metavar="VAR")
     batch: int | None = opt(None, "minibatch per member (preset default)")
     grad_steps: int | None = opt(None, "gradient steps per iteration (preset default)")
     buffer: int | None = opt(None, "replay buffer size (transitions)")

@@ -12,6 +12,7 @@ from hybrid_lmc_jax.cliutil import UserError
 
 def _config(a):
     from hybrid_lmc_jax.envs import EnvConfig, ParamRanges, mask_indices
+    from hybrid_lmc_jax.methods import get_method
     from hybrid_lmc_jax.training.presets import preset
 
     check_method(a.method)
@@ -37,8 +38,12 @@ def _config(a):
         env_kw["params"] = cases[0][1]
     over = {k: v for k, v in dict(num_envs=a.envs, total_steps=a.steps, members=a.members,
                                   batch_size=a.batch, grad_steps=a.grad_steps,
-                                  buffer_size=a.buffer, eval_batch=a.eval_batch).items()
+                                  buffer_size=a.buffer, eval_batch=a.eval_batch,
+                                  sigma_h2=a.sigma_h2).items()
             if v is not None}
+    if a.sigma_h2 is not None and get_method(a.method).fusion != "fused":
+        raise UserError(f"--sigma-h2 is the LQR prior of the fused methods (bcf, hybrid_lmc); "
+                        f"method {a.method} has none")
     try:
         cfg = preset(a.preset, method=a.method, env=EnvConfig(**env_kw), seed=a.seed,
                      agent_selection=a.agent_selection,

@@ -162,7 +162,21 @@ BAD = [  # (arguments, a fragment of the one-line message); {d} is the inputs fo
     (["train", "--out", "{d}/one_run"], "already holds a training (checkpoints/): resume it"),
     (["train", "--reward-k", "1,-1", "--out", "{d}/rk"], "--reward-k must be >= 0"),
     (["train", "--reward-k", "1", "--out", "{d}/rk"], "--reward-k needs 2 comma-separated"),
+    (["train", "--sigma-h2", "0", "--out", "{d}/sh"], "sigma_h2 must be > 0"),
+    (["train", "--method", "sac", "--sigma-h2", "4", "--out", "{d}/sh"], "method sac has none"),
 ]
+
+
+def test_sigma_h2_reaches_the_policy_spec_and_survives_config_json(tmp_path):
+    from hybrid_lmc_jax import run_train
+    from hybrid_lmc_jax.cli import TrainArgs
+    from hybrid_lmc_jax.training.trainer import env_for, spec_for
+
+    cfg, _ = run_train._config(TrainArgs(sigma_h2=4.0, steps=1000))
+    assert cfg.sigma_h2 == 4.0 and run_train._config(TrainArgs())[0].sigma_h2 == 0.4
+    assert spec_for(cfg, env_for(cfg)).sigma_h2 == 4.0  # what acting and the export use
+    loop.save_config(str(tmp_path), cfg, loop.make_runs(cfg, 1))
+    assert loop.load_config(str(tmp_path))[0].sigma_h2 == 4.0
 
 
 def test_reward_k_reaches_the_env_config_and_survives_config_json(tmp_path):
