@@ -217,49 +217,53 @@ def parse_train_overrides(text: str | None) -> tuple[tuple[str, Any], ...]:
         if "=" not in item:
             raise BenchError(f"--train: expected KEY=VALUE, got {item!r}")
         k, v = (s.strip() for s in item.split("=", 1))
-        if k == "hidden":
-            try:
-                hid = tuple(int(x) for x in v.lower().split("x") if x)
-            except ValueError:
-                hid = ()
-            if not hid or min(hid) < 1:
-                raise BenchError(f"--train: hidden must look like 256x256, got {v!r}")
-            out[k] = hid
-            continue
-        if k == "critic_dtype":
-            from hybrid_lmc_jax.agents.networks import compute_dtype
-
-            try:
-                compute_dtype(v)
-            except ValueError as e:
-                raise BenchError(f"--train: critic_dtype: {e}") from None
-            out[k] = v
-            continue
-        if k in _SAC_FLOATS:
-            out[k] = _sac_float(k, v)
-            continue
-        if k == "episode_time":
-            tp = float
-        elif k == "solver_iterations":
-            tp = int
+        if k in _EXTRA_PARSERS:
+            out[k] = _EXTRA_PARSERS[k](k, v)
         elif k in types_:
-            tp = types_[k]
+            out[k] = _typed(k, v, types_[k])
         else:
             known = ", ".join(sorted([*types_, *_EXTRA_KEYS]))
             raise BenchError(f"--train: unknown key {k!r}; known: {known}")
-        try:
-            if tp is bool:
-                if v.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError
-                val: Any = v.lower() in ("true", "1")
-            else:
-                val = tp(float(v)) if tp is int and re.fullmatch(r"[0-9.eE+]+", v) else tp(v)
-        except ValueError:
-            raise BenchError(f"--train: {k} must be {tp.__name__}, got {v!r}") from None
-        if k == "solver_iterations" and val < 1:
-            raise BenchError(f"--train: solver_iterations must be >= 1, got {v!r}")
-        out[k] = val
     return tuple(out.items())
+
+
+def _typed(key: str, text: str, tp: type):
+    """A TrainConfig scalar field's value (ints may be written 1e6)."""
+    try:
+        if tp is bool:
+            if text.lower() not in ("true", "false", "1", "0"):
+                raise ValueError
+            return text.lower() in ("true", "1")
+        return tp(float(text)) if tp is int and re.fullmatch(r"[0-9.eE+]+", text) else tp(text)
+    except ValueError:
+        raise BenchError(f"--train: {key} must be {tp.__name__}, got {text!r}") from None
+
+
+def _hidden(key: str, text: str) -> tuple[int, ...]:
+    try:
+        hid = tuple(int(x) for x in text.lower().split("x") if x)
+    except ValueError:
+        hid = ()
+    if not hid or min(hid) < 1:
+        raise BenchError(f"--train: hidden must look like 256x256, got {text!r}")
+    return hid
+
+
+def _dtype(key: str, text: str) -> str:
+    from hybrid_lmc_jax.agents.networks import compute_dtype
+
+    try:
+        compute_dtype(text)
+    except ValueError as e:
+        raise BenchError(f"--train: {key}: {e}") from None
+    return text
+
+
+def _iterations(key: str, text: str) -> int:
+    val = _typed(key, text, int)
+    if val < 1:
+        raise BenchError(f"--train: {key} must be >= 1, got {text!r}")
+    return val
 
 
 def _sac_float(key: str, text: str) -> float:
@@ -271,6 +275,13 @@ def _sac_float(key: str, text: str) -> float:
     if not lo < v < hi:
         raise BenchError(f"--train: {key} must lie in ({lo:g}, {hi:g}), got {text!r}")
     return v
+
+
+# how each of _EXTRA_KEYS is read: (key, text) -> value, or a one-line BenchError
+_EXTRA_PARSERS = {"hidden": _hidden, "critic_dtype": _dtype,
+                  "episode_time": lambda k, v: _typed(k, v, float),
+                  "solver_iterations": _iterations, **dict.fromkeys(_SAC_FLOATS, _sac_float)}
+assert set(_EXTRA_PARSERS) == set(_EXTRA_KEYS)
 
 
 def sim_options(plan: Plan):

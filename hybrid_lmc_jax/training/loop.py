@@ -593,32 +593,8 @@ def train_loop(cfg: TrainConfig, runs: list[Run], out_dir: str, resume: bool = F
 def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, layout,
                 ahead: dict) -> TrainResult:
     on = xla_options.compile_ahead()  # a bad HLMC_COMPILE_AHEAD fails before any file
-    os.makedirs(out_dir, exist_ok=True)
-    if not resume and has_training(out_dir):
-        raise FileExistsError(f"{out_dir} already holds a training (checkpoints/): resume it "
-                              f"with --resume {out_dir} or choose another --out")
-    prog = build_program(cfg, runs, devices, layout)
-    log(f"memory: {memory_plan(prog)}")
-    log(f"devices: {prog.devices} x {jax.devices()[0].device_kind} (layout {prog.layout}); "
-        f"runs: {len(runs)}; "
-        f"method {cfg.method}, M={prog.trainer.sizes.members}, {cfg.num_envs} envs")
-    ckpt = CheckpointManager(os.path.join(out_dir, "checkpoints"), keep=3,
-                             exclude=() if cfg.checkpoint_buffer else ("buffer",))
-    # the chunk compiles in the background while init compiles and runs (a resumed
-    # training may have nothing left to do, so it starts the chunk's compile after the
-    # restore), and the evaluation while the chunks compile and run
-    if on and not resume:
-        ahead["chunk"] = _Ahead(prog.chunk, (state_spec(prog),), "chunk")
-    ts = prog.init()
-    if resume:
-        restored = ckpt.restore(ts)
-        if restored is None:
-            raise FileNotFoundError(f"nothing to resume in {out_dir}/checkpoints")
-        ts, meta = restored
-        ts = jax.device_put(ts, prog.sharding)
-        log(f"resumed from iteration {meta['step']}")
-    elif is_primary():
-        save_config(out_dir, cfg, runs)
+    prog, ckpt, ts = _start(cfg, runs, out_dir, resume, log, devices, layout,
+                            ahead if on else None)
     sz = prog.trainer.sizes
     done_chunks = int(np.asarray(ts.iteration)[0]) // cfg.iters_per_chunk
     todo = sz.chunks - done_chunks if max_chunks is None else min(max_chunks,
@@ -691,21 +667,60 @@ def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, 
                 _save(ckpt, ts, {"chunk": c + 1})
     except KeyboardInterrupt:
         interrupted = True
-        if _deleted(ts):  # stopped inside the call that donated it: no state to save
-            bar.write(f"interrupted while a chunk was dispatched: no checkpoint written; "
-                      f"the last is {ckpt.latest() or 'none'}; resume with --resume {out_dir}")
-        else:
-            path = _save(ckpt, ts, {"interrupted": True})
-            if pend.items:  # then the finished chunks' batched evaluations (a kill during
-                ts = drain(ts)  # them keeps the checkpoint above) and the state again
-                path = _save(ckpt, ts, {"interrupted": True})
-            bar.write(f"interrupted: checkpoint written to {path}; resume with --resume "
-                      f"{out_dir}")
+        ts = _on_interrupt(ts, ckpt, bar, out_dir, drain if pend.items else None)
     finally:
         bar.close()
         jsonl.close()
         tb.close()
     return TrainResult(ts, prog, interrupted, records)
+
+
+def _start(cfg, runs, out_dir, resume, log, devices, layout, ahead: dict | None):
+    """(program, checkpoint manager, state): the state initialized, or restored from
+    ``out_dir``'s checkpoints when resuming; a new training's config.json written. With
+    ``ahead`` (compile-ahead on), the chunk compiles in the background while init compiles
+    and runs (a resumed training may have nothing left to do: its chunk's compile is
+    started by the caller, after the restore)."""
+    os.makedirs(out_dir, exist_ok=True)
+    if not resume and has_training(out_dir):
+        raise FileExistsError(f"{out_dir} already holds a training (checkpoints/): resume it "
+                              f"with --resume {out_dir} or choose another --out")
+    prog = build_program(cfg, runs, devices, layout)
+    log(f"memory: {memory_plan(prog)}")
+    log(f"devices: {prog.devices} x {jax.devices()[0].device_kind} (layout {prog.layout}); "
+        f"runs: {len(runs)}; "
+        f"method {cfg.method}, M={prog.trainer.sizes.members}, {cfg.num_envs} envs")
+    ckpt = CheckpointManager(os.path.join(out_dir, "checkpoints"), keep=3,
+                             exclude=() if cfg.checkpoint_buffer else ("buffer",))
+    if ahead is not None and not resume:
+        ahead["chunk"] = _Ahead(prog.chunk, (state_spec(prog),), "chunk")
+    ts = prog.init()
+    if resume:
+        restored = ckpt.restore(ts)
+        if restored is None:
+            raise FileNotFoundError(f"nothing to resume in {out_dir}/checkpoints")
+        ts, meta = restored
+        ts = jax.device_put(ts, prog.sharding)
+        log(f"resumed from iteration {meta['step']}")
+    elif is_primary():
+        save_config(out_dir, cfg, runs)
+    return prog, ckpt, ts
+
+
+def _on_interrupt(ts, ckpt, bar, out_dir, drain=None):
+    """Ctrl-C (or a job's SIGINT): checkpoint the state unless the chunk being dispatched
+    had taken it (donated); with ``drain`` (batched evaluations pending), evaluate the
+    finished chunks after that checkpoint (a kill during them keeps it) and save again."""
+    if _deleted(ts):
+        bar.write(f"interrupted while a chunk was dispatched: no checkpoint written; "
+                  f"the last is {ckpt.latest() or 'none'}; resume with --resume {out_dir}")
+        return ts
+    path = _save(ckpt, ts, {"interrupted": True})
+    if drain is not None:
+        ts = drain(ts)
+        path = _save(ckpt, ts, {"interrupted": True})
+    bar.write(f"interrupted: checkpoint written to {path}; resume with --resume {out_dir}")
+    return ts
 
 
 def _eval_due(c: int, cfg: TrainConfig) -> bool:
