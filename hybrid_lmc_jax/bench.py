@@ -996,13 +996,8 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
             stopped = "non-finite parameters"  # ts: the state after that chunk
             break
         env_steps = int(np.asarray(m["env_steps"])[0])
-        stop_now = None  # why training ends after this chunk, checked in this order
-        if env_steps >= steps_budget:
-            stop_now = "steps budget"
-        elif time.monotonic() - t0 - eval_s >= seconds_budget:
-            stop_now = "time budget"
-        elif budget.left < 2 * train_s / chunks + 5:
-            stop_now = "section budget"
+        stop_now = _why_stop(env_steps, steps_budget, time.monotonic() - t0 - eval_s,
+                             seconds_budget, budget, train_s / chunks)
         if chunks % eval_every and stop_now is None:
             continue
         point = evaluate(chunks, env_steps)
@@ -1019,6 +1014,20 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
     if keep_state:
         out.state, out.evaluate, out.env = ts, eval_c, env
     return out
+
+
+def _why_stop(env_steps: int, steps_budget: int, wall_s: float, seconds_budget: float,
+              budget: Budget, chunk_s: float) -> str | None:
+    """Why training ends after this chunk (checked in this order), or None: the env-step
+    budget, the point's wall clock (evaluations out), or a section budget that could not
+    take two more chunks (of ``chunk_s`` each) and an evaluation."""
+    if env_steps >= steps_budget:
+        return "steps budget"
+    if wall_s >= seconds_budget:
+        return "time budget"
+    if budget.left < 2 * chunk_s + 5:
+        return "section budget"
+    return None
 
 
 def section_time_to_target(plan: Plan, budget: Budget) -> dict:
