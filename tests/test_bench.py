@@ -158,13 +158,13 @@ def test_quick_bench_writes_json_and_md_and_keeps_changes(tmp_path):
                "\n  (second line, kept as written)\n\n### sub-heading kept too\n")
     (out / "bench.md").write_text(md[:md.index("## Changes")] + changes)
     r = _run([sys.executable, os.path.join("experiments", "bench.py"), "--quick",
-              "--sections", "2", "--out-dir", str(out)])
+              "--sections", "5", "--out-dir", str(out)])  # the quickest section
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     md2 = (out / "bench.md").read_text()
     assert md2.endswith(changes) and md2.count("## Changes") == 1
     doc2 = json.loads((out / "bench.json").read_text())
-    assert doc2["sections"]["updates"]["carried_over"] is False
-    for name in ("physics", "time_to_target", "peer", "memory"):
+    assert doc2["sections"]["memory"]["carried_over"] is False
+    for name in ("physics", "updates", "time_to_target", "peer"):
         s2 = doc2["sections"][name]
         assert s2["carried_over"] is True
         assert s2["rows"] == doc["sections"][name]["rows"]
