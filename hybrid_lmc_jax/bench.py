@@ -188,8 +188,7 @@ _EXTRA_KEYS = {"hidden": "SAC hidden widths, e.g. 256x256",
 # SACConfig's scalar hyperparameters, each with the open interval it must lie in (lo, hi)
 _SAC_FLOATS = {"lr": (0.0, math.inf), "init_alpha": (0.0, math.inf), "gamma": (0.0, 1.0),
                "polyak": (0.0, 1.0), "reward_scale": (0.0, math.inf)}
-for _k in _SAC_FLOATS:
-    _EXTRA_KEYS[_k] = f"SAC {_k} (SACConfig)"
+_EXTRA_KEYS.update({k: f"SAC {k} (SACConfig)" for k in _SAC_FLOATS})
 
 
 def _train_field_types() -> dict[str, type]:
