@@ -14,10 +14,10 @@ the LQR plus a small residual: 1.12 x the LQR's RMSE on this evaluation, H100 an
     python experiments/fast_preset_sweep.py --points "num_envs=512,grad_steps=16;num_envs=2048"
     python experiments/fast_preset_sweep.py --points "sigma_h2=0.4;sigma_h2=4;members=1"
 
-A point may set any TrainConfig field or SAC hyperparameter (lr, init_alpha, gamma,
-polyak, reward_scale; the second line: the fast preset with another LQR prior variance,
-eq. (3), or one member); fields outside the schedule are shown in the table's "other
-settings" column and in the labels.
+A point may set any TrainConfig field, SAC hyperparameter (lr, init_alpha, gamma,
+polyak, reward_scale) or eq. (6)'s tracking weights (reward_k=5x5); the second line: the
+fast preset with another LQR prior variance, eq. (3), or one member. Fields outside the
+schedule are shown in the table's "other settings" column and in the labels.
 """
 
 from __future__ import annotations

@@ -183,6 +183,8 @@ def parse_sections(text: str | tuple | list) -> tuple[int, ...]:
 _EXTRA_KEYS = {"hidden": "SAC hidden widths, e.g. 256x256",
                "critic_dtype": "SAC critics' matmul dtype, float32 or bfloat16",
                "episode_time": "episode length in s (env)",
+               "reward_k": "eq. (6)'s tracking weights K_x x K_theta, e.g. 5x5 (env; paper "
+                           "0.1x0.1)",
                "solver_iterations": "MuJoCo constraint solver iterations (SimOptions; "
                                     "sections 1, 3-5)"}
 # SACConfig's scalar hyperparameters, each with the open interval it must lie in (lo, hi)
@@ -258,6 +260,17 @@ def _dtype(key: str, text: str) -> str:
     return text
 
 
+def _reward_k(key: str, text: str) -> tuple[float, float]:
+    try:
+        k = tuple(float(x) for x in text.lower().split("x"))
+    except ValueError:
+        k = ()
+    if len(k) != 2 or min(k) < 0 or not all(math.isfinite(v) for v in k):
+        raise BenchError(f"--train: {key} must look like 0.1x0.1 (K_x x K_theta, each >= 0), "
+                         f"got {text!r}")
+    return k
+
+
 def _iterations(key: str, text: str) -> int:
     val = _typed(key, text, int)
     if val < 1:
@@ -278,7 +291,7 @@ def _sac_float(key: str, text: str) -> float:
 
 # how each of _EXTRA_KEYS is read: (key, text) -> value, or a one-line BenchError
 _EXTRA_PARSERS = {"hidden": _hidden, "critic_dtype": _dtype,
-                  "episode_time": lambda k, v: _typed(k, v, float),
+                  "episode_time": lambda k, v: _typed(k, v, float), "reward_k": _reward_k,
                   "solver_iterations": _iterations, **dict.fromkeys(_SAC_FLOATS, _sac_float)}
 assert set(_EXTRA_PARSERS) == set(_EXTRA_KEYS)
 
@@ -877,6 +890,8 @@ def train_config(plan: Plan, method: str, **extra):
     ov.pop("solver_iterations", None)
     env_kw: dict[str, Any] = {"task": "velocity", "params": get_case("case1"),
                               "sim": sim_options(plan)}
+    if "reward_k" in ov:
+        env_kw["reward_k"] = tuple(float(k) for k in ov.pop("reward_k"))
     if episode_time is not None:
         env_kw["episode_time"] = float(episode_time)
     if get_method(method).fusion != "fused":
@@ -894,7 +909,8 @@ def _config_record(cfg) -> dict:
     rec.update(hidden=list(cfg.sac.hidden), critic_dtype=cfg.sac.critic_dtype, lr=cfg.sac.lr,
                init_alpha=cfg.sac.init_alpha, reward_scale=cfg.sac.reward_scale,
                gamma=cfg.sac.gamma, polyak=cfg.sac.polyak, episode_time=cfg.env.episode_time,
-               task=cfg.env.task, solver_iterations=cfg.env.sim.iterations)
+               task=cfg.env.task, solver_iterations=cfg.env.sim.iterations,
+               reward_k=list(cfg.env.reward_k))
     return rec
 
 

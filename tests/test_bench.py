@@ -203,7 +203,12 @@ def test_train_override_sac_hyperparameters_reach_the_sac_config():
     cfg = bench.train_config(plan, "hybrid_lmc")
     assert (cfg.sac.lr, cfg.sac.init_alpha, cfg.sac.gamma) == (3e-4, 0.1, 0.98)
     assert cfg.num_envs == 8 and cfg.sac.polyak == 0.995  # the others keep the preset's
-    for bad in ("gamma=1.5", "lr=0", "init_alpha=-1", "lr=abc", "polyak=1"):
+    cfg = bench.train_config(dataclasses.replace(
+        plan, train_overrides=bench.parse_train_overrides("reward_k=5x2.5")), "hybrid_lmc")
+    assert cfg.env.reward_k == (5.0, 2.5) and cfg.env.task == "velocity"
+    assert bench.train_config(plan, "hybrid_lmc").env.reward_k == (0.1, 0.1)  # the paper's
+    for bad in ("gamma=1.5", "lr=0", "init_alpha=-1", "lr=abc", "polyak=1", "reward_k=5",
+                "reward_k=1x-1", "reward_k=ax1"):
         with pytest.raises(bench.BenchError, match=bad.split("=")[0]):
             bench.parse_train_overrides(bad)
 
