@@ -82,7 +82,7 @@ def lqr_rmse(cfg, runs) -> dict[str, dict[str, float]]:
                                buffer_size=cfg.num_envs * cfg.collect_steps)
     lruns = [r._replace(method="lqr") for r in runs]
     prog = loop.build_program(lcfg, lruns, 1)
-    acc = B._fetch(prog.evaluate(prog.init()))
+    acc = jax.device_get(prog.evaluate(prog.init()))
     out = {}
     for i, r in enumerate(runs):
         rec = eval_summary(jax.tree_util.tree_map(lambda x, i=i: x[i], acc), prog.trainer.env)
