@@ -19,7 +19,6 @@ and when each run first reaches 1.0 x, 0.95 x and 0.6 x the LQR (bench section 3
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import sys
@@ -74,20 +73,9 @@ def load(log_dir: str):
 
 def lqr_rmse(cfg, runs) -> dict[str, dict[str, float]]:
     """Each run's LQR position and velocity RMSE on the training's own evaluation trials."""
-    import jax
-
-    from hybrid_lmc_jax.training.trainer import eval_summary
-
-    lcfg = dataclasses.replace(cfg, method="lqr", members=None,
-                               buffer_size=cfg.num_envs * cfg.collect_steps)
-    lruns = [r._replace(method="lqr") for r in runs]
-    prog = loop.build_program(lcfg, lruns, 1)
-    acc = jax.device_get(prog.evaluate(prog.init()))
-    out = {}
-    for i, r in enumerate(runs):
-        rec = eval_summary(jax.tree_util.tree_map(lambda x, i=i: x[i], acc), prog.trainer.env)
-        out[r.name] = {k: rec[f"eval_rmse_{k}"] for k in ("position", "velocity")}
-    return out
+    recs = B.lqr_evaluations(cfg, runs)
+    return {r.name: {k: rec[f"eval_rmse_{k}"] for k in ("position", "velocity")}
+            for r, rec in zip(runs, recs, strict=True)}
 
 
 def series(cfg, recs: dict[str, list[dict]], lqr: dict[str, float]) -> dict:

@@ -918,6 +918,15 @@ def lqr_evaluation(cfg, devices: int = 1) -> dict:
     """The LQR on the trainer's own evaluation: an ``lqr`` Program of ``loop.build_program``
     with the same env settings, seed, case and eval_trials as ``cfg`` (so the same eval keys
     and trials as ``cfg``'s Program)."""
+    from hybrid_lmc_jax.training import loop
+
+    return lqr_evaluations(cfg, loop.make_runs(cfg), devices)[0]
+
+
+def lqr_evaluations(cfg, runs, devices: int = 1) -> list[dict]:
+    """The LQR on the evaluation trials of each of ``runs`` of ``cfg``'s Program (the same
+    seeds, cases and tasks, so the same eval keys), one summary per run; "seconds": the
+    whole program's init and evaluation."""
     import jax
 
     from hybrid_lmc_jax.training import loop
@@ -925,14 +934,16 @@ def lqr_evaluation(cfg, devices: int = 1) -> dict:
 
     small = cfg.num_envs * cfg.collect_steps
     lcfg = dataclasses.replace(cfg, method="lqr", members=None, buffer_size=small)
-    prog = loop.build_program(lcfg, loop.make_runs(lcfg), devices)
+    prog = loop.build_program(lcfg, [r._replace(method="lqr") for r in runs], devices)
     t = time.perf_counter()
     ts = prog.init()
     acc = _fetch(prog.evaluate(ts))
     secs = time.perf_counter() - t
-    rec = eval_summary(jax.tree_util.tree_map(lambda x: x[0], acc), prog.trainer.env)
-    rec["seconds"] = secs
-    return rec
+    out = []
+    for i in range(len(runs)):
+        rec = eval_summary(jax.tree_util.tree_map(lambda x, i=i: x[i], acc), prog.trainer.env)
+        out.append({**rec, "seconds": secs})
+    return out
 
 
 def _fetch(x):
