@@ -55,7 +55,7 @@ def test_series_ratios_shares_and_first_hits():
 def test_the_committed_hybrid_lmc_log_end_to_end(tmp_path):
     assert LD.main(["--out-dir", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "learning_dynamics.json").read_text())
-    lqr = doc["lqr_rmse_position"]
+    lqr = doc["lqr_rmse"]
     assert len(lqr) == 5 and all(0.03 < v["position"] < 0.5 for v in lqr.values())
     assert len(set(round(v["position"], 6) for v in lqr.values())) == 5  # each seed's trials
     s = doc["series"]
@@ -64,6 +64,15 @@ def test_the_committed_hybrid_lmc_log_end_to_end(tmp_path):
     md = (tmp_path / "learning_dynamics.md").read_text()
     assert md.count("\n| 1,024,000 |") == 1 and "## Per run" in md
     assert (tmp_path / "learning_dynamics.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_runs_prefix_selects_a_method_of_a_group_log():
+    cfg, runs, recs = LD.load(os.path.join(LOGS, "table2_sac"), "sac_lqr_velocity_")
+    assert [r.name for r in runs] == [f"sac_lqr_velocity_seed{i}" for i in range(5)]
+    assert set(recs) == {r.name for r in runs} and all(len(v) == 20 for v in recs.values())
+    assert {r.method for r in runs} == {"sac_lqr"} and cfg.method == "sac"
+    with pytest.raises(LD.LogError, match="no run of"):
+        LD.load(os.path.join(LOGS, "table2_sac"), "hybrid_lmc")
 
 
 @pytest.mark.parametrize("log,message", [
