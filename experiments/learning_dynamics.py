@@ -31,9 +31,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common as C  # noqa: E402
 
 from hybrid_lmc_jax import bench as B  # noqa: E402
+from hybrid_lmc_jax.cliutil import UserError  # noqa: E402
 from hybrid_lmc_jax.evaluation.plots import save_figure  # noqa: E402
 from hybrid_lmc_jax.methods import get_method  # noqa: E402
-from hybrid_lmc_jax.training import loop  # noqa: E402
+from hybrid_lmc_jax.run_train import training_config  # noqa: E402
 
 NAME = "learning_dynamics"
 DEFAULT_LOG = os.path.join(C.ROOT, "experiments", "results", "gpu_h100_full", "logs",
@@ -51,11 +52,9 @@ def load(log_dir: str, prefix: str = ""):
     if not os.path.isdir(log_dir):
         raise LogError(f"--log {log_dir}: no such directory")
     try:
-        cfg, runs = loop.load_config(log_dir)
-    except FileNotFoundError:
-        raise LogError(f"--log {log_dir}: no config.json there") from None
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        raise LogError(f"--log {log_dir}: unreadable config.json ({e})") from None
+        cfg, runs = training_config(log_dir, f"--log {log_dir}")
+    except UserError as e:
+        raise LogError(str(e)) from None
     runs = [r for r in runs if r.name.startswith(prefix)]
     if not runs:
         raise LogError(f"--runs {prefix}: no run of {log_dir} starts so")
@@ -82,9 +81,9 @@ def lqr_rmse(cfg, runs) -> dict[str, dict[str, float]]:
             for r, rec in zip(runs, recs, strict=True)}
 
 
-def series(cfg, recs: dict[str, list[dict]], lqr: dict[str, float]) -> dict:
+def series(cfg, recs: dict[str, list[dict]], lqr: dict[str, dict[str, float]]) -> dict:
     """Arrays (runs, evaluations) of every reported quantity, on the env steps that every
-    run has; the first run's are the axis."""
+    run has evaluated (their common steps are the axis)."""
     steps = sorted(set.intersection(*(set(float(r["env_steps"]) for r in v)
                                       for v in recs.values())))
     names = list(recs)
@@ -125,7 +124,8 @@ def entropy_settled(s: dict, target: float, tol: float = 0.1) -> float | None:
     return s["env_steps"][hit[0]] if hit.size else None
 
 
-def summary(cfg, s: dict) -> dict:
+def summary(cfg, s: dict, method: str | None = None) -> dict:
+    """``method``: the runs' own (a group's log may hold several; default cfg.method)."""
     target = float(cfg.sac.target_entropy if cfg.sac.target_entropy is not None else -1.0)
     settled = entropy_settled(s, target)
     i = s["env_steps"].index(settled) if settled is not None else None
@@ -139,7 +139,7 @@ def summary(cfg, s: dict) -> dict:
             "best_ratio": [None if b is None else float(r[b])
                            for r, b in zip(s["ratio"], best, strict=True)],
             "best_ratio_steps": [None if b is None else s["env_steps"][b] for b in best],
-            "sigma_h2": cfg.sigma_h2, "method": cfg.method}
+            "sigma_h2": cfg.sigma_h2, "method": method or cfg.method}
 
 
 def _med_range(row: np.ndarray, fmt: str) -> str:
@@ -243,9 +243,8 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     lqr = lqr_rmse(cfg, runs)
     s = series(cfg, recs, lqr)
-    sm = summary(cfg, s)
+    sm = summary(cfg, s, method)
     wall = time.monotonic() - t0
-    sm["method"] = method
     doc = {"log": os.path.relpath(a.log, C.ROOT), "runs_prefix": a.runs,
            "lqr_rmse": lqr, "summary": sm,
            "series": {k: (v.tolist() if isinstance(v, np.ndarray) else v)

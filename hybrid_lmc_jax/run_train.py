@@ -53,15 +53,17 @@ def _config(a):
     return cfg, (cases if len(cases) > 1 else None)
 
 
-def _resume_config(out: str):
+def training_config(out: str, what: str):
+    """(TrainConfig, runs) of the training directory ``out``; a missing or unreadable
+    config.json is a UserError whose one line starts with ``what`` (e.g. "--resume DIR")."""
     from hybrid_lmc_jax.training.loop import load_config
 
     try:
         cfg, runs = load_config(out)
     except FileNotFoundError:
-        raise UserError(f"--resume {out}: no config.json there") from None
+        raise UserError(f"{what}: no config.json there") from None
     except (OSError, ValueError, KeyError, TypeError) as e:
-        raise UserError(f"--resume {out}: unreadable config.json ({e})") from None
+        raise UserError(f"{what}: unreadable config.json ({e})") from None
     return cfg, runs
 
 
@@ -155,7 +157,7 @@ def train_command(a) -> int:
 
         initialize()
     if a.resume:
-        cfg, runs = _resume_config(a.resume)
+        cfg, runs = training_config(a.resume, f"--resume {a.resume}")
         out = a.resume
     else:
         cfg, cases = _config(a)
