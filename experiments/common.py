@@ -31,7 +31,8 @@ from hybrid_lmc_jax.agents.policy import policy_apply  # noqa: E402
 from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv  # noqa: E402
 from hybrid_lmc_jax.evaluation.metrics import finalize  # noqa: E402
 from hybrid_lmc_jax.evaluation.rollout import lqr_policy, make_rollout  # noqa: E402
-from hybrid_lmc_jax.robot import CASES, ParamBatch  # noqa: E402
+from hybrid_lmc_jax.robot import ParamBatch, get_case  # noqa: E402
+from hybrid_lmc_jax.robot.params import as_batch  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
 from hybrid_lmc_jax.training.checkpoint import atomic_write_text  # noqa: E402
 from hybrid_lmc_jax.training.logs import read_jsonl  # noqa: E402
@@ -170,9 +171,8 @@ def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
                    res.program, training_seconds(logged))
 
 
-def case_batch(names=CASE_NAMES) -> ParamBatch:
-    cols = np.array([CASES[n].as_tuple() for n in names], np.float32)
-    return ParamBatch(*(jnp.asarray(cols[:, i]) for i in range(4)))
+def case_batch(names=CASE_NAMES, plant: str = "satyrr") -> ParamBatch:
+    return as_batch([get_case(n, plant) for n in names])
 
 
 class Cells(NamedTuple):
@@ -201,7 +201,7 @@ def evaluate_grid(env_config: EnvConfig, spec, actor_params, lqr_on, eval_tasks,
         policy = lqr_policy if lqr_only or spec is None else _network_policy(spec)
     env, fn = _eval_fn(env_cfg, policy, len(eval_tasks) * len(cases), trials)
     t_ids = jnp.asarray([tasks.index(t) for t in eval_tasks], jnp.int32)
-    phys = case_batch(cases)
+    phys = case_batch(cases, env_cfg.plant)
     nt, nc, n = len(eval_tasks), len(cases), trials
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     # flatten (task, case, trial)

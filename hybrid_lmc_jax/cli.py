@@ -78,6 +78,11 @@ class TrainArgs:
                                              parse=parse_floats(None, "--friction"), metavar="MU")
     com: tuple[float, ...] | None = opt(None, "torso CoM shift(s) in m along its vertical axis",
                                         parse=parse_floats(None, "--com"), metavar="M")
+    torso_com_x: tuple[float, ...] | None = opt(
+        None, "the torso CoM's forward offset from the axle-hip line in m (default: the "
+        "plant's own)", parse=parse_floats(None, "--torso-com-x"), metavar="M")
+    plant: str = opt("satyrr", "satyrr (the multi-body robot) or wip (the robot as eq. (1)'s "
+                     "pendulum, the LQR's own model)", choices=("satyrr", "wip"))
     randomize: bool = opt(False, "domain randomization: new physical parameters at every reset")
     preset: str = opt("fast", "fast (many envs, large batches) or paper (the paper's schedule)")
     envs: int | None = opt(None, "parallel envs (preset default)")
@@ -151,6 +156,11 @@ class EvalArgs:
                                              parse=parse_floats(None, "--friction"))
     com: tuple[float, ...] | None = opt(None, "torso CoM shift in m along its vertical axis",
                                         metavar="M", parse=parse_floats(None, "--com"))
+    torso_com_x: tuple[float, ...] | None = opt(
+        None, "the torso CoM's forward offset from the axle-hip line in m (default: the "
+        "plant's own)", parse=parse_floats(None, "--torso-com-x"), metavar="M")
+    plant: str | None = opt(None, "satyrr or wip (default: the policy's; satyrr for lqr)",
+                            choices=("satyrr", "wip"))
     trials: int = opt(5, "trials (initial lean and reference draw each)")
     lqr_gains: tuple[float, ...] | None = opt(None, "LQR gain K1,K2,K3,K4 (default: the "
                                               "policy's / the paper's)",
@@ -180,8 +190,8 @@ def cmd_eval(a: EvalArgs) -> int:
 class SweepArgs:
     """Evaluate policies on a grid of physical parameters, in one batched call.
 
-    The grid is the product of the --mass, --gear, --friction and --com lists (a missing
-    list is case 1's value), evaluated in one batched call per policy: one CSV row per
+    The grid is the product of the --mass, --gear, --friction, --com and --torso-com-x
+    lists (a missing list is case 1's value), evaluated in one batched call per policy: one CSV row per
     point and policy, and heatmaps of position RMSE and
     falls over two axes (means over the others). The grid's values are data: any grid of
     the same size reuses one compilation."""
@@ -200,6 +210,11 @@ class SweepArgs:
                                              parse=parse_floats(None, "--friction"))
     com: tuple[float, ...] | None = opt(None, "torso CoM shifts in m", metavar="M,...",
                                         parse=parse_floats(None, "--com"))
+    torso_com_x: tuple[float, ...] | None = opt(
+        None, "torso CoM forward offsets from the axle-hip line in m (default: the plant's)",
+        parse=parse_floats(None, "--torso-com-x"), metavar="M,...")
+    plant: str | None = opt(None, "satyrr or wip (default: the policy's; satyrr for lqr)",
+                            choices=("satyrr", "wip"))
     trials: int = opt(5, "trials per grid point (the same trials at every point)")
     lqr_gains: tuple[float, ...] | None = opt(None, "LQR gain K1,K2,K3,K4",
                                               parse=parse_floats(4, "--lqr-gains"),

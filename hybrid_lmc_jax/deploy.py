@@ -7,7 +7,12 @@ robot, then at every control tick (``control_dt``, 10 ms by default)::
     tau_left, tau_right = ctl.step(x, pitch, xdot, pitchdot, yaw, yawdot,
                                    x_des=..., xdot_des=..., yaw_des=..., yawdot_des=...)
 
-and, at the physics/servo rate, the torso height servo ``ctl.height_force(h, hdot)``.
+and the height servo: on the multi-body robot (``ctl.plant == "satyrr"``) the knee and hip
+joint targets ``ctl.leg_targets(height_des)`` (rad, for the joint servos); on the ``wip``
+plant, at the physics/servo rate, the torso slide force ``ctl.height_force(h, hdot)``.
+``x`` is the traversed distance from the wheel encoders, r (mean wheel angle + the shin's
+pitch), the shin's pitch being the IMU's less the knee and hip encoders on ``satyrr``;
+``pitch`` is the torso IMU's.
 ``python deploy.py policy.npz --selftest`` (or ``pretrained`` for the policy shipped in the
 package's ``assets/``) recomputes the golden vectors that JAX stored in
 the file with this numpy code and fails (exit 1) if any differs by more than 1e-5.
@@ -64,6 +69,9 @@ REQUIRED_KEYS = (
     "train_config", "golden_obs", "golden_tau_lqr", "golden_action",
 )
 """Keys every policy file has; the actor's layers ``actor/Dense_{i}/kernel|bias`` come on top."""
+OPTIONAL_KEYS = ("plant", "leg_link_length", "hip_height")
+"""Keys of files exported since the multi-body plant (a file without them: the ``wip``
+plant)."""
 _FUSIONS = ("none", "direct", "fused")
 _KINDS = ("none", "gaussian", "deterministic")
 _ZIP_MAGIC = b"PK\x03\x04"
@@ -284,6 +292,9 @@ class Controller:
         self.torque_limit = float(raw["wheel_torque_limit"])
         self.force_limit = float(raw["height_force_limit"])
         self.control_dt = float(raw["control_dt"])
+        self.plant = _str(raw, "plant") if "plant" in raw else "wip"
+        self.leg_link = float(raw["leg_link_length"]) if "leg_link_length" in raw else 0.15
+        self.hip_height = float(raw["hip_height"]) if "hip_height" in raw else 0.26
         self.reset()
 
     @classmethod
@@ -376,9 +387,23 @@ class Controller:
                          action=a, obs=obs, left=left, right=right)
         return left, right
 
+    def leg_targets(self, height_des=0.0) -> tuple[float, float]:
+        """The ``satyrr`` plant's (knee, hip) joint targets (rad) that put the hip
+        ``height_des`` m above its nominal height with the torso on the axle-hip line:
+        each link of length L makes beta = acos((h + height_des) / (2 L)) with that line,
+        and with delta = beta0 - beta the knee goes to 2 delta and the hip to -delta."""
+        if self.plant != "satyrr":
+            raise ValueError(f"leg_targets is the satyrr plant's servo; this file's plant is "
+                             f"{self.plant} (use height_force)")
+        two_l = 2.0 * self.leg_link
+        beta0 = math.acos(self.hip_height / two_l)
+        ratio = min(max((self.hip_height + float(height_des)) / two_l, -1.0), 1.0)
+        delta = beta0 - math.acos(ratio)
+        return 2.0 * delta, -delta
+
     def height_force(self, height, heightdot, height_des=0.0) -> float:
-        """Torso slide force (N): kp (h_des - h) - kd hdot + m_torso g, clipped; run it at the
-        servo (physics) rate, as the simulator does."""
+        """The ``wip`` plant's torso slide force (N): kp (h_des - h) - kd hdot + m_torso g,
+        clipped; run it at the servo (physics) rate, as the simulator does."""
         f = self.kp_h * (height_des - height) - self.kd_h * heightdot + self.weight_ff
         return min(max(float(f), -self.force_limit), self.force_limit)
 

@@ -15,8 +15,9 @@ Keys (format ``hybrid_lmc_jax.policy/1``; :data:`hybrid_lmc_jax.deploy.REQUIRED_
     actor/Dense_{i}/bias (M, out), obs_names, obs_mask_name, obs_index, obs_mean, obs_std,
     action_scale, sigma_h2, ensemble_only, lqr_K, pd_gains [kp_yaw, kd_yaw, kp_height,
     kd_height], torso_mass_ff, gravity, wheel_radius, wheel_torque_limit,
-    height_force_limit, control_dt, physics_dt, env_config, train_config, sac_config,
-    ddpg_config, golden_obs, golden_tau_lqr, golden_action
+    height_force_limit, control_dt, physics_dt, plant, leg_link_length, hip_height,
+    env_config, train_config, sac_config, ddpg_config, golden_obs, golden_tau_lqr,
+    golden_action
 
 Choices: the exported ``env_config`` carries the method's ``lqr_in_loop`` (the trainer's
 env replaces it the same way); ``golden_obs`` is the raw masked observation and
@@ -41,10 +42,10 @@ from hybrid_lmc_jax.agents.networks import LOG_STD_MAX, LOG_STD_MIN
 from hybrid_lmc_jax.agents.policy import PolicySpec, act, policy_apply
 from hybrid_lmc_jax.agents.sac import SACConfig
 from hybrid_lmc_jax.control import default_gains
+from hybrid_lmc_jax.envs.config_io import env_config_from_dict
 from hybrid_lmc_jax.envs.observation import MASKS, OBS_NAMES, mask_indices
-from hybrid_lmc_jax.envs.satyrr_env import EnvConfig, ParamRanges
+from hybrid_lmc_jax.envs.satyrr_env import EnvConfig
 from hybrid_lmc_jax.methods import METHODS
-from hybrid_lmc_jax.robot import PhysicalParams, SimOptions
 from hybrid_lmc_jax.robot import params as P
 from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes, to_jsonable
 
@@ -121,6 +122,8 @@ def _header(spec: PolicySpec, cfg: EnvConfig, members: int) -> dict[str, np.ndar
         "wheel_torque_limit": np.array(cfg.sim.wheel_torque_limit, f),
         "height_force_limit": np.array(cfg.sim.height_force_limit, f),
         "control_dt": np.array(cfg.control_dt, f), "physics_dt": np.array(cfg.sim.timestep, f),
+        "plant": _s(cfg.plant), "leg_link_length": np.array(P.L_SINE, f),
+        "hip_height": np.array(P.H_HIP, f),
         "env_config": _json(dataclasses.asdict(cfg)),
         "sac_config": _json(spec.sac), "ddpg_config": _json(spec.ddpg),
     }
@@ -223,15 +226,6 @@ def _build(cls, d, what: str):
     if unknown:
         raise ValueError(f"{what} has unknown field(s) {', '.join(unknown)}")
     return cls(**_tuples(d))
-
-
-def env_config_from_dict(d: dict) -> EnvConfig:
-    """EnvConfig (with SimOptions, PhysicalParams, ParamRanges) from ``dataclasses.asdict``."""
-    d = dict(d)
-    for name, cls in (("sim", SimOptions), ("params", PhysicalParams), ("randomize", ParamRanges)):
-        if d.get(name) is not None:
-            d[name] = _build(cls, d[name], f"env_config.{name}")
-    return _build(EnvConfig, d, "env_config")
 
 
 def _config(raw, key: str, cls, hidden):

@@ -9,7 +9,7 @@ import json
 import os
 import sys
 
-from hybrid_lmc_jax.choices import check_method, check_task, physical_cases
+from hybrid_lmc_jax.choices import check_method, check_plant, check_task, physical_cases
 from hybrid_lmc_jax.cliutil import UserError
 
 # ----------------------------------------------------------------------------- helpers
@@ -101,10 +101,13 @@ class _Setup:
         self.apply, self.params, self.raw, self.stored = apply, params, raw, stored
 
 
-def _setups(policies, method, task, episode_time, ensemble_only) -> list[_Setup]:
+def _setups(policies, method, task, episode_time, ensemble_only, plant=None) -> list[_Setup]:
+    """``plant``: run on this plant (default: each policy's own; satyrr for lqr)."""
+    import dataclasses
+
     from hybrid_lmc_jax.envs import EnvConfig
     from hybrid_lmc_jax.evaluation.evaluate import exported_setup, lqr_setup
-    from hybrid_lmc_jax.robot import PhysicalParams
+    from hybrid_lmc_jax.robot import SimOptions, nominal
 
     loaded = [_load(p) for p in policies or ()]
     if method == "lqr" and ensemble_only:
@@ -114,16 +117,22 @@ def _setups(policies, method, task, episode_time, ensemble_only) -> list[_Setup]
         loaded[0].env_config.episode_time if loaded else 10.0)
     task = _task_of(task, loaded, base_ep)
     if method == "lqr":
-        cfg, apply, params = lqr_setup(EnvConfig(task=task, **ep))
-        return [_Setup("lqr", "lqr", cfg, apply, params, None, PhysicalParams())]
+        plant = plant or "satyrr"
+        cfg, apply, params = lqr_setup(EnvConfig(task=task, sim=SimOptions(plant=plant), **ep))
+        return [_Setup("lqr", "lqr", cfg, apply, params, None, nominal(plant))]
     out = []
     for path, lp in zip(policies, loaded, strict=True):
+        own = lp.env_config
+        sim = own.sim if plant in (None, own.plant) else dataclasses.replace(own.sim,
+                                                                            plant=plant)
         try:
             cfg, apply, params, spec = exported_setup(lp, ensemble_only, task=task, tasks=(),
-                                                      **ep)
+                                                      sim=sim, **ep)
         except ValueError as e:
             raise UserError(f"{lp.path}: {e}") from None
-        stored = lp.env_config.params if lp.env_config.randomize is None else PhysicalParams()
+        stored = own.physical if own.randomize is None else nominal(own.plant)
+        if sim.plant != own.plant:  # the policy's case on the other plant's robot
+            stored = dataclasses.replace(stored, torso_com_x=nominal(sim.plant).torso_com_x)
         out.append(_Setup(path, spec.method.name, cfg, apply, params, lp.raw, stored))
     return out
 
@@ -149,8 +158,8 @@ def eval_command(a) -> int:
     _check_counts(a.trials, a.episode_time)
     if a.engine not in ("mjx", "mujoco"):
         raise UserError(f"--engine must be mjx or mujoco, got {a.engine!r}")
-    chosen = physical_cases((a.case,) if a.case else None, a.mass, a.gear, a.friction, a.com,
-                            allow_many=False)
+    if a.plant is not None:
+        check_plant(a.plant)
     check_plot(a.plot)
     policies = None if a.policy is None else (a.policy,)
     if policies:
@@ -160,7 +169,10 @@ def eval_command(a) -> int:
             policies = (resolve_policy_path(a.policy),)
         except ValueError as e:
             raise UserError(str(e)) from None
-    setup = _setups(policies, a.method, a.task, a.episode_time, a.ensemble_only)[0]
+    setup = _setups(policies, a.method, a.task, a.episode_time, a.ensemble_only, a.plant)[0]
+    chosen = physical_cases((a.case,) if a.case else None, a.mass, a.gear, a.friction, a.com,
+                            allow_many=False, torso_com_x=a.torso_com_x,
+                            plant=setup.cfg.plant)
     params = chosen[0][1] if chosen else setup.stored
     gains = None if a.lqr_gains is None else tuple(a.lqr_gains)
     record = a.plot is not None
@@ -176,7 +188,8 @@ def eval_command(a) -> int:
                               gains, record, devices=a.devices)
     summary = res.summary(0)
     rec = case_record(params, summary)
-    doc = {"method": setup.method, "task": res.task, "params": rec["params"],
+    doc = {"method": setup.method, "task": res.task, "plant": setup.cfg.plant,
+           "params": rec["params"],
            "trials": res.trials, "rmse": rec["rmse"], "fell": rec["fell"],
            "lasted": rec["lasted"]}
     if a.plot:
@@ -202,9 +215,10 @@ def _eval_table(doc: dict, engine: str, seed: int, episode: float, policy: str |
     p = doc["params"]
     source = f" ({policy})" if policy else ""
     lines = [f"{doc['method']}{source} on task {doc['task']} ({engine}, {doc['trials']} "
-             f"trials of {episode:g} s, seed {seed})",
+             f"trials of {episode:g} s, seed {seed}), plant {doc['plant']}",
              f"case: torso mass {p['mass']:g} kg, gear {p['gear']:g}, friction "
-             f"{p['friction']:g}, CoM {p['com']:+g} m"]
+             f"{p['friction']:g}, CoM {p['com']:+g} m, torso CoM offset "
+             f"{p['torso_com_x']:+g} m"]
     for i, (k, v) in enumerate(doc["rmse"].items()):
         lines.append(f"  {'RMSE' if i == 0 else '    '} {k:<9} {v:.4f} {_UNITS[k]}")
     lines.append(f"  fell          {doc['fell']} of {doc['trials']} trials")
@@ -218,20 +232,14 @@ def _eval_table(doc: dict, engine: str, seed: int, episode: float, policy: str |
 def sweep_command(a) -> int:
     """``hlmc sweep``: see :class:`hybrid_lmc_jax.cli.SweepArgs`."""
     from hybrid_lmc_jax.evaluation import sweep as S
-    from hybrid_lmc_jax.robot import PhysicalParams
+    from hybrid_lmc_jax.robot import nominal
 
     _policy_source(a.policy, a.method)
     _check_counts(a.trials, a.episode_time)
     _check_devices(a.devices)
-    base = PhysicalParams().as_tuple()
-    lists = {name: (tuple(v) if v is not None else (d,))
-             for name, v, d in zip(S.AXES, (a.mass, a.gear, a.friction, a.com), base,
-                                   strict=True)}
-    try:
-        points = S.grid(*lists.values())
-        axes = S.choose_axes(lists, a.axes)
-    except ValueError as e:
-        raise UserError(str(e)) from None
+    if a.plant is not None:
+        check_plant(a.plant)
+    given = (a.mass, a.gear, a.friction, a.com, a.torso_com_x)
     check_output(a.out, "--out")
     check_plot(a.plot)
     policies = a.policy
@@ -242,7 +250,19 @@ def sweep_command(a) -> int:
             policies = tuple(resolve_policy_path(p) for p in policies)
         except ValueError as e:
             raise UserError(str(e)) from None
-    setups = _setups(policies, a.method, a.task, a.episode_time, a.ensemble_only)
+    setups = _setups(policies, a.method, a.task, a.episode_time, a.ensemble_only, a.plant)
+    plants = sorted({s.cfg.plant for s in setups})
+    if len(plants) > 1:
+        raise UserError(f"the policies run on different plants ({', '.join(plants)}); "
+                        f"choose one with --plant")
+    base = nominal(plants[0]).as_tuple()
+    lists = {name: (tuple(v) if v is not None else (d,))
+             for name, v, d in zip(S.AXES, given, base, strict=True)}
+    try:
+        points = S.grid(*lists.values())
+        axes = S.choose_axes(lists, a.axes)
+    except ValueError as e:
+        raise UserError(str(e)) from None
     gains = None if a.lqr_gains is None else tuple(a.lqr_gains)
     all_rows, commands_yaw, task = [], False, setups[0].cfg.task
     for s in setups:
@@ -410,6 +430,7 @@ def policy_info(path: str) -> dict:
         "pd_gains": [float(k) for k in raw["pd_gains"]],
         "control_dt": float(raw["control_dt"]), "physics_dt": float(raw["physics_dt"]),
         "env": {k: env.get(k) for k in ("task", "episode_time", "params", "randomize")},
+        "plant": (env.get("sim") or {}).get("plant", "wip"),
         "golden_vectors": int(raw["golden_obs"].shape[0]),
         "training": summary,
     }
@@ -439,8 +460,8 @@ def info_command(a) -> int:
     if pol is not None:
         print(f"policy {pol['path']} ({pol['format']}, exported by hybrid_lmc_jax "
               f"{pol['exported_by']}):")
-        for k in ("method", "fusion", "lqr_in_loop", "members", "hidden", "ensemble_only",
-                  "obs_mask", "obs_index", "action_scale", "sigma_h2", "lqr_gains",
+        for k in ("method", "plant", "fusion", "lqr_in_loop", "members", "hidden",
+                  "ensemble_only", "obs_mask", "obs_index", "action_scale", "sigma_h2", "lqr_gains",
                   "pd_gains", "control_dt", "physics_dt", "env", "golden_vectors",
                   "training"):
             print(f"  {k:<14} {pol[k]}")

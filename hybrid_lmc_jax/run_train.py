@@ -6,13 +6,14 @@ import dataclasses
 import os
 
 from hybrid_lmc_jax import xla_options
-from hybrid_lmc_jax.choices import check_method, check_task, physical_cases
+from hybrid_lmc_jax.choices import check_method, check_plant, check_task, physical_cases
 from hybrid_lmc_jax.cliutil import UserError
 
 
 def _config(a):
     from hybrid_lmc_jax.envs import EnvConfig, ParamRanges, mask_indices
     from hybrid_lmc_jax.methods import get_method
+    from hybrid_lmc_jax.robot import SimOptions
     from hybrid_lmc_jax.training.presets import preset
 
     check_method(a.method)
@@ -21,10 +22,12 @@ def _config(a):
         mask_indices(a.obs_mask)
     except ValueError as e:
         raise UserError(str(e)) from None
-    cases = physical_cases(a.case, a.mass, a.gear, a.friction, a.com)
+    cases = physical_cases(a.case, a.mass, a.gear, a.friction, a.com,
+                           torso_com_x=a.torso_com_x, plant=check_plant(a.plant))
     if a.randomize and cases:
         raise UserError("give either --randomize or physical cases, not both")
-    env_kw = dict(task=a.task, episode_time=a.episode_time, obs_mask=a.obs_mask)
+    env_kw = dict(task=a.task, episode_time=a.episode_time, obs_mask=a.obs_mask,
+                  sim=SimOptions(plant=a.plant))
     if a.lqr_gains is not None:
         env_kw["lqr_gains"] = tuple(a.lqr_gains)
     if a.reward_k is not None:

@@ -66,7 +66,7 @@ def sweep_check():
     from hybrid_lmc_jax.evaluation.sweep import grid, run_sweep
 
     cfg = EnvConfig(task="velocity", episode_time=1.0)
-    points = grid((4.05, 8.0, 12.0), (1.0, 1.3), (1.0,), (0.0,))
+    points = grid((4.05, 8.0, 12.0), (1.0, 1.3), (1.0,), (0.0,), (0.01,))
     one = run_sweep(cfg, lqr_policy, None, points, trials=3, devices=1)
     four = run_sweep(cfg, lqr_policy, None, points, trials=3, devices=4)
     return float(np.max(np.abs(one.metrics.rmse - four.metrics.rmse)))

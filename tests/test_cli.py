@@ -296,7 +296,8 @@ def test_mujoco_engine_runs_an_exported_policy(files, capsys, tmp_path):
     code, text, err = _run(args + ["--plot", png], capsys)
     assert code == 0, err
     doc = json.loads(text)
-    assert list(doc) == ["method", "task", "params", "trials", "rmse", "fell", "lasted"]
+    assert list(doc) == ["method", "task", "plant", "params", "trials", "rmse", "fell",
+                         "lasted"]
     assert doc["method"] == "hybrid_lmc" and doc["task"] == "balance"  # stored in the file
     assert doc["params"]["mass"] == pytest.approx(8.05)  # the run's case 2
     assert f"wrote {png}" in err and png.read_bytes()[:4] == b"\x89PNG"
@@ -330,14 +331,28 @@ def test_info_of_the_pretrained_policy_names_its_own_runs_task_and_seed(capsys):
     assert (tr["run"], tr["task"], tr["seed"]) == ("hybrid_lmc_velocity_seed2", "velocity", 2)
 
 
+def _without_opt_level_0() -> dict:
+    """The environment with conftest's XLA flags less --xla_backend_optimization_level=0.
+    Seen on the satyrr plant: at LLVM optimization level 0 this training's batched program
+    turns one member's actor parameters NaN after ~50 updates, while the same update on
+    the same state and batch outside that program stays finite, and the training is finite
+    with each of conftest's other two flags and with none (what users run)."""
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split()
+             if not f.startswith("--xla_backend_optimization_level")]
+    return {**os.environ, "XLA_FLAGS": " ".join(flags)}
+
+
 @pytest.mark.slow
 def test_train_writes_its_outputs_and_exports_the_best_evaluation(capsys, tmp_path):
     out = tmp_path / "run"
-    code, text, err = _run(["train", "--method", "hybrid_lmc", "--task", "balance",
-                            "--envs", "4", "--steps", "4000", "--members", "2", "--batch",
-                            "16", "--grad-steps", "1", "--buffer", "5000", "--episode-time",
-                            "1", "--out", out, "--no-progress"], capsys)
-    assert code == 0, err
+    args = ["train", "--method", "hybrid_lmc", "--task", "balance", "--envs", "4", "--steps",
+            "4000", "--members", "2", "--batch", "16", "--grad-steps", "1", "--buffer", "5000",
+            "--episode-time", "1", "--out", str(out), "--no-progress"]
+    proc = subprocess.run([sys.executable, "-m", "hybrid_lmc_jax.cli", *args],
+                          capture_output=True, text=True, timeout=900,
+                          env=_without_opt_level_0())
+    code, text, err = proc.returncode, proc.stdout, proc.stderr
+    assert code == 0, err + text
     for name in ("config.json", "metrics.jsonl", "policy.npz", "learning_curve.png"):
         assert (out / name).is_file(), name
     assert any((out / "checkpoints").iterdir())

@@ -21,7 +21,8 @@ from hybrid_lmc_jax.envs import OBS_NAMES, EnvConfig, SatyrrEnv
 from hybrid_lmc_jax.envs.references import VelocityParams
 from hybrid_lmc_jax.export import export_policy
 from hybrid_lmc_jax.methods import METHODS
-from hybrid_lmc_jax.robot import CASES
+from hybrid_lmc_jax.robot import CASES, SimOptions
+from hybrid_lmc_jax.robot.model import leg_targets
 
 SAC = SACConfig(hidden=(32, 32))
 DDPG = DDPGConfig(hidden=(32, 32))
@@ -180,9 +181,12 @@ def test_closed_loop_torques_equal_the_env(params, robot_dir, tmp_path):
 
 
 def test_yaw_split_and_height_servo_match_the_jax_pds(tmp_path):
-    cfg = EnvConfig(lqr_in_loop=True)
+    cfg = EnvConfig(lqr_in_loop=True, sim=SimOptions(plant="wip"))
     ctl = deploy.Controller.load(export_policy(tmp_path / "l.npz", PolicySpec(METHODS["lqr"]),
                                                None, cfg))
+    assert ctl.plant == "wip"
+    with pytest.raises(ValueError, match="plant is wip"):
+        ctl.leg_targets(0.0)
     rng = np.random.default_rng(0)
     for yaw, yaw_des, rate, rate_des in rng.uniform(-4, 4, size=(20, 4)):
         ctl.reset()
@@ -193,6 +197,17 @@ def test_yaw_split_and_height_servo_match_the_jax_pds(tmp_path):
         want = float(height_pd(h, hdot, 0.0, 5000.0, 285.0))
         assert ctl.height_force(h, hdot) == pytest.approx(np.clip(want, -600, 600), abs=1e-3)
     assert ctl.height_force(-1.0, 0.0) == 600.0  # clipped to height_force_limit
+
+
+def test_leg_targets_match_the_simulators_servo(tmp_path):
+    """The satyrr plant's knee / hip targets from numpy equal the env's (robot.model)."""
+    ctl = deploy.Controller.load(export_policy(tmp_path / "s.npz", PolicySpec(METHODS["lqr"]),
+                                               None, EnvConfig(lqr_in_loop=True)))
+    assert ctl.plant == "satyrr"
+    for dh in (0.0, -0.05, 0.03):
+        want = [float(v) for v in leg_targets(jnp.float32(dh))]
+        assert ctl.leg_targets(dh) == pytest.approx(want, abs=1e-6)
+    assert ctl.leg_targets(0.0) == (0.0, 0.0)
 
 
 def test_histories_reset_and_sampling(params, tmp_path):

@@ -24,7 +24,8 @@ from hybrid_lmc_jax.evaluation import metrics as M
 from hybrid_lmc_jax.evaluation import mujoco_engine as MJ
 from hybrid_lmc_jax.export import export_policy, load_policy
 from hybrid_lmc_jax.methods import METHODS
-from hybrid_lmc_jax.robot import CASES, Satyrr
+from hybrid_lmc_jax.robot import CASES, Satyrr, SimOptions, get_case
+from hybrid_lmc_jax.robot import params as P
 
 EP = 2.0  # s per episode (200 ticks)
 TASKS = ("balance", "velocity", "position", "human")
@@ -133,8 +134,9 @@ def test_a_task_in_a_multi_task_batch_equals_its_own_evaluation(balance, all_tas
     assert len({float(r.metrics.rmse[0, 0, 0]) for r in res.values()}) == 4  # tasks differ
 
 
-def test_numpy_measurements_and_model_fields_match_jax():
-    robot = Satyrr()
+@pytest.mark.parametrize("plant", ["satyrr", "wip"])
+def test_numpy_measurements_and_model_fields_match_jax(plant):
+    robot = Satyrr(SimOptions(plant=plant))
     rng = np.random.default_rng(0)
     i = robot.idx
     measure = jax.jit(lambda q, v: robot.measure(types.SimpleNamespace(qpos=q, qvel=v)))
@@ -142,14 +144,16 @@ def test_numpy_measurements_and_model_fields_match_jax():
         qpos = np.array(robot.mj_model.qpos0, np.float64)
         quat = np.array([1.0, 0, 0, 0]) + rng.normal(scale=0.3, size=4)  # roll, pitch, yaw
         qpos[i.qpos_quat: i.qpos_quat + 4] = quat / np.linalg.norm(quat)
-        qpos[i.qpos_height] = rng.normal(scale=0.01)
+        qpos[list(i.qpos_legs)] = rng.normal(scale=0.01 if plant == "wip" else 0.1,
+                                             size=len(i.qpos_legs))
         qpos[i.qpos_wheel_l], qpos[i.qpos_wheel_r] = rng.normal(size=2)
         qvel = rng.normal(size=robot.mj_model.nv)
         want = measure(qpos.astype(np.float32), qvel.astype(np.float32))  # reads qpos, qvel
         np.testing.assert_allclose(MJ.measure(robot, qpos, qvel), [float(v) for v in want],
                                    rtol=1e-5, atol=1e-5)
-    model = MJ.mj_model_for(robot, CASES["case3"])
-    mjx_model = jax.jit(robot.apply_params)(*CASES["case3"].as_tuple())
+    case3 = get_case("case3", plant)
+    model = MJ.mj_model_for(robot, case3)
+    mjx_model = jax.jit(robot.apply_params)(*case3.as_tuple())
     for name in ("body_mass", "body_inertia", "body_ipos", "body_subtreemass", "actuator_gear",
                  "pair_friction"):
         np.testing.assert_allclose(getattr(model, name), np.asarray(getattr(mjx_model, name)),
@@ -184,9 +188,12 @@ def test_eval_json_has_exactly_the_fields(balance, capsys):
     assert main(args) == 0
     doc = json.loads(capsys.readouterr().out)
     assert E.TRACES[0] == before  # the cached program of the per-case evaluation
-    assert list(doc) == ["method", "task", "params", "trials", "rmse", "fell", "lasted"]
+    assert list(doc) == ["method", "task", "plant", "params", "trials", "rmse", "fell",
+                         "lasted"]
     assert doc["method"] == "lqr" and doc["task"] == "balance" and doc["trials"] == 2
-    assert doc["params"] == {"mass": 14.05, "gear": 0.9, "friction": 1.1, "com": -0.12}
+    assert doc["params"] == {"mass": 14.05, "gear": 0.9, "friction": 1.1, "com": -0.12,
+                             "torso_com_x": P.PLANT_TORSO_COM_X["satyrr"]}
+    assert doc["plant"] == "satyrr"
     assert list(doc["rmse"]) == ["position", "velocity", "pitch"]  # balance commands no yaw
     assert doc["rmse"] == pytest.approx(alone[1].summary(0)["rmse"])
     assert doc["fell"] == 0 and doc["lasted"] == 1.0

@@ -101,7 +101,9 @@ def test_npz_has_the_documented_keys_and_needs_no_pickle(good):
     with np.load(good, allow_pickle=False) as z:
         raw = {k: z[k] for k in z.files}
     layers = {f"actor/Dense_{i}/{p}" for i in range(3) for p in ("kernel", "bias")}
-    assert set(raw) == set(deploy.REQUIRED_KEYS) | layers | {"sac_config", "ddpg_config"}
+    assert set(raw) == (set(deploy.REQUIRED_KEYS) | set(deploy.OPTIONAL_KEYS) | layers
+                        | {"sac_config", "ddpg_config"})
+    assert str(raw["plant"]) == "satyrr"
     assert all(a.dtype != object for a in raw.values())
     assert str(raw["format"]) == "hybrid_lmc_jax.policy/1" and raw["format"].ndim == 0
     assert str(raw["actor_kind"]) == "gaussian" and int(raw["members"]) == 3

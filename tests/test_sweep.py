@@ -15,15 +15,17 @@ from hybrid_lmc_jax.cli import main
 from hybrid_lmc_jax.envs import EnvConfig
 from hybrid_lmc_jax.evaluation import evaluate as E
 from hybrid_lmc_jax.evaluation import sweep as S
+from hybrid_lmc_jax.robot import params as P
 
 EP = 1.0
 MASS, GEAR = (4.05, 8.05), (1.0, 1.3)
+TCX = [P.PLANT_TORSO_COM_X["satyrr"]]
 
 
 @pytest.fixture(scope="module")
 def swept():
     cfg, apply, params = E.lqr_setup(EnvConfig(task="velocity", episode_time=EP))
-    points = S.grid(MASS, GEAR, [1.0], [0.0])
+    points = S.grid(MASS, GEAR, [1.0], [0.0], TCX)
     before = E.TRACES[0]
     res = S.run_sweep(cfg, apply, params, points, trials=2)
     compiles = E.TRACES[0] - before
@@ -33,16 +35,16 @@ def swept():
 def test_sweep_equals_four_separate_evaluations_and_compiles_once(swept):
     cfg, apply, params, points, res, compiles = swept
     assert compiles == 1
-    assert [p.as_tuple() for p in points] == [(4.05, 1.0, 1.0, 0.0), (4.05, 1.3, 1.0, 0.0),
-                                             (8.05, 1.0, 1.0, 0.0), (8.05, 1.3, 1.0, 0.0)]
+    assert [p.case_tuple() for p in points] == [(4.05, 1.0, 1.0, 0.0), (4.05, 1.3, 1.0, 0.0),
+                                               (8.05, 1.0, 1.0, 0.0), (8.05, 1.3, 1.0, 0.0)]
     before = E.TRACES[0]
-    other = S.run_sweep(cfg, apply, params, S.grid([5.0, 12.0], [0.9, 1.2], [1.2], [0.05]),
+    other = S.run_sweep(cfg, apply, params, S.grid([5.0, 12.0], [0.9, 1.2], [1.2], [0.05], [0.02]),
                         trials=2)
     assert E.TRACES[0] == before  # the grid's values are data: no compilation
     singles = [E.evaluate_policy(cfg, apply, params, [p], trials=2) for p in points]
     assert E.TRACES[0] == before + 1  # the four separate evaluations share one program
-    for k, one in enumerate(singles):
-        np.testing.assert_allclose(res.metrics.rmse[k], one.metrics.rmse[0], rtol=1e-6)
+    for k, one in enumerate(singles):  # batch sizes differ: float32 rounding (1e-6 seen)
+        np.testing.assert_allclose(res.metrics.rmse[k], one.metrics.rmse[0], rtol=1e-5)
         np.testing.assert_array_equal(res.metrics.fell[k], one.metrics.fell[0])
         np.testing.assert_allclose(res.metrics.lasted[k], one.metrics.lasted[0])
     rm = res.metrics.rmse[:, :, 0]
@@ -61,12 +63,13 @@ def test_cli_sweep_writes_csv_and_heatmaps(swept, tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     with open(out, newline="") as f:
         table = list(csv.DictReader(f))
-    assert list(table[0]) == ["policy", "method", "mass", "gear", "friction", "com", "trials",
-                              "rmse_position", "rmse_velocity", "rmse_pitch", "fell", "lasted"]
+    assert list(table[0]) == ["policy", "method", "mass", "gear", "friction", "com",
+                              "torso_com_x", "trials", "rmse_position", "rmse_velocity",
+                              "rmse_pitch", "fell", "lasted"]
     assert len(table) == 4
     for k, (row, p) in enumerate(zip(table, points, strict=True)):
         assert (row["policy"], row["method"], row["trials"]) == ("lqr", "lqr", "2")
-        assert tuple(float(row[a]) for a in S.AXES) == p.as_tuple()
+        np.testing.assert_allclose([float(row[a]) for a in S.AXES], p.as_tuple(), rtol=1e-6)
         want = res.summary(k)
         assert float(row["rmse_position"]) == pytest.approx(want["rmse"]["position"], rel=1e-5)
         assert float(row["rmse_pitch"]) == pytest.approx(want["rmse"]["pitch"], rel=1e-5)
@@ -80,21 +83,26 @@ def test_cli_sweep_writes_csv_and_heatmaps(swept, tmp_path, capsys):
 
 
 def test_heatmap_means_over_the_other_axes_and_axes_choice():
-    rows = [{"policy": "p", "mass": m, "gear": g, "friction": f, "com": 0.0,
+    rows = [{"policy": "p", "mass": m, "gear": g, "friction": f, "com": 0.0, "torso_com_x": 0.01,
              "rmse_position": 10 * m + g + 100 * f, "fell": int(f > 1), "trials": 2}
             for m in (1.0, 2.0) for g in (0.5, 1.5, 2.5) for f in (1.0, 2.0)]
     xs, ys, grid = S.heatmap(rows, "mass", "gear", "rmse_position")
     assert xs == [1.0, 2.0] and ys == [0.5, 1.5, 2.5]
     # mean over friction 1 and 2: 10 m + g + 150
     np.testing.assert_allclose(grid, [[10 * m + g + 150 for m in xs] for g in ys])
-    assert S.choose_axes({"mass": [1, 2], "gear": [1], "friction": [1, 2], "com": [0]}) == \
-        ("mass", "friction")
-    assert S.choose_axes({"mass": [1], "gear": [1], "friction": [1], "com": [0, 1]}) == \
+    one = {"torso_com_x": [0.01]}
+    assert S.choose_axes({"mass": [1, 2], "gear": [1], "friction": [1, 2], "com": [0], **one}) \
+        == ("mass", "friction")
+    assert S.choose_axes({"mass": [1], "gear": [1], "friction": [1], "com": [0, 1], **one}) == \
         ("com", "mass")
+    assert S.choose_axes({"mass": [1], "gear": [1], "friction": [1], "com": [0],
+                          "torso_com_x": [0.0, 0.02]}) == ("torso_com_x", "mass")
     assert S.choose_axes({}, ["com", "gear"]) == ("com", "gear")
     for bad in (["mass"], ["mass", "mass"], ["mass", "speed"]):
         with pytest.raises(ValueError, match="--axes"):
             S.choose_axes({}, bad)
     assert "rmse_yaw" in S.columns(True) and "rmse_yaw" not in S.columns(False)
     with pytest.raises(ValueError, match="out of range"):
-        S.grid([4.0, 100.0], [1.0], [1.0], [0.0])
+        S.grid([4.0, 100.0], [1.0], [1.0], [0.0], [0.0])
+    with pytest.raises(ValueError, match="--torso-com-x needs at least one value"):
+        S.grid([4.0], [1.0], [1.0], [0.0], [])

@@ -21,7 +21,8 @@ the torso's top below ``fall_height`` (body on the floor), or the position error
 0 for it, as brax's ``EpisodeWrapper`` expects.
 
 Domain randomization: every instance carries its own physical parameters in
-``info["phys"]``, drawn at every reset from ``randomize`` ranges (or fixed to ``params``),
+``info["phys"]``, drawn at every reset from ``randomize`` ranges (or fixed to ``params``,
+by default the plant's nominal robot),
 and written into the MJX model inside ``step`` (no recompilation, any batch size), as are
 the LQR gains ``info["K"]`` (so Table IV's gain study is a batch, not a recompile).
 """
@@ -42,26 +43,8 @@ from hybrid_lmc_jax.envs.dynamics import control_step
 from hybrid_lmc_jax.envs.observation import full_observation, mask_indices, push
 from hybrid_lmc_jax.envs.references import make_task
 from hybrid_lmc_jax.envs.reward import REWARD_K, reward_eq6
-from hybrid_lmc_jax.robot import ParamBatch, PhysicalParams, Satyrr, SimOptions
-
-
-@dataclasses.dataclass(frozen=True)
-class ParamRanges:
-    """Uniform domain-randomization ranges (lo, hi) of the four physical parameters.
-    The defaults span Table II's three cases with some margin."""
-
-    mass: tuple[float, float] = (3.0, 15.0)
-    gear: tuple[float, float] = (0.8, 1.4)
-    friction: tuple[float, float] = (0.6, 1.5)
-    com: tuple[float, float] = (-0.15, 0.15)
-
-    def __post_init__(self):
-        for name in ("mass", "gear", "friction", "com"):
-            lo, hi = getattr(self, name)
-            if not lo <= hi:
-                raise ValueError(f"{name} range ({lo}, {hi}) must have lo <= hi")
-            PhysicalParams(**{name: lo})  # validates both ends against RANGES
-            PhysicalParams(**{name: hi})
+from hybrid_lmc_jax.robot import ParamBatch, ParamRanges, PhysicalParams, Satyrr, SimOptions
+from hybrid_lmc_jax.robot import params as P
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,13 +69,24 @@ class EnvConfig:
     # on zeroed inputs computes what one without them does (their first-layer weights
     # get no gradient), up to the first layer's initialization scale (fan-in 15).
     obs_masks: tuple[str, ...] = ()
-    params: PhysicalParams = PhysicalParams()  # used when randomize is None
+    # the robot's physical parameters (used when randomize is None, and on the axes that
+    # randomize leaves fixed); None: the plant's nominal robot (``physical``)
+    params: PhysicalParams | None = None
     randomize: ParamRanges | None = None
     init_pitch: float = 0.05  # rad, initial lean drawn from U(-init_pitch, init_pitch)
     fall_pitch: float = 0.6  # rad
     fall_height: float = 0.15  # m, torso top above the floor
     max_position_error: float = 3.0  # m
     reward_k: tuple[float, float] = REWARD_K
+
+    @property
+    def plant(self) -> str:
+        return self.sim.plant
+
+    @property
+    def physical(self) -> PhysicalParams:
+        """``params``, or the plant's nominal robot where it is None."""
+        return P.nominal(self.sim.plant) if self.params is None else self.params
 
     @property
     def n_substeps(self) -> int:
@@ -145,12 +139,7 @@ class SatyrrEnv(Env):
         self.episode_steps = cfg.episode_steps
         base = default_gains(cfg.lqr_gains)
         self._pd_gains = base._replace(K=None)
-        fixed = cfg.params.as_tuple()
-        rng = cfg.randomize
-        lo = fixed if rng is None else (rng.mass[0], rng.gear[0], rng.friction[0], rng.com[0])
-        hi = fixed if rng is None else (rng.mass[1], rng.gear[1], rng.friction[1], rng.com[1])
-        self._phys_lo = np.asarray(lo, np.float32)
-        self._phys_hi = np.asarray(hi, np.float32)
+        self._phys_lo, self._phys_hi = P.bounds(cfg.physical, cfg.randomize)
 
     # ------------------------------------------------------------------ brax API
     @property
@@ -175,9 +164,7 @@ class SatyrrEnv(Env):
 
     def reset(self, rng: jax.Array) -> State:
         k_phys, k_rest = jax.random.split(rng)
-        u = jax.random.uniform(k_phys, (4,))
-        phys = ParamBatch(*(self._phys_lo + (self._phys_hi - self._phys_lo) * u))
-        return self.reset_with(k_rest, phys)
+        return self.reset_with(k_rest, P.draw(k_phys, self._phys_lo, self._phys_hi))
 
     def reset_with(self, rng: jax.Array, phys: ParamBatch, ref_params=None, gains=None,
                    task_id=None, lqr_on=None, mask_id=None, start_tick=None) -> State:
@@ -321,5 +308,4 @@ class SatyrrEnv(Env):
 
     def phys_batch(self, params: list[PhysicalParams]) -> ParamBatch:
         """Validated physical parameter sets as a ParamBatch for ``vmap(reset_with)``."""
-        cols = np.array([p.as_tuple() for p in params], np.float32)
-        return ParamBatch(*(jnp.asarray(cols[:, i]) for i in range(4)))
+        return P.as_batch(params)

@@ -102,9 +102,10 @@ def trial_keys(seed: int, trials: int) -> jax.Array:
 
 def eval_env_config(cfg: EnvConfig, **overrides) -> EnvConfig:
     """The env config of an evaluation: ``overrides`` applied, randomization off and the
-    default case (cases are passed per robot, so configs differing only there compile once)."""
+    plant's nominal case (cases are passed per robot, so configs differing only there
+    compile once)."""
     cfg = dataclasses.replace(cfg, **overrides)
-    return dataclasses.replace(cfg, params=PhysicalParams(), randomize=None)
+    return dataclasses.replace(cfg, params=None, randomize=None)
 
 
 def env_for(cfg: EnvConfig) -> SatyrrEnv:

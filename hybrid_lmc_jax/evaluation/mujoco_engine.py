@@ -8,22 +8,21 @@ numbers. The loop mirrors ``SatyrrEnv.reset_with`` / ``SatyrrEnv.step`` tick by 
 
 * model: ``Satyrr.mj_model`` (the MJCF the MJX model is put from) with the fields that
   ``Satyrr.apply_params`` writes into the MJX model (``Satyrr._param_fields``: torso mass,
-  scaled inertia, CoM offset along the torso axis, subtree masses, wheel gear, pair
-  friction) written in; nothing else is recomputed, as in MJX;
+  scaled inertia, CoM offsets, subtree masses, wheel gear, pair friction) written in;
+  nothing else is recomputed, as in MJX;
 * reset: ``qpos = Satyrr.init_qpos(lean)``, ``qvel = 0``, a fresh controller (zero
   previous torques, histories filled at the first tick);
 * tick k: measure -> ``Controller.step`` with the desired values at ``k * control_dt`` ->
-  the wheel torques held for ``n_substeps`` physics steps while the height servo
-  (``Controller.height_force``) runs at every physics step; MuJoCo's ctrlrange clips
-  as in MJX;
+  the wheel torques held for ``n_substeps`` physics steps with the plant's height servo
+  (``satyrr``: the knee / hip targets ``Controller.leg_targets``, set once a tick; ``wip``:
+  ``Controller.height_force`` at every physics step); MuJoCo's ctrlrange clips as in MJX;
 * after the tick: the errors against the desired values at ``(k + 1) * control_dt``,
   eq. (6)'s reward, and the env's fall rules (|pitch| > fall_pitch, torso top below
   fall_height from ``geom_xpos`` / ``geom_xmat``, |x_des - x| > max_position_error, a
   non-finite qpos). A trial stops at its fall; the fall's tick counts, as in
   :func:`hybrid_lmc_jax.evaluation.metrics.accumulate`.
 
-Measurements use :func:`measure`, numpy float64 arithmetic of ``Satyrr.measure`` (the
-same formulas; the tests check it against ``Satyrr.measure``). The MJX run is float32,
+Measurements use :func:`measure`, ``Satyrr.measure``'s own function in numpy float64. The MJX run is float32,
 this one float64: expect agreement to a few percent, not bitwise.
 """
 
@@ -54,7 +53,7 @@ from hybrid_lmc_jax.evaluation.evaluate import (
 )
 from hybrid_lmc_jax.evaluation.metrics import RunningErrors, finalize
 from hybrid_lmc_jax.robot import PhysicalParams
-from hybrid_lmc_jax.robot import params as P
+from hybrid_lmc_jax.robot.model import measure_arrays
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,26 +98,16 @@ def _draw_fn(env, n_steps: int):
 def mj_model_for(robot, params: PhysicalParams) -> mujoco.MjModel:
     """A copy of ``robot.mj_model`` with ``Satyrr._param_fields`` written in."""
     m = copy.deepcopy(robot.mj_model)
-    for name, value in robot._param_fields(*params.as_tuple()).items():
+    for name, value in robot.param_fields(params).items():
         getattr(m, name)[...] = np.asarray(value, np.float64)
     return m
 
 
 def measure(robot, qpos: np.ndarray, qvel: np.ndarray) -> tuple[float, ...]:
-    """``Satyrr.measure`` in numpy float64: (x, theta, xdot, thetadot, yaw, yawdot,
-    height, heightdot)."""
-    i = robot.idx
-    w, x, y, z = qpos[i.qpos_quat: i.qpos_quat + 4]
-    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2.0 * (w * y - x * z), -1.0, 1.0))
-    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    wx, wy, wz = qvel[i.qvel_ang: i.qvel_ang + 3]
-    pitchdot = wy * np.cos(roll) - wz * np.sin(roll)
-    yawdot = (wy * np.sin(roll) + wz * np.cos(roll)) / np.cos(pitch)
-    wheel = 0.5 * (qpos[i.qpos_wheel_l] + qpos[i.qpos_wheel_r])
-    wheeldot = 0.5 * (qvel[i.qvel_wheel_l] + qvel[i.qvel_wheel_r])
-    return (P.R_WHEEL * (wheel + pitch), pitch, P.R_WHEEL * (wheeldot + pitchdot), pitchdot,
-            yaw, yawdot, qpos[i.qpos_height], qvel[i.qvel_height])
+    """``Satyrr.measure`` in numpy float64 (the same function, ``robot.model.measure_arrays``
+    on numpy): (x, theta, xdot, thetadot, yaw, yawdot, height, heightdot)."""
+    return tuple(float(v) for v in measure_arrays(robot.idx, np.asarray(qpos, np.float64),
+                                                  np.asarray(qvel, np.float64), np))
 
 
 def torso_top_z(robot, data: mujoco.MjData) -> float:
@@ -156,10 +145,13 @@ def run_trial(robot, model: mujoco.MjModel, ctl: deploy.Controller, cfg: EnvConf
         left, right = ctl.step(*m[:6], x_des=xd[k], xdot_des=vd[k], yaw_des=yd[k],
                                yawdot_des=yrd[k])
         tau_c = ctl.last["tau_c"]
+        data.ctrl[idx.act_wheel_l], data.ctrl[idx.act_wheel_r] = left, right
+        if robot.plant == "satyrr":  # the knee / hip servos' targets, once a tick
+            data.ctrl[list(idx.act_legs)] = ctl.leg_targets(0.0)
         for _ in range(n_sub):
-            data.ctrl[idx.act_wheel_l], data.ctrl[idx.act_wheel_r] = left, right
-            data.ctrl[idx.act_height] = ctl.height_force(data.qpos[idx.qpos_height],
-                                                         data.qvel[idx.qvel_height])
+            if robot.plant == "wip":  # the slide's PD force, at the physics rate
+                data.ctrl[idx.act_legs[0]] = ctl.height_force(data.qpos[idx.qpos_legs[0]],
+                                                              data.qvel[idx.qvel_legs[0]])
             mujoco.mj_step(model, data)
         new = measure(robot, data.qpos, data.qvel)
         err = np.array([xd[k + 1] - new[0], vd[k + 1] - new[2], -new[1], _wrap(yd[k + 1] - new[4])])

@@ -1,5 +1,5 @@
 """Physical-parameter sweeps: every point of a grid (the product of the mass, gear,
-friction and CoM lists) x trials in ONE batched evaluation (one compilation per policy
+friction, CoM and torso-CoM-offset lists) x trials in ONE batched evaluation (one compilation per policy
 spec and grid size, whatever the grid's values), one CSV row per point and policy, and
 heatmaps of position RMSE and falls over two chosen axes (means over the other axes)."""
 
@@ -13,20 +13,18 @@ from collections.abc import Sequence
 import numpy as np
 
 from hybrid_lmc_jax.evaluation.evaluate import EvalResult, evaluate_policy
-from hybrid_lmc_jax.robot import PhysicalParams
+from hybrid_lmc_jax.robot import AXES, PhysicalParams
 from hybrid_lmc_jax.training.checkpoint import atomic_write_text
-
-AXES = ("mass", "gear", "friction", "com")
 
 
 def grid(mass: Sequence[float], gear: Sequence[float], friction: Sequence[float],
-         com: Sequence[float]) -> list[PhysicalParams]:
-    """The product of the lists, mass slowest, CoM fastest; ValueError if a value is out
-    of range or a list is empty."""
-    lists = (mass, gear, friction, com)
+         com: Sequence[float], torso_com_x: Sequence[float]) -> list[PhysicalParams]:
+    """The product of the lists (in :data:`~hybrid_lmc_jax.robot.AXES` order, mass
+    slowest); ValueError if a value is out of range or a list is empty."""
+    lists = (mass, gear, friction, com, torso_com_x)
     for name, values in zip(AXES, lists, strict=True):
         if len(values) == 0:
-            raise ValueError(f"--{name} needs at least one value")
+            raise ValueError(f"--{name.replace('_', '-')} needs at least one value")
     return [PhysicalParams(*p) for p in itertools.product(*lists)]
 
 
@@ -113,7 +111,7 @@ def sweep_figure(all_rows: list[dict], axes: tuple[str, str]):
         _, _, fell = heatmap(pr, x, y, "fell_fraction")
         panels.append((label, rmse, fell))
     units = {"mass": "torso mass (kg)", "gear": "gear scale", "friction": "friction scale",
-             "com": "CoM shift (m)"}
+             "com": "CoM shift (m)", "torso_com_x": "torso CoM offset (m)"}
     return heatmap_figure(panels, xs, ys, units[x], units[y])
 
 

@@ -1,10 +1,12 @@
 """The one module that talks to MuJoCo and MJX.
 
-:class:`Satyrr` compiles the MJCF of :mod:`hybrid_lmc_jax.robot.satyrr`, puts it on the
-device as an ``mjx.Model``, and offers pure functions over it:
+:class:`Satyrr` compiles the MJCF of the chosen plant (``SimOptions.plant``: ``satyrr``,
+the multi-body robot of :mod:`hybrid_lmc_jax.robot.satyrr`, or ``wip``, the robot as its
+own reduced-order model, :mod:`hybrid_lmc_jax.robot.wip_plant`), puts it on the device as
+an ``mjx.Model``, and offers pure functions over it:
 
 * :meth:`Satyrr.apply_params` - one physical parameter set written into the model
-  (mass, gear, friction, CoM); pure, so it runs under ``jit`` and ``vmap`` and inside an
+  (mass, gear, friction, CoM, torso CoM offset); pure, so it runs under ``jit`` and ``vmap`` and inside an
   env step, which is how every env instance carries its own robot without recompiling;
 * :meth:`Satyrr.batch_model` - a batch of parameter sets as one batched ``mjx.Model``
   plus its ``vmap`` in_axes (only the changed fields are batched);
@@ -12,10 +14,16 @@ device as an ``mjx.Model``, and offers pure functions over it:
   one physics step, and the robot's measurements (what its encoders and IMU report).
 
 Measurement conventions (DESIGN.md): pitch ``theta`` is positive when the torso leans
-forward (rotation about the world +y axis takes +z towards +x); ``x_w`` is the traversed
-distance as a robot computes it from its encoders and IMU,
-``x_w = r * (mean wheel joint angle + theta)``, the wheels' absolute roll times the
-radius; yaw is the heading about +z, counter-clockwise positive.
+forward (rotation about the world +y axis takes +z towards +x), read by the torso's IMU;
+``x_w`` is the traversed distance as a robot computes it from its encoders and IMU,
+``x_w = r * (mean wheel joint angle + shin pitch)``, the wheels' absolute roll times the
+radius, the shin's pitch being the IMU's less the knee and hip encoders (on the ``wip``
+plant the legs and the torso share one pitch); yaw is the heading about +z,
+counter-clockwise positive.
+
+The one place where MuJoCo's arrays are read is :func:`measure_arrays` (``jax.numpy``
+or ``numpy``, so the MuJoCo-C engine of :mod:`hybrid_lmc_jax.evaluation.mujoco_engine`
+measures with the same formulas).
 """
 
 from __future__ import annotations
@@ -30,19 +38,20 @@ import numpy as np
 from mujoco import mjx  # noqa: E402  (imported quietly by hybrid_lmc_jax/__init__)
 
 from hybrid_lmc_jax.robot import params as P
-from hybrid_lmc_jax.robot import satyrr
+from hybrid_lmc_jax.robot import satyrr, wip_plant
+from hybrid_lmc_jax.robot.options import SimOptions
 
 
 class Measurement(NamedTuple):
     """What the robot measures, in SI units (see the module docstring for signs)."""
 
     x: jax.Array  # traversed position x_w (m)
-    theta: jax.Array  # pitch (rad), forward lean positive
+    theta: jax.Array  # torso (IMU) pitch (rad), forward lean positive
     xdot: jax.Array  # m/s
     thetadot: jax.Array  # rad/s
     yaw: jax.Array  # rad, CCW positive
     yawdot: jax.Array  # rad/s
-    height: jax.Array  # torso slide displacement from nominal (m)
+    height: jax.Array  # hip height above its nominal (m)
     heightdot: jax.Array  # m/s
 
     @property
@@ -53,82 +62,151 @@ class Measurement(NamedTuple):
 
 @dataclasses.dataclass(frozen=True)
 class Indices:
-    """Static addresses into qpos / qvel / ctrl / model arrays."""
+    """Static addresses into qpos / qvel / ctrl / model arrays. The leg entries are the
+    plant's: the torso slide ``height`` (wip) or the ``knee`` and ``hip`` hinges
+    (satyrr); -1 where a plant has no such joint."""
 
+    plant: str
     qpos_quat: int
-    qpos_height: int
+    qvel_ang: int
     qpos_wheel_l: int
     qpos_wheel_r: int
-    qvel_ang: int
-    qvel_height: int
     qvel_wheel_l: int
     qvel_wheel_r: int
-    body_legs: int
+    qpos_legs: tuple[int, ...]  # (height,) or (knee, hip)
+    qvel_legs: tuple[int, ...]
     body_torso: int
+    torso_chain: tuple[int, ...]  # the torso and every body above it, world included
     act_wheel_l: int
     act_wheel_r: int
-    act_height: int
+    act_legs: tuple[int, ...]  # (height,) or (knee, hip)
     pairs: tuple[int, ...]
     geom_torso: int
 
 
-def _indices(m: mujoco.MjModel) -> Indices:
+def _indices(m: mujoco.MjModel, plant: str) -> Indices:
     def jid(name):
         return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
 
     def aid(name):
         return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
 
-    def bid(name):
-        return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
-
+    legs = ("height",) if plant == "wip" else ("knee", "hip")
     root = jid("root")
+    torso = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "torso")
+    chain, b = [], torso
+    while b > 0:
+        chain.append(b)
+        b = int(m.body_parentid[b])
     return Indices(
+        plant=plant,
         qpos_quat=int(m.jnt_qposadr[root]) + 3,
-        qpos_height=int(m.jnt_qposadr[jid("height")]),
+        qvel_ang=int(m.jnt_dofadr[root]) + 3,
         qpos_wheel_l=int(m.jnt_qposadr[jid("wheel_left")]),
         qpos_wheel_r=int(m.jnt_qposadr[jid("wheel_right")]),
-        qvel_ang=int(m.jnt_dofadr[root]) + 3,
-        qvel_height=int(m.jnt_dofadr[jid("height")]),
         qvel_wheel_l=int(m.jnt_dofadr[jid("wheel_left")]),
         qvel_wheel_r=int(m.jnt_dofadr[jid("wheel_right")]),
-        body_legs=bid("legs"),
-        body_torso=bid("torso"),
+        qpos_legs=tuple(int(m.jnt_qposadr[jid(n)]) for n in legs),
+        qvel_legs=tuple(int(m.jnt_dofadr[jid(n)]) for n in legs),
+        body_torso=torso,
+        torso_chain=tuple(chain + [0]),
         act_wheel_l=aid("wheel_left"),
         act_wheel_r=aid("wheel_right"),
-        act_height=aid("height"),
+        act_legs=tuple(aid(n) for n in legs),
         pairs=tuple(range(m.npair)),
         geom_torso=mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "torso"),
     )
 
 
-def quat_to_rpy(quat: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+def quat_to_rpy(quat, xp=jnp):
     """Roll, pitch, yaw (ZYX Euler, R = Rz(yaw) Ry(pitch) Rx(roll)) of a (w, x, y, z) quaternion."""
     w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
-    roll = jnp.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = jnp.arcsin(jnp.clip(2.0 * (w * y - x * z), -1.0, 1.0))
-    yaw = jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    roll = xp.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = xp.arcsin(xp.clip(2.0 * (w * y - x * z), -1.0, 1.0))
+    yaw = xp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return roll, pitch, yaw
+
+
+def _pitch_yaw_rates(roll, pitch, omega, xp):
+    """Pitch and yaw rates from a body's angular velocity in its own frame."""
+    wx, wy, wz = omega
+    pitchdot = wy * xp.cos(roll) - wz * xp.sin(roll)
+    yawdot = (wy * xp.sin(roll) + wz * xp.cos(roll)) / xp.cos(pitch)
+    return pitchdot, yawdot
+
+
+def _turn_about_y(quat, omega, a, adot, xp):
+    """The quaternion and body-frame angular velocity of a body that sits on a chain of
+    hinges about the parent's y axis, turned by their sum ``a`` (rate ``adot``)."""
+    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
+    c, s = xp.cos(a / 2.0), xp.sin(a / 2.0)  # q (x) (c, 0, s, 0)
+    turned = xp.stack([w * c - y * s, x * c - z * s, w * s + y * c, z * c + x * s], axis=-1)
+    ca, sa = xp.cos(a), xp.sin(a)
+    wx, wy, wz = omega
+    return turned, (ca * wx - sa * wz, wy + adot, sa * wx + ca * wz)
+
+
+def measure_arrays(idx: Indices, qpos, qvel, xp=jnp) -> Measurement:
+    """Encoder and IMU readings from qpos / qvel (the module docstring's conventions)."""
+    i = idx
+    quat = qpos[..., i.qpos_quat: i.qpos_quat + 4]
+    omega = tuple(qvel[..., i.qvel_ang + k] for k in range(3))  # root, body frame
+    roll, base_pitch, _ = quat_to_rpy(quat, xp)
+    base_pitchdot, _ = _pitch_yaw_rates(roll, base_pitch, omega, xp)
+    if i.plant == "satyrr":
+        (knee, hip), (kneedot, hipdot) = ((qpos[..., j] for j in i.qpos_legs),
+                                          (qvel[..., j] for j in i.qvel_legs))
+        quat, omega = _turn_about_y(quat, omega, knee + hip, kneedot + hipdot, xp)
+        half = satyrr.BETA0 - 0.5 * knee
+        height = 2.0 * P.L_SINE * xp.cos(half) - P.H_HIP
+        heightdot = P.L_SINE * xp.sin(half) * kneedot
+    else:
+        height, heightdot = qpos[..., i.qpos_legs[0]], qvel[..., i.qvel_legs[0]]
+    roll, pitch, yaw = quat_to_rpy(quat, xp)
+    pitchdot, yawdot = _pitch_yaw_rates(roll, pitch, omega, xp)
+    wheel = 0.5 * (qpos[..., i.qpos_wheel_l] + qpos[..., i.qpos_wheel_r])
+    wheeldot = 0.5 * (qvel[..., i.qvel_wheel_l] + qvel[..., i.qvel_wheel_r])
+    return Measurement(
+        x=P.R_WHEEL * (wheel + base_pitch),
+        theta=pitch,
+        xdot=P.R_WHEEL * (wheeldot + base_pitchdot),
+        thetadot=pitchdot,
+        yaw=yaw,
+        yawdot=yawdot,
+        height=height,
+        heightdot=heightdot,
+    )
+
+
+def leg_targets(height_offset, xp=jnp):
+    """The ``satyrr`` plant's (knee, hip) servo targets (rad) for a hip ``height_offset``
+    m above nominal (:mod:`hybrid_lmc_jax.robot.satyrr`: 2 delta and -delta)."""
+    beta = xp.arccos(xp.clip((P.H_HIP + height_offset) / (2.0 * P.L_SINE), -1.0, 1.0))
+    delta = satyrr.BETA0 - beta
+    return 2.0 * delta, -delta
 
 
 class Satyrr:
     """SATYRR compiled for MuJoCo (``mj_model``) and MJX (``mjx_model``)."""
 
-    def __init__(self, opts: satyrr.SimOptions = satyrr.SimOptions()):
+    def __init__(self, opts: SimOptions = SimOptions()):
         self.opts = opts
-        self.xml = satyrr.satyrr_mjcf(opts)
+        self.plant = opts.plant
+        self.xml = satyrr.satyrr_mjcf(opts) if opts.plant == "satyrr" else wip_plant.wip_mjcf(opts)
         self.mj_model = mujoco.MjModel.from_xml_string(self.xml)
         self.mjx_model = mjx.put_model(self.mj_model)
-        self.idx = _indices(self.mj_model)
+        self.idx = _indices(self.mj_model, opts.plant)
         m, i = self.mj_model, self.idx
         self._torso_inertia0 = np.array(m.body_inertia[i.body_torso])
         self._torso_ipos0 = np.array(m.body_ipos[i.body_torso])
+        self._torso_ipos0[0] = 0.0  # torso_com_x is absolute (the MJCF's is the nominal)
+        self._com_axis = "xyz".index(opts.case_com_axis)
         self._pair_friction0 = np.array(m.pair_friction)
         self._gear0 = np.array(m.actuator_gear[:, 0])
         self._subtreemass0 = np.array(m.body_subtreemass)
 
     # ----------------------------------------------------------------- parameters
-    def _param_fields(self, mass, gear, friction, com) -> dict[str, jax.Array]:
+    def _param_fields(self, mass, gear, friction, com, torso_com_x) -> dict[str, jax.Array]:
         """The model fields that one parameter set changes (a pure function)."""
         mx, i = self.mjx_model, self.idx
         dm = mass - P.TORSO_MASS_NOMINAL
@@ -136,10 +214,11 @@ class Satyrr:
         inertia = jnp.asarray(mx.body_inertia).at[i.body_torso].set(
             jnp.asarray(self._torso_inertia0) * (mass / P.TORSO_MASS_NOMINAL)
         )
-        ipos = jnp.asarray(mx.body_ipos).at[i.body_torso, 2].set(self._torso_ipos0[2] + com)
-        # subtree masses of the torso and of every body above it (legs, world)
+        ipos = jnp.asarray(mx.body_ipos).at[i.body_torso].set(jnp.asarray(self._torso_ipos0))
+        ipos = ipos.at[i.body_torso, 0].add(torso_com_x).at[i.body_torso, self._com_axis].add(com)
+        # subtree masses of the torso and of every body above it (world included)
         sub = jnp.asarray(self._subtreemass0)
-        sub = sub.at[jnp.array([0, i.body_legs, i.body_torso])].add(dm)
+        sub = sub.at[jnp.array(i.torso_chain)].add(dm)
         gears = jnp.asarray(mx.actuator_gear)
         wheels = jnp.array([i.act_wheel_l, i.act_wheel_r])
         gears = gears.at[wheels, 0].set(jnp.asarray(self._gear0)[wheels] * gear)
@@ -154,10 +233,14 @@ class Satyrr:
             "pair_friction": fric,
         }
 
-    def apply_params(self, mass, gear, friction, com, model=None):
+    def param_fields(self, params: P.PhysicalParams) -> dict[str, jax.Array]:
+        """:meth:`_param_fields` of one validated parameter set (for MuJoCo-C models)."""
+        return self._param_fields(*params.as_tuple())
+
+    def apply_params(self, mass, gear, friction, com, torso_com_x, model=None):
         """The model with one physical parameter set written in (pure; jit/vmap-able)."""
         model = self.mjx_model if model is None else model
-        return model.replace(**self._param_fields(mass, gear, friction, com))
+        return model.replace(**self._param_fields(mass, gear, friction, com, torso_com_x))
 
     def batch_model(self, batch: P.ParamBatch):
         """A batched ``mjx.Model`` for a batch of parameter sets, and its vmap in_axes.
@@ -179,8 +262,10 @@ class Satyrr:
         mass = model.body_mass[..., i.body_torso]
         gear = model.actuator_gear[..., i.act_wheel_l, 0] / self._gear0[i.act_wheel_l]
         friction = model.pair_friction[..., 0, 0] / self._pair_friction0[0, 0]
-        com = model.body_ipos[..., i.body_torso, 2] - self._torso_ipos0[2]
-        return P.ParamBatch(mass, gear, friction, com)
+        ipos = model.body_ipos[..., i.body_torso, :] - self._torso_ipos0
+        com = ipos[..., self._com_axis]
+        x = ipos[..., 0] - (com if self._com_axis == 0 else 0.0)
+        return P.ParamBatch(mass, gear, friction, com, x)
 
     # ----------------------------------------------------------------- state
     def init_qpos(self, pitch=0.0, x=0.0, yaw=0.0) -> jax.Array:
@@ -200,7 +285,7 @@ class Satyrr:
             ]
         )
         qpos = qpos.at[i.qpos_quat : i.qpos_quat + 4].set(quat)
-        wheel = x / P.R_WHEEL - pitch
+        wheel = x / P.R_WHEEL - pitch  # legs at their nominal joint angles (0)
         qpos = qpos.at[i.qpos_wheel_l].set(wheel).at[i.qpos_wheel_r].set(wheel)
         return qpos
 
@@ -232,7 +317,7 @@ class Satyrr:
         return mjx.forward(model, data) if forward else data
 
     def step(self, model, data, ctrl: jax.Array):
-        """One physics step with actuator controls ``ctrl`` = [tau_left, tau_right, f_height]."""
+        """One physics step with actuator controls ``ctrl`` (:meth:`ctrl`)."""
         return mjx.step(model, data.replace(ctrl=ctrl))
 
     def forward(self, model, data):
@@ -240,28 +325,13 @@ class Satyrr:
 
     def measure(self, data) -> Measurement:
         """Encoder and IMU readings from MJX (or MuJoCo) data; see the module docstring."""
-        i = self.idx
-        qpos, qvel = data.qpos, data.qvel
-        roll, pitch, yaw = quat_to_rpy(qpos[..., i.qpos_quat : i.qpos_quat + 4])
-        wx, wy, wz = (qvel[..., i.qvel_ang + k] for k in range(3))  # body-frame rates
-        pitchdot = wy * jnp.cos(roll) - wz * jnp.sin(roll)
-        yawdot = (wy * jnp.sin(roll) + wz * jnp.cos(roll)) / jnp.cos(pitch)
-        wheel = 0.5 * (qpos[..., i.qpos_wheel_l] + qpos[..., i.qpos_wheel_r])
-        wheeldot = 0.5 * (qvel[..., i.qvel_wheel_l] + qvel[..., i.qvel_wheel_r])
-        return Measurement(
-            x=P.R_WHEEL * (wheel + pitch),
-            theta=pitch,
-            xdot=P.R_WHEEL * (wheeldot + pitchdot),
-            thetadot=pitchdot,
-            yaw=yaw,
-            yawdot=yawdot,
-            height=qpos[..., i.qpos_height],
-            heightdot=qvel[..., i.qvel_height],
-        )
+        return measure_arrays(self.idx, data.qpos, data.qvel)
 
     def height_state(self, data) -> tuple[jax.Array, jax.Array]:
-        """Torso slide displacement and rate (what the height servo reads each physics step)."""
-        return data.qpos[..., self.idx.qpos_height], data.qvel[..., self.idx.qvel_height]
+        """The ``wip`` plant's torso slide displacement and rate (what its height servo
+        reads each physics step)."""
+        i = self.idx.qpos_legs[0], self.idx.qvel_legs[0]
+        return data.qpos[..., i[0]], data.qvel[..., i[1]]
 
     def wheel_velocity(self, data) -> jax.Array:
         """Mean wheel joint speed (rad/s), what the wheel encoders report."""
@@ -276,20 +346,22 @@ class Satyrr:
         half = self.mj_model.geom_size[i.geom_torso, 2]
         return centre[..., 2] + half * xmat[..., 2, 2]
 
-    def ctrl(self, tau_left, tau_right, f_height) -> jax.Array:
+    def ctrl(self, tau_left, tau_right, legs) -> jax.Array:
+        """Actuator controls: the wheel torques (N m) and the legs' commands ``legs``
+        (the slide force in N on the ``wip`` plant, (knee, hip) targets in rad on
+        ``satyrr``)."""
         i = self.idx
         c = jnp.zeros(self.mj_model.nu, dtype=jnp.float32)
-        return c.at[i.act_wheel_l].set(tau_left).at[i.act_wheel_r].set(tau_right).at[
-            i.act_height
-        ].set(f_height)
+        c = c.at[i.act_wheel_l].set(tau_left).at[i.act_wheel_r].set(tau_right)
+        return c.at[jnp.array(i.act_legs)].set(jnp.reshape(jnp.asarray(legs, jnp.float32), -1))
 
 
-_DEFAULT: Satyrr | None = None
+_DEFAULT: dict[str, Satyrr] = {}
 
 
-def default_robot() -> Satyrr:
-    """A shared :class:`Satyrr` with default options (compiled once per process)."""
-    global _DEFAULT
-    if _DEFAULT is None:
-        _DEFAULT = Satyrr()
-    return _DEFAULT
+def default_robot(plant: str = "satyrr") -> Satyrr:
+    """A shared :class:`Satyrr` with default options of ``plant`` (compiled once per
+    process)."""
+    if plant not in _DEFAULT:
+        _DEFAULT[plant] = Satyrr(SimOptions(plant=plant))
+    return _DEFAULT[plant]

@@ -74,8 +74,8 @@ class Run(NamedTuple):
 
     name: str
     seed: int
-    phys_lo: tuple[float, float, float, float]
-    phys_hi: tuple[float, float, float, float]
+    phys_lo: tuple[float, ...]  # over robot.params.AXES
+    phys_hi: tuple[float, ...]
     task: str = ""  # "" -> cfg.env.task
     method: str = ""  # "" -> cfg.method
     obs_mask: str = ""  # "" -> cfg.env.obs_mask (one of cfg.env.obs_masks when given)
@@ -554,6 +554,13 @@ def same_config(out_dir: str, cfg: TrainConfig, runs: list[Run]) -> bool:
     return have == json.loads(json.dumps(config_doc(cfg, runs)))
 
 
+def _axes(values) -> tuple[float, ...]:
+    """A run's parameter bound over robot.params.AXES; one written before torso_com_x
+    was a parameter (4 numbers) ran on the wip plant, whose offset is 0."""
+    values = tuple(float(v) for v in values)
+    return values + (0.0,) if len(values) == 4 else values
+
+
 def load_config(out_dir: str) -> tuple[TrainConfig, list[Run]]:
     """The TrainConfig and runs of a training directory (its config.json). Raises
     FileNotFoundError (no config.json) or ValueError/KeyError/TypeError (unreadable)."""
@@ -562,7 +569,7 @@ def load_config(out_dir: str) -> tuple[TrainConfig, list[Run]]:
     with open(os.path.join(out_dir, "config.json")) as f:
         doc = json.load(f)
     cfg = train_config_from_dict(doc["train_config"])
-    runs = [Run(r["name"], int(r["seed"]), tuple(r["phys_lo"]), tuple(r["phys_hi"]),
+    runs = [Run(r["name"], int(r["seed"]), _axes(r["phys_lo"]), _axes(r["phys_hi"]),
                 r.get("task", cfg.env.task), r.get("method", cfg.method),
                 r.get("obs_mask", cfg.env.obs_mask))
             for r in doc["runs"]]

@@ -60,7 +60,8 @@ from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv
 from hybrid_lmc_jax.evaluation.metrics import finalize
 from hybrid_lmc_jax.evaluation.rollout import make_rollout
 from hybrid_lmc_jax.methods import Method, get_method
-from hybrid_lmc_jax.robot import ParamBatch
+from hybrid_lmc_jax.robot.params import bounds as param_bounds
+from hybrid_lmc_jax.robot.params import draw as draw_params
 from hybrid_lmc_jax.training.buffer import (
     BufferState,
     buffer_init,
@@ -151,8 +152,8 @@ class TrainState:
     env_steps: jax.Array  # int32
     ep_return: jax.Array  # (num_envs,) running return of each env's episode
     ep_length: jax.Array  # (num_envs,)
-    phys_lo: jax.Array  # (4,) mass, gear, friction, com
-    phys_hi: jax.Array  # (4,)
+    phys_lo: jax.Array  # (5,) over robot.params.AXES
+    phys_hi: jax.Array  # (5,)
     task_id: jax.Array  # int32: the run's task, an index into the env's tasks
     lqr_on: jax.Array  # float32: does the run's method execute tau_LQR (sac vs sac_lqr)
     mask_id: jax.Array  # int32: the run's observation mask, an index into env obs_masks
@@ -217,12 +218,6 @@ def _example_transition(sz: Sizes) -> Transition:
     return Transition(jnp.zeros(sz.obs_dim), jnp.zeros(sz.act_dim), z, jnp.zeros(sz.obs_dim), z)
 
 
-def _draw_phys(key, lo, hi, n) -> ParamBatch:
-    u = jax.random.uniform(key, (n, 4))
-    p = lo + (hi - lo) * u
-    return ParamBatch(p[:, 0], p[:, 1], p[:, 2], p[:, 3])
-
-
 def _reset_pool(env, key, lo, hi, n, task_id, lqr_on, mask_id, stagger=False):
     """n fresh resets; ``stagger``: each starts at its own uniform tick (the first
     episodes, module docstring)."""
@@ -233,7 +228,7 @@ def _reset_pool(env, key, lo, hi, n, task_id, lqr_on, mask_id, stagger=False):
     def reset(k, p, t):
         return env.reset_with(k, p, None, None, task_id, lqr_on, mask_id, start_tick=t)
 
-    return jax.vmap(reset)(jax.random.split(k_reset, n), _draw_phys(k_phys, lo, hi, n), ticks)
+    return jax.vmap(reset)(jax.random.split(k_reset, n), draw_params(k_phys, lo, hi, n), ticks)
 
 
 def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi, task_id,
@@ -421,7 +416,7 @@ def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec):
     def evaluate(actor_params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key):
         n = cfg.eval_trials
         k_phys, k_trials = jax.random.split(key)
-        phys = _draw_phys(k_phys, phys_lo, phys_hi, n)
+        phys = draw_params(k_phys, phys_lo, phys_hi, n)
         acc, _ = run(actor_params, jax.random.split(k_trials, n), phys, None, None,
                      jnp.full((n,), task_id, jnp.int32), jnp.full((n,), lqr_on, jnp.float32),
                      jnp.full((n,), mask_id, jnp.int32))
@@ -499,14 +494,8 @@ def eval_summary(acc, env) -> dict:
 
 # ----------------------------------------------------------------------------- assembly
 def phys_range(cfg: TrainConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
-    env = cfg.env
-    if env.randomize is None:
-        p = jnp.asarray(env.params.as_tuple(), jnp.float32)
-        return p, p
-    r = env.randomize
-    lo = jnp.asarray([r.mass[0], r.gear[0], r.friction[0], r.com[0]], jnp.float32)
-    hi = jnp.asarray([r.mass[1], r.gear[1], r.friction[1], r.com[1]], jnp.float32)
-    return lo, hi
+    lo, hi = param_bounds(cfg.env.physical, cfg.env.randomize)
+    return jnp.asarray(lo), jnp.asarray(hi)
 
 
 def make_train(cfg: TrainConfig, batch_sharding=None) -> Trainer:

@@ -1,0 +1,57 @@
+"""Simulation options of the robot model, shared by both plants (``satyrr`` and ``wip``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+PLANTS = ("satyrr", "wip")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimOptions:
+    """MuJoCo options of the SATYRR model. Defaults are chosen for MJX speed.
+
+    plant: ``satyrr`` (default) the multi-body robot: two-link legs with a knee, a hip,
+        a torso whose CoM is off the axle-hip line (:mod:`hybrid_lmc_jax.robot.satyrr`);
+        ``wip`` the robot as its own reduced-order model: a rigid rod from axle to hip, the
+        torso on a height slide, every CoM on the axle-hip line
+        (:mod:`hybrid_lmc_jax.robot.wip_plant`), so that eq. (1) describes it exactly.
+    timestep: physics step in s (2 ms).
+    iterations / ls_iterations: constraint solver and line-search iterations. Two
+        frictional point contacts converge in a few Newton iterations.
+    wheel_torque_limit: N m a wheel (a choice: the paper gives none).
+    height_force_limit: N on the ``wip`` plant's torso slide (holds a 14 kg torso).
+    leg_kp / leg_kv: the ``satyrr`` plant's knee and hip joint servos (MuJoCo position
+        actuators: torque = kp (q_target - q) - kv qdot), N m/rad and N m s/rad.
+    leg_torque_limit: N m, the knee and hip servos' torque bound.
+    leg_actuator_mass: kg of the legs' 2.75 kg that sits at the hip (the hip and knee
+        actuators of both legs, the knee driven from there); the links share the rest.
+    case_com_axis: the torso axis along which Table II's "CoM" shifts the torso's centre
+        of mass: ``z`` (its vertical axis) or ``y`` (lateral); see
+        experiments/results/lqr_calibration.md for the evidence.
+    wheel_damping: viscous damping of the wheel joints in N m s/rad (0: eq. (1) has none).
+    friction: nominal wheel-floor sliding friction coefficient; the case's friction scales it.
+    """
+
+    timestep: float = 0.002
+    iterations: int = 4
+    ls_iterations: int = 8
+    integrator: str = "implicitfast"
+    wheel_torque_limit: float = 8.0
+    height_force_limit: float = 600.0
+    wheel_damping: float = 0.0
+    friction: float = 1.0
+    plant: str = "satyrr"
+    leg_kp: float = 400.0
+    leg_kv: float = 12.0
+    leg_torque_limit: float = 80.0
+    leg_actuator_mass: float = 2.0
+    case_com_axis: str = "z"
+
+    def __post_init__(self):
+        if self.plant not in PLANTS:
+            raise ValueError(f"unknown plant {self.plant!r}; choose one of {', '.join(PLANTS)}")
+        if self.case_com_axis not in ("x", "y", "z"):
+            raise ValueError(f"case_com_axis must be x, y or z, got {self.case_com_axis!r}")
+        if not (self.leg_kp > 0 and self.leg_kv >= 0 and self.leg_torque_limit > 0):
+            raise ValueError("leg_kp and leg_torque_limit must be > 0, leg_kv >= 0")
