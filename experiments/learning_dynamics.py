@@ -37,7 +37,8 @@ from hybrid_lmc_jax.methods import get_method  # noqa: E402
 from hybrid_lmc_jax.run_train import training_config  # noqa: E402
 
 NAME = "learning_dynamics"
-DEFAULT_LOG = os.path.join(C.ROOT, "experiments", "results", "gpu_h100_full", "logs",
+DEFAULT_LOG = os.path.join(C.ROOT, "experiments", "results", "wip_plant", "gpu_h100_full",
+                           "logs",
                            "training", "table2_hybrid_lmc")
 FRACTIONS = (1.0, 0.95, 0.6)  # of the LQR's position RMSE; 0.6: bench section 3's target
 

@@ -38,7 +38,8 @@ from hybrid_lmc_jax.robot import params as P  # noqa: E402
 GRID = dict(k_x=(-50, -100, -200, -400), k_theta=(-315, -600),
             k_xdot=(-40, -80, -160, -320), k_thetadot=(-40, -80, -160))
 QUICK_GRID = dict(k_x=(-100, -200), k_theta=(-315,), k_xdot=(-40, -160), k_thetadot=(-40,))
-TABLE2 = os.path.join(C.ROOT, "experiments", "results", "gpu_h100_full", "table2_benchmark.json")
+TABLE2 = os.path.join(C.ROOT, "experiments", "results", "wip_plant", "gpu_h100_full",
+                      "table2_benchmark.json")
 EVAL_TASKS = ("velocity", "position")
 # observation entries (hybrid_lmc_jax.envs.observation.OBS_NAMES)
 X, THETA, XDOT, THETADOT, X_DES, X_ERR_TM1, X_ERR_T = 0, 1, 2, 3, 7, 10, 11

@@ -16,7 +16,7 @@ import learning_dynamics as LD  # noqa: E402
 
 from hybrid_lmc_jax.training.trainer import TrainConfig  # noqa: E402
 
-LOGS = os.path.join(ROOT, "experiments", "results", "gpu_h100_full", "logs", "training")
+LOGS = os.path.join(ROOT, "experiments", "results", "wip_plant", "gpu_h100_full", "logs", "training")
 
 
 def _rec(steps, rmse, fell=0.0, var_pi=0.6, entropy=0.0, alpha=0.5):
