@@ -8,7 +8,7 @@ Five sections, each timed on whatever device JAX finds (warm-up and compilation 
    over ``vmap(env.step)`` of N envs created with ``reset_with`` over case 1; and, in the
    same run, of a bare two-wheel reference model (a free body on two sphere wheels, the
    same 2 ms step and solver options, an LQR on its pitch every physics step, as
-   DESIGN.md's throughput reference), scanned over the same number of physics steps.
+   docs/design.md's throughput reference), scanned over the same number of physics steps.
    env / reference is what the env's own work (torso slide, height/yaw PD, references,
    observation, reward, per-env model parameters) costs.
 2. ``updates``  updates/s of the vmapped ensemble: the trainer's own ``update_phase`` (a
@@ -548,7 +548,7 @@ def environment_record(info: dict, devices: int | None) -> dict:
 
 # ============================================================================ section 1
 class TwoWheelReference:
-    """The bare two-wheel reference of DESIGN.md: a free body (m0 of Table I at L above
+    """The bare two-wheel reference of docs/design.md: a free body (m0 of Table I at L above
     the axle, pitch inertia I0) on two hinged sphere wheels (radius r = 0.06 m, track
     w = 0.22 m, each half of m_w and I_w), total mass 7.23 kg; explicit wheel-floor contact
     pairs only; torque motors on the wheels; the timestep, integrator, solver iterations,

@@ -38,7 +38,7 @@ def test_linearization_other_parameters():
 def test_paper_gain_stable_in_documented_convention():
     rep = report(PAPER_K)
     assert rep.stable
-    assert rep.max_real == pytest.approx(-0.775, abs=0.01)  # DESIGN.md: about -0.78
+    assert rep.max_real == pytest.approx(-0.775, abs=0.01)  # docs/design.md: about -0.78
     # the printed sign of theta in eq. (1) (theta -> -theta) makes the same K unstable
     flipped = np.array(PAPER_K) * np.array([1, -1, 1, -1])
     assert np.max(closed_loop_eigs(flipped).real) > 0

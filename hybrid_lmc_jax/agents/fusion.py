@@ -10,7 +10,7 @@ eq. (3) is the product of Pi with the LQR's Gaussian H = N(mu_H, sigma_H^2), sig
 Everything is per action dimension (diagonal Gaussians) and in the policies' pre-tanh,
 normalized action units: the caller passes mu_H (the LQR action) in the same units.
 
-Methods (DESIGN.md): Hybrid LMC executes tau_LQR + tanh(sample of phi) (eq. (2),
+Methods (docs/design.md): Hybrid LMC executes tau_LQR + tanh(sample of phi) (eq. (2),
 Algorithm 1: a = H(a|s) + tanh(phi(a|s))); BCF executes tanh(sample of phi) alone. Both
 use ``hybrid_sample``; the additive tau_LQR of eq. (2) is the controller's job.
 """

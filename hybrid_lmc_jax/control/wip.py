@@ -1,6 +1,6 @@
 """Eq. (1) of the paper: the wheeled inverted pendulum (WIP) model, and its linearization.
 
-Sign convention (DESIGN.md): theta is positive when the torso leans forward and u is the
+Sign convention (docs/design.md): theta is positive when the torso leans forward and u is the
 horizontal force at the wheel contact, forward positive. Eq. (1) as printed has theta of
 the opposite sign; with theta -> -theta it reads
 

@@ -13,7 +13,7 @@ an ``mjx.Model``, and offers pure functions over it:
 * :meth:`Satyrr.init_data`, :meth:`Satyrr.step`, :meth:`Satyrr.measure` - initial state,
   one physics step, and the robot's measurements (what its encoders and IMU report).
 
-Measurement conventions (DESIGN.md): pitch ``theta`` is positive when the torso leans
+Measurement conventions (docs/design.md): pitch ``theta`` is positive when the torso leans
 forward (rotation about the world +y axis takes +z towards +x), read by the torso's IMU;
 ``x_w`` is the traversed distance as a robot computes it from its encoders and IMU,
 ``x_w = r * (mean wheel joint angle + shin pitch)``, the wheels' absolute roll times the

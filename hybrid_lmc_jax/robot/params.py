@@ -2,7 +2,7 @@
 
 Table I gives the robot as the paper's WIP model sees it. The four quantities that the
 paper varies (Table II, "Model Settings (Mass, Gear ratio, Friction, CoM)") are held in
-:class:`PhysicalParams`, a frozen, validated dataclass. Their reading (DESIGN.md):
+:class:`PhysicalParams`, a frozen, validated dataclass. Their reading (docs/design.md):
 
 * ``mass``     the upper-body (torso) link's mass in kg. Table I's m0 = 6.8 kg is the whole
                body above the wheels, so with the nominal torso of 4.05 kg the legs weigh

@@ -6,7 +6,7 @@
   buffer 1e6, 500 epochs (2e6 steps), 1,000 warm-up steps, 256x256 networks, M = 10.
 * ``fast`` (default): many envs, bigger batches and fewer, larger updates, for wall-clock
   to a good policy on one GPU; on a CPU the same shape with few envs. The accelerator
-  numbers were reasoned from DESIGN.md's measured H100 update throughput, then swept on
+  numbers were reasoned from docs/design.md's measured H100 update throughput, then swept on
   an H100 (experiments/fast_preset_sweep.py; six schedules over two sessions,
   experiments/results/wip_plant/gpu_h100_full/fast_preset_sweep*.md): G = 32 reached 0.95 x the
   LQR's position RMSE first (0.90-0.92 x in 55 s, against 1.05 x for this G = 16), one
