@@ -319,6 +319,7 @@ def misses_text(sc: dict) -> str:
 
 def plot(main: dict, path: str) -> None:
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -337,6 +338,11 @@ def plot(main: dict, path: str) -> None:
     ax.set(xscale="log", yscale="log", xlim=(lo, hi), ylim=(lo, hi),
            xlabel="paper's LQR (RMSE)", ylabel="ours, satyrr plant (RMSE)",
            title="LQR cells of Tables II and IV")
+    ticks = [0.02, 0.05, 0.1, 0.2, 0.5]
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_locator(matplotlib.ticker.FixedLocator(ticks))
+        axis.set_major_formatter(matplotlib.ticker.FixedFormatter([f"{t:g}" for t in ticks]))
+        axis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     handles, labels = ax.get_legend_handles_labels()
     uniq = dict(zip(labels, handles, strict=True))
     ax.legend(uniq.values(), uniq.keys(), fontsize=7, loc="upper left")
