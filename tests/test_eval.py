@@ -227,3 +227,15 @@ def test_exported_policies_act_as_policy_fn_and_ensemble_only(tmp_path):
                                     jax.tree.map(lambda x: x[:1], params), EnvConfig()))
     with pytest.raises(ValueError, match="ensemble-only applies"):
         E.exported_setup(lqr, ensemble_only=True)
+
+
+def test_the_wip_plant_reproduces_the_results_from_before_the_multi_body_plant():
+    """`hlmc eval --method lqr --task balance --case case1 --plant wip --json` gave these
+    numbers before the multi-body plant existed (5 trials, seed 0, 10 s); the plant is
+    kept for that. (Tasks 2 and 3 changed their reference ranges since, a task change.)"""
+    cfg, apply, params = E.lqr_setup(EnvConfig(task="balance", sim=SimOptions(plant="wip")))
+    res = E.evaluate_policy(cfg, apply, params, [get_case("case1", "wip")], trials=5, seed=0)
+    rmse = res.summary(0)["rmse"]
+    assert rmse["position"] == pytest.approx(0.0072011398, rel=1e-4)
+    assert rmse["velocity"] == pytest.approx(0.0176491889, rel=1e-4)
+    assert rmse["pitch"] == pytest.approx(0.0040140348, rel=1e-4)
