@@ -122,6 +122,9 @@ class TrainArgs:
     distributed: bool = opt(False, "join a multi-host JAX job first (jax.distributed."
                             "initialize: SLURM / Open MPI / JAX_COORDINATOR_ADDRESS); run "
                             "the same command on every host, process 0 writes the files")
+    video: bool | None = opt(None, "render DIR/clip.gif at the end: the best run's policy "
+                             "beside the LQR on the trial of hlmc eval --video (default: on "
+                             "a GPU)")
 
 
 def cmd_train(a: TrainArgs) -> int:
@@ -178,6 +181,16 @@ class EvalArgs:
                            "desired values for the first trial (like the paper's Fig. 5)",
                            metavar="PNG")
     devices: int | None = opt(None, "devices to split the trials over (mjx engine; default: all)")
+    video: str | None = opt(None, "render trial 0 (the --engine mujoco rollout, MuJoCo's "
+                            "renderer) to a .gif (or .mp4 with PyAV installed): a camera "
+                            "following the robot, x_des as a green stripe and pole, the time "
+                            "and position error", metavar="GIF|MP4")
+    compare: str | None = opt(None, "lqr: render the LQR on the same trial beside the "
+                              "policy (with --video)", choices=("lqr",))
+    video_size: tuple[float, ...] | None = opt(None, "pixels of one panel of --video "
+                                               "(default 480,360)", metavar="W,H",
+                                               parse=parse_floats(2, "--video-size"))
+    video_fps: int = opt(25, "frames per second of --video (to the nearest control tick)")
 
 
 def cmd_eval(a: EvalArgs) -> int:

@@ -161,6 +161,13 @@ def eval_command(a) -> int:
     if a.plant is not None:
         check_plant(a.plant)
     check_plot(a.plot)
+    check_output(a.video, "--video")
+    from hybrid_lmc_jax.evaluation.render import RenderError, video_options
+
+    try:  # the clip's options and an OpenGL backend, before any rollout
+        video = video_options(a.video, a.compare, a.method, a.video_size, a.video_fps)
+    except RenderError as e:
+        raise UserError(str(e)) from None
     policies = None if a.policy is None else (a.policy,)
     if policies:
         from hybrid_lmc_jax.export import resolve_policy_path
@@ -205,6 +212,12 @@ def eval_command(a) -> int:
                           None if setup.raw is None else setup.label))
     if a.plot:
         _info(f"wrote {a.plot}", a.json)
+    if a.video:
+        from hybrid_lmc_jax.evaluation.render import eval_clip
+
+        clip = _write(eval_clip, a.video, setup.method, setup.cfg, setup.raw, params, a.seed,
+                      gains, a.compare, a.ensemble_only, *video, what=a.video)
+        _info(clip.line(), a.json)
     return 0
 
 

@@ -112,17 +112,22 @@ def run_spec_and_env(trainer, run, actor_params=None):
     return spec, env_cfg, actor_params
 
 
-def finish_outputs(result, out: str) -> list[str]:
-    """Export each run's policy and draw the learning curve; returns the written paths."""
+def finish_outputs(result, out: str, video: bool | None = None) -> list[str]:
+    """Export each run's policy, draw the learning curve (the LQR on the same evaluation
+    trials dashed) and, with ``video`` (None: on a GPU), render DIR/clip.gif of the best
+    run's policy against the LQR; returns the written paths."""
+    import jax
+
     from hybrid_lmc_jax.export import export_policy
     from hybrid_lmc_jax.training.configio import to_dict
-    from hybrid_lmc_jax.training.logs import plot_learning_curve
+    from hybrid_lmc_jax.training.logs import lqr_baseline, plot_learning_curve
     from hybrid_lmc_jax.training.loop import run_state
     from hybrid_lmc_jax.training.trainer import selected_actor, selection_info
 
     prog, paths = result.program, []
     tr = prog.trainer
     many = len(prog.runs) > 1
+    best = (float("inf"), None)  # (selection score, policy file) of the best run
     for r, run in enumerate(prog.runs):
         d = os.path.join(out, run.name) if many else out
         os.makedirs(d, exist_ok=True)
@@ -135,12 +140,22 @@ def finish_outputs(result, out: str) -> list[str]:
               + (f"the best evaluation, at {sel['selected_env_steps']:,} env steps (score "
                  f"{sel['selected_score']:.4f})" if sel["selected"] != "final"
                  else f"the last step ({sel['selected_env_steps']:,}); no evaluation ran"))
+        if best[1] is None or sel.get("selected_score", float("inf")) < best[0]:
+            best = (sel.get("selected_score", float("inf")), paths[-1])
     metrics = os.path.join(out, "metrics.jsonl")
     if os.path.exists(metrics) and os.path.getsize(metrics) > 0:
         paths.append(plot_learning_curve(metrics, os.path.join(out, "learning_curve.png"),
                                          ys=("eval_return", "eval_rmse_position"),
                                          group="run" if many else None,
-                                         title=f"{tr.config.method} on {tr.config.env.task}"))
+                                         title=f"{tr.config.method} on {tr.config.env.task}",
+                                         baseline=lqr_baseline(prog)))
+    if (jax.default_backend() != "cpu") if video is None else video:
+        from hybrid_lmc_jax.evaluation.render import RenderError, policy_clip
+
+        try:
+            paths.append(policy_clip(best[1], os.path.join(out, "clip.gif")).path)
+        except RenderError as e:  # a finished training is not failed for its clip
+            print(f"no clip: {e}")
     return paths
 
 
@@ -190,6 +205,6 @@ def train_command(a) -> int:
         raise UserError(str(e)) from None
     if result.interrupted:
         return 130
-    for p in finish_outputs(result, out):
+    for p in finish_outputs(result, out, a.video):
         print(f"wrote {p}")
     return 0

@@ -300,19 +300,39 @@ def _load_records(source) -> list[dict]:
     return [json_record(r) for r in source]
 
 
-def _draw(ax, series, y: str, n_seeds: int) -> None:
-    """Mean line and a +-1 std band per group on one axis."""
+def _draw(ax, series, y: str, n_seeds: int) -> dict:
+    """Mean line and a +-1 std band per group on one axis; {group: line colour}."""
     if not series:
         ax.text(0.5, 0.5, f"no '{y}' values", ha="center", va="center", transform=ax.transAxes)
+    colors = {}
     for g, (xs, mean, std) in series.items():
         label = f"{g}" if g is not None else None
         (line,) = ax.plot(xs, mean, label=label, lw=1.5)
+        colors[g] = line.get_color()
         if n_seeds > 1:
             ax.fill_between(xs, mean - std, mean + std, color=line.get_color(), alpha=0.25, lw=0)
     ax.set_ylabel(y)
     ax.grid(True, alpha=0.3)
-    if any(g is not None for g in series):
-        ax.legend(fontsize="small")
+    return colors
+
+
+def _draw_baseline(ax, baseline: Sequence[Mapping], y: str, group: str | None, colors: dict,
+                   label: str) -> None:
+    """Each baseline record's value of `y` as a dashed horizontal line, in its group's
+    colour (grey without groups), labelled once."""
+    for rec in baseline:
+        v = rec.get(y)
+        if not (isinstance(v, int | float) and math.isfinite(v)):
+            continue
+        color = colors.get(rec.get(group), "0.3") if group else "0.3"
+        ax.axhline(float(v), ls="--", lw=1.2, color=color, label=label)
+        label = None
+
+
+def _baseline_records(baseline) -> list[dict]:
+    if baseline is None:
+        return []
+    return [json_record(r) for r in baseline]
 
 
 def plot_learning_curve(
@@ -322,14 +342,30 @@ def plot_learning_curve(
     ys: Sequence[str] = ("eval_return",),
     group: str | None = None,
     title: str | None = None,
+    baseline: Iterable[Mapping] | None = None,
+    baseline_label: str = "LQR",
 ) -> str:
     """Plot `ys` against `x` from a JSON-lines file or records, one panel per y; atomic PNG.
 
     Records carrying a ``seed`` key are averaged across seeds at equal `x`: the line is the
     mean and the band +-1 standard deviation over seeds. `group` (e.g. ``"method"``) draws
-    one line per value of that key. Non-finite and missing values are skipped. Returns
-    the path. Uses matplotlib's Agg canvas directly (no pyplot, no global backend change).
+    one line per value of that key. Non-finite and missing values are skipped. `baseline`:
+    records (e.g. the LQR's evaluation on the same trials, :func:`lqr_baseline`) whose
+    values of `ys` are drawn as dashed lines, one per record, in the colour of the group
+    the record names. Returns the path. Uses matplotlib's Agg canvas directly (no pyplot,
+    no global backend change).
     """
+    fig = learning_curve_figure(source, x, ys, group, title, baseline, baseline_label)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    return atomic_write_bytes(png_path, buf.getvalue())
+
+
+def learning_curve_figure(source, x: str = "env_steps", ys: Sequence[str] = ("eval_return",),
+                          group: str | None = None, title: str | None = None,
+                          baseline: Iterable[Mapping] | None = None,
+                          baseline_label: str = "LQR"):
+    """The matplotlib Figure of :func:`plot_learning_curve` (same arguments, no file)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -337,15 +373,45 @@ def plot_learning_curve(
     records = _load_records(source)
     if not any(y in r for r in records for y in ys):
         raise ValueError(f"no record has any of {list(ys)} (of {len(records)} records)")
+    base = _baseline_records(baseline)
     n_seeds = len({r.get("seed") for r in records if "seed" in r})
     fig = Figure(figsize=(6.4, 2.6 * len(ys) + 0.6), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(ys), 1, sharex=True, squeeze=False)[:, 0]
     for ax, y in zip(axes, ys, strict=True):
-        _draw(ax, _series(records, x, y, group), y, n_seeds)
+        colors = _draw(ax, _series(records, x, y, group), y, n_seeds)
+        _draw_baseline(ax, base, y, group, colors, f"{baseline_label} (same trials)")
+        if ax.get_legend_handles_labels()[1]:
+            ax.legend(fontsize="small")
     axes[-1].set_xlabel(x)
     suffix = f" (mean \u00b1 std over {n_seeds} seeds)" if n_seeds > 1 else ""
     fig.suptitle((title or "learning curve") + suffix, fontsize="medium")
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    return atomic_write_bytes(png_path, buf.getvalue())
+    return fig
+
+
+def lqr_baseline(program) -> list[dict]:
+    """The LQR on each run's own evaluation trials, one record per run: ``{"run",
+    "eval_return", "eval_rmse_position", ...}``. The trials are the training's: the eval
+    keys ``PRNGKey(10_000 + seed)`` of ``loop._build_program``, the run's case range,
+    task and mask, through the trainer's own ``evaluate`` of an ``lqr`` config (the
+    numbers of ``bench.lqr_evaluations``, without building and initializing a whole
+    program: one compiled rollout of ``eval_trials`` robots per run)."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from hybrid_lmc_jax.training.loop import run_arrays
+    from hybrid_lmc_jax.training.trainer import eval_summary, make_train
+
+    cfg = program.trainer.config
+    lcfg = dataclasses.replace(cfg, method="lqr", members=None)
+    runs = [r._replace(method="lqr") for r in program.runs]
+    tr = make_train(lcfg)
+    keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
+    lo, hi = (jnp.asarray([getattr(r, k) for r in runs], jnp.float32)
+              for k in ("phys_lo", "phys_hi"))
+    ev = jax.jit(jax.vmap(tr.evaluate, in_axes=(None, 0, 0, 0, 0, 0, 0)))
+    acc = jax.device_get(ev(None, lo, hi, *run_arrays(lcfg, runs), keys))
+    return [{"run": run.name, **eval_summary(jax.tree_util.tree_map(lambda x, i=i: x[i], acc),
+                                             tr.env)} for i, run in enumerate(runs)]
