@@ -56,6 +56,14 @@ def _gif(path):
     return im, im.n_frames
 
 
+def _total_ms(im) -> int:
+    total = 0
+    for i in range(im.n_frames):
+        im.seek(i)
+        total += im.info["duration"]
+    return total
+
+
 # ----------------------------------------------------------------------------- frames
 
 
@@ -95,6 +103,21 @@ def test_frames_follow_the_robot_and_show_the_time(tmp_path):
     assert not np.array_equal(first, np.asarray(im.convert("RGB")))
 
 
+def test_the_trace_is_trial_0_of_the_mujoco_engine_evaluation():
+    from hybrid_lmc_jax.evaluation.mujoco_engine import env_for, evaluate_mujoco, lqr_raw
+    from hybrid_lmc_jax.robot import get_case
+
+    cfg = _lqr_config(episode_time=0.5)
+    raw, params = lqr_raw(cfg), get_case("case2", "satyrr")
+    res = evaluate_mujoco(cfg, raw, [params], trials=3, seed=4, record=True)
+    n = env_for(cfg).episode_steps
+    tr = render.record_trace("lqr", env_for(cfg).robot, cfg, raw, params,
+                             render.trial_draws(cfg, 4, n), n)
+    assert len(tr.x) == n + 1 and not tr.fell
+    assert np.allclose(tr.x[1:], res.traj["x"][0, 0]) and np.allclose(tr.x_des[1:],
+                                                                     res.traj["x_des"][0, 0])
+
+
 def test_gif_writer_counts_its_frames(tmp_path):
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 255, (20, 30, 3), dtype=np.uint8) for _ in range(7)]
@@ -124,7 +147,10 @@ def test_the_pretrained_policy_beside_the_lqr_as_train_renders_it(tmp_path):
     path = str(tmp_path / "clip.gif")
     clip = render.policy_clip(resolve_policy_path("pretrained"), path, size=(48, 36), fps=5)
     im, n = _gif(path)
-    assert n == clip.frames == 51  # 10 s, a frame every 20 ticks
+    assert clip.frames == 51  # 10 s, a frame every 20 ticks
+    # Pillow merges a frame equal to the one before it into that one's duration (at this
+    # size the caption may be cut off): the file plays 51 frames' time in at most 51
+    assert n <= 51 and _total_ms(im) == 51 * 200
     assert im.size == (96, 36)
 
 

@@ -229,7 +229,7 @@ class Renderer:
         self.scene = mujoco.MjvScene(self.model, maxgeom=200)
         self.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0  # 2x faster without a GPU
         self.opt, self.cam = mujoco.MjvOption(), mujoco.MjvCamera()
-        self.cam.distance, self.cam.azimuth, self.cam.elevation = 1.9, 75.0, -10.0
+        self.cam.distance, self.cam.azimuth, self.cam.elevation = 1.5, 75.0, -8.0
         self.rect = mujoco.MjrRect(0, 0, width, height)
 
     def frame(self, qpos: np.ndarray, marker: tuple[np.ndarray, float],
@@ -238,12 +238,12 @@ class Renderer:
         x_des ``marker`` (world xy, heading) and the two-column ``caption`` top left."""
         self.data.qpos[:] = qpos
         mujoco.mj_forward(self.model, self.data)
-        self.cam.lookat[:] = (qpos[0], qpos[1], 0.3)
+        self.cam.lookat[:] = (qpos[0], qpos[1], 0.36)
         mujoco.mjv_updateScene(self.model, self.data, self.opt, None, self.cam,
                                mujoco.mjtCatBit.mjCAT_ALL, self.scene)
         self._marker(*marker)
         mujoco.mjr_render(self.rect, self.scene, self.con)
-        mujoco.mjr_overlay(mujoco.mjtFont.mjFONT_NORMAL, mujoco.mjtGridPos.mjGRID_TOPLEFT,
+        mujoco.mjr_overlay(mujoco.mjtFont.mjFONT_NORMAL, mujoco.mjtGridPos.mjGRID_BOTTOMLEFT,
                            self.rect, caption[0], caption[1], self.con)
         rgb = np.empty((self.size[1], self.size[0], 3), np.uint8)
         mujoco.mjr_readPixels(rgb, None, self.rect, self.con)
@@ -281,11 +281,12 @@ def marker(tr: Trace, i: int) -> tuple[np.ndarray, float]:
     return tr.qpos[i, :2] + (tr.x_des[i] - tr.x[i]) * heading, float(tr.yaw[i])
 
 
-def caption(tr: Trace, i: int) -> tuple[str, str]:
-    t = i * tr.control_dt
-    fell = " (fell)" if tr.fell and i == len(tr.x) - 1 else ""
+def caption(tr: Trace, k: int) -> tuple[str, str]:
+    """The caption at tick k: the controller, the time, x_des - x (held after a fall)."""
+    i = min(k, len(tr.x) - 1)
+    fell = f" (fell at {i * tr.control_dt:.2f} s)" if tr.fell and k >= i else ""
     return ("controller\ntime\nx_des - x",
-            f"{tr.label}{fell}\n{t:5.2f} s\n{tr.x_des[i] - tr.x[i]:+.3f} m")
+            f"{tr.label}{fell}\n{k * tr.control_dt:5.2f} s\n{tr.x_des[i] - tr.x[i]:+.3f} m")
 
 
 def frames(traces: Sequence[Trace], renderer: Renderer, n_steps: int, fps: int
@@ -297,7 +298,7 @@ def frames(traces: Sequence[Trace], renderer: Renderer, n_steps: int, fps: int
         panels = []
         for tr in traces:
             i = min(k, len(tr.x) - 1)
-            panels.append(renderer.frame(tr.qpos[i], marker(tr, i), caption(tr, i)))
+            panels.append(renderer.frame(tr.qpos[i], marker(tr, i), caption(tr, k)))
         yield np.concatenate(panels, axis=1)
 
 
@@ -310,7 +311,9 @@ def frame_ms(control_dt: float, fps: int) -> int:
 
 
 def write_gif(path: str, images: Iterable[np.ndarray], ms: int) -> int:
-    """An atomic, looping GIF of ``images`` (one palette, from the first); frame count."""
+    """An atomic, looping GIF of ``images`` (one palette, from the first); the frame count
+    given (Pillow stores a frame equal to the one before it as a longer duration of that
+    one; the caption's clock makes every frame of a clip differ)."""
     from PIL import Image
 
     from hybrid_lmc_jax.training.checkpoint import atomic_writer
