@@ -144,18 +144,23 @@ def finish_outputs(result, out: str, video: bool | None = None) -> list[str]:
             best = (sel.get("selected_score", float("inf")), paths[-1])
     metrics = os.path.join(out, "metrics.jsonl")
     if os.path.exists(metrics) and os.path.getsize(metrics) > 0:
+        try:  # a finished training is not failed for its baseline or its clip
+            base = lqr_baseline(prog)
+        except (RuntimeError, ValueError) as e:
+            base = None
+            print(f"learning curve without the LQR: {' '.join(str(e).split())[:200]}")
         paths.append(plot_learning_curve(metrics, os.path.join(out, "learning_curve.png"),
                                          ys=("eval_return", "eval_rmse_position"),
                                          group="run" if many else None,
                                          title=f"{tr.config.method} on {tr.config.env.task}",
-                                         baseline=lqr_baseline(prog)))
+                                         baseline=base))
     if (jax.default_backend() != "cpu") if video is None else video:
         from hybrid_lmc_jax.evaluation.render import RenderError, policy_clip
 
         try:
             paths.append(policy_clip(best[1], os.path.join(out, "clip.gif")).path)
-        except RenderError as e:  # a finished training is not failed for its clip
-            print(f"no clip: {e}")
+        except (RenderError, OSError, ValueError) as e:
+            print(f"no clip: {' '.join(str(e).split())[:200]}")
     return paths
 
 

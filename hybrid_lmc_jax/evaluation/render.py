@@ -7,9 +7,10 @@ rollout, which agrees with MJX's to a few percent), recording qpos at every tick
 robot stops at its fall and holds the fallen pose to the end. Every panel runs the same
 trial (the same lean, references and physical case). Frames are drawn headless in an
 OpenGL context of the backend :func:`gl_backend` picks (``MUJOCO_GL``; unset: EGL, else
-OSMesa): a camera following the robot from the side, a checkered floor, a green pole at
-the desired position x_des, and a caption with the controller's name, the time and the
-position error x_des - x. GIF is written by Pillow; MP4 needs PyAV (``pip install av``).
+OSMesa): a camera following the robot from the side, a floor with a grid under a sky, a
+green stripe and pole at the desired position x_des, and a caption with the controller's
+name, the clip's time and the position error x_des - x. GIF is written by Pillow; MP4
+needs PyAV (``pip install av``), an optional package.
 """
 
 from __future__ import annotations
@@ -195,8 +196,9 @@ def trial_draws(cfg, seed: int, n_steps: int):
 
 @functools.lru_cache(maxsize=4)
 def render_model(xml: str, width: int, height: int) -> mujoco.MjModel:
-    """The robot's MJCF with a checkered floor and an offscreen buffer of the frame's size
-    (visuals only: the qpos layout is the simulated model's)."""
+    """The robot's MJCF with a grid on the floor, a sky, a directional light and an
+    offscreen buffer of the frame's size (visuals only: the qpos layout is the simulated
+    model's)."""
     spec = mujoco.MjSpec.from_string(xml)
     spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
                      builtin=mujoco.mjtBuiltin.mjBUILTIN_FLAT, mark=mujoco.mjtMark.mjMARK_EDGE,
@@ -235,7 +237,7 @@ class Renderer:
     def frame(self, qpos: np.ndarray, marker: tuple[np.ndarray, float],
               caption: tuple[str, str]) -> np.ndarray:
         """(height, width, 3) uint8: the robot at ``qpos``, the camera on its axle, the
-        x_des ``marker`` (world xy, heading) and the two-column ``caption`` top left."""
+        x_des ``marker`` (world xy, heading) and the two-column ``caption`` bottom left."""
         self.data.qpos[:] = qpos
         mujoco.mj_forward(self.model, self.data)
         self.cam.lookat[:] = (qpos[0], qpos[1], 0.36)
