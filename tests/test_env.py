@@ -11,6 +11,7 @@ import pytest
 
 from hybrid_lmc_jax.control.lqr import PAPER_K
 from hybrid_lmc_jax.envs import MASKS, OBS_NAMES, EnvConfig, ParamRanges, SatyrrEnv, reward_eq6
+from hybrid_lmc_jax.envs.reward import reward_terms_eq6
 from hybrid_lmc_jax.robot import CASES, PhysicalParams
 from hybrid_lmc_jax.robot import params as P
 
@@ -22,9 +23,9 @@ def _rollout_fn(env, n_steps):
         st = jax.vmap(env.reset_with)(keys, phys)
 
         def body(s, k):
-            a = jax.random.uniform(k, (keys.shape[0], 1), minval=-1, maxval=1)
+            a = jax.random.uniform(k, (keys.shape[0], 1), minval=-1.2, maxval=1.2)
             s = jax.vmap(env.step)(s, a)
-            return s, (s.obs, s.reward, s.done)
+            return s, (s.obs, s.reward, s.done, s.metrics, a[:, 0], s.info["prev_tau"])
 
         ks = jax.random.split(keys[0], n_steps)
         return jax.lax.scan(body, st, ks)[1]
@@ -48,9 +49,17 @@ def test_every_task_and_case_reset_and_200_steps(task, csv_task):
     cases = [CASES[c] for c in ("case1", "case2", "case3")]
     phys = env.phys_batch(cases)
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
-    obs, rew, done = _rollout_fn(env, 200)(keys, phys)
+    obs, rew, done, metrics, a, prev_tau = _rollout_fn(env, 200)(keys, phys)
     assert obs.shape == (200, 3, 15) and rew.shape == (200, 3) and done.shape == (200, 3)
     assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
+    # eq. (6)'s three terms, in the step's metrics, sum to its reward on every tick
+    terms = [np.asarray(metrics[f"reward_{k}"]) for k in ("tracking", "in_band", "improving")]
+    np.testing.assert_array_equal(terms[0] + terms[1] + terms[2], rew)
+    np.testing.assert_array_equal(metrics["reward"], rew)
+    assert np.all(terms[0] <= 0) and set(np.unique(terms[1] + 2 * terms[2])) <= {0, 1, 2, 3}
+    # tau_phi: the learned torque executed, the action clipped to [-1, 1] (action_scale 1)
+    np.testing.assert_allclose(metrics["tau_phi"], np.clip(a, -1.0, 1.0), rtol=1e-6)
+    np.testing.assert_array_equal(metrics["tau_phi"], prev_tau[..., 1])
 
 
 def test_observation_entries_by_hand_over_3_scripted_steps():
@@ -125,6 +134,11 @@ def test_reward_eq6_by_hand():
     assert float(reward_eq6(0.5, 0.4, 0.3, 0.3, 0.2)) == pytest.approx(1 - 0.0316228, abs=1e-6)
     # pitch outside 0.35 band: only the tracking term, improving needs both
     assert float(reward_eq6(0.0, 0.0, 0.5, 0.0, 0.6)) == pytest.approx(-0.05, abs=1e-6)
+    # the terms one by one (the first case above): tracking, in band, improving
+    got = [float(v) for v in reward_terms_eq6(1.0, 0.8, 0.1, 0.7, 0.2)]
+    assert got == pytest.approx([-0.0223607, 1.0, 1.0], abs=1e-6)
+    got = [float(v) for v in reward_terms_eq6(0.5, 0.4, 0.3, 0.3, 0.2)]
+    assert got == pytest.approx([-0.0316228, 1.0, 0.0], abs=1e-6)
 
 
 def test_new_params_and_references_do_not_retrace():

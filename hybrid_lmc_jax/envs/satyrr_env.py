@@ -42,7 +42,7 @@ from hybrid_lmc_jax.control.lqr import PAPER_K
 from hybrid_lmc_jax.envs.dynamics import control_step
 from hybrid_lmc_jax.envs.observation import full_observation, mask_indices, push
 from hybrid_lmc_jax.envs.references import make_task
-from hybrid_lmc_jax.envs.reward import REWARD_K, reward_eq6
+from hybrid_lmc_jax.envs.reward import REWARD_K, REWARD_TERMS, reward_terms_eq6
 from hybrid_lmc_jax.robot import ParamBatch, ParamRanges, PhysicalParams, Satyrr, SimOptions
 from hybrid_lmc_jax.robot import params as P
 
@@ -216,7 +216,8 @@ class SatyrrEnv(Env):
         }
         obs = self._observe(meas, des, info)
         zero = jnp.zeros((), jnp.float32)
-        return State(data, obs, zero, zero, self._metrics(meas, des, zero, zero, zero, zero), info)
+        metrics = self._metrics(meas, des, zero, zero, zero, zero, (zero,) * 3, zero)
+        return State(data, obs, zero, zero, metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
         cfg, info = self.config, state.info
@@ -232,7 +233,9 @@ class SatyrrEnv(Env):
         new = self.robot.measure(data)
         des_new = self._desired(info["ref"], info["task_id"], t * cfg.control_dt)
         # eq. (6): err' compares the previous tick's state (meas) with the new target
-        reward = reward_eq6(des_new.q[0], new.x, new.theta, meas.x, meas.theta, cfg.reward_k)
+        terms = reward_terms_eq6(des_new.q[0], new.x, new.theta, meas.x, meas.theta,
+                                 cfg.reward_k)
+        reward = terms[0] + terms[1] + terms[2]  # reward_eq6, its terms kept for metrics
         fell = self._fell(data, new, des_new)
         trunc = jnp.where((t >= self.episode_steps) & (fell == 0), 1.0, 0.0)
         ex = des_new.q[0] - new.x
@@ -247,7 +250,8 @@ class SatyrrEnv(Env):
             "fell": fell,
         }
         obs = self._observe(new, des_new, info)
-        metrics = self._metrics(new, des_new, w.tau_c, reward, w.left, w.right)
+        metrics = self._metrics(new, des_new, w.tau_c, reward, w.left, w.right, terms,
+                                tau_phi)
         return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
                              done=fell, metrics=metrics, info=info)
 
@@ -296,14 +300,20 @@ class SatyrrEnv(Env):
         return fell.astype(jnp.float32)
 
     @staticmethod
-    def _metrics(meas, des: Desired, tau_c, reward, left, right) -> dict[str, jax.Array]:
+    def _metrics(meas, des: Desired, tau_c, reward, left, right, terms, tau_phi
+                 ) -> dict[str, jax.Array]:
+        """The tick's metrics: the state against its targets, the torques (tau_phi: the
+        learned torque executed, eq. (2)), eq. (6)'s reward and its three terms
+        (``reward_tracking``, ``reward_in_band``, ``reward_improving``: they sum to it)."""
         f = jnp.float32
+        parts = {f"reward_{n}": jnp.asarray(v, f) for n, v in zip(REWARD_TERMS, terms,
+                                                                   strict=True)}
         return {
             "x": meas.x.astype(f), "x_des": des.q[0], "xdot": meas.xdot.astype(f),
             "xdot_des": des.q[2], "theta": meas.theta.astype(f), "yaw": meas.yaw.astype(f),
             "yaw_des": jnp.asarray(des.yaw, f), "tau_c": jnp.asarray(tau_c, f),
             "reward": jnp.asarray(reward, f), "tau_left": jnp.asarray(left, f),
-            "tau_right": jnp.asarray(right, f),
+            "tau_right": jnp.asarray(right, f), "tau_phi": jnp.asarray(tau_phi, f), **parts,
         }
 
     def phys_batch(self, params: list[PhysicalParams]) -> ParamBatch:
