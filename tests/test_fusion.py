@@ -12,6 +12,7 @@ from hybrid_lmc_jax.agents import (
     mixture_moments,
     product_with_prior,
 )
+from hybrid_lmc_jax.agents.fusion import ensemble_weight, mixture_parts
 
 SHAPES = [(1,), (2,), (5, 1), (4, 3)]  # trailing (..., act_dim) shapes
 
@@ -172,3 +173,61 @@ def test_ensemble_mean_action_and_rank_checks():
         mixture_moments(jnp.zeros((3, 2)), jnp.ones((3, 1)))
     with pytest.raises(AssertionError):
         ensemble_mean_action(jnp.zeros(3))
+
+
+def test_variance_split_sums_to_var_pi_and_is_eq_5s_two_terms():
+    # the two terms of eq. (5): mean_m var_m and mean_m mu_m^2 - mu_Pi^2 (as printed)
+    rng = np.random.default_rng(3)
+    for M in (1, 2, 10):
+        mu, var = _members(rng, M, (50, 1))
+        mu_pi, var_members, disagreement = mixture_parts(jnp.asarray(mu), jnp.asarray(var))
+        m64 = mu.astype(np.float64)
+        np.testing.assert_allclose(var_members, var.astype(np.float64).mean(0), rtol=1e-6)
+        np.testing.assert_allclose(disagreement, (m64**2).mean(0) - m64.mean(0) ** 2,
+                                   rtol=1e-4, atol=1e-5)
+        _, var_pi = mixture_moments(jnp.asarray(mu), jnp.asarray(var))
+        np.testing.assert_allclose(np.asarray(var_members) + np.asarray(disagreement),
+                                   var_pi, rtol=1e-6)
+        assert np.all(np.asarray(disagreement) >= 0) and (M > 1 or not np.any(disagreement))
+
+
+def test_eq_3_weight_of_a_two_member_toy_by_hand():
+    # mu = (0.2, -0.4), var = (0.1, 0.3): mean variance 0.2, mu_Pi = -0.1,
+    # disagreement (0.04 + 0.16) / 2 - 0.01 = 0.09, var_Pi = 0.29,
+    # w = 0.4 / (0.4 + 0.29) = 0.579710
+    mu, var = jnp.asarray([[0.2], [-0.4]]), jnp.asarray([[0.1], [0.3]])
+    mu_pi, var_members, disagreement = mixture_parts(mu, var)
+    assert float(var_members[0]) == pytest.approx(0.2, abs=1e-7)
+    assert float(disagreement[0]) == pytest.approx(0.09, abs=1e-7)
+    w = ensemble_weight(var_members + disagreement)
+    assert float(w[0]) == pytest.approx(0.4 / 0.69, rel=1e-6)
+    # eq. (3)'s mean is w mu_Pi + (1 - w) mu_H
+    mu_phi, _ = product_with_prior(mu_pi, var_members + disagreement, jnp.asarray([0.5]))
+    assert float(mu_phi[0]) == pytest.approx(0.4 / 0.69 * -0.1 + 0.29 / 0.69 * 0.5, rel=1e-6)
+
+
+def test_fusion_signals_of_a_fused_policy_and_none_without_fusion():
+    from hybrid_lmc_jax.agents import SACConfig, ensemble_init, sac_init
+    from hybrid_lmc_jax.agents.ensemble import member_moments
+    from hybrid_lmc_jax.agents.networks import GaussianActor
+    from hybrid_lmc_jax.agents.policy import PolicySpec, fusion_signals
+    from hybrid_lmc_jax.methods import get_method
+
+    sac = SACConfig(hidden=(8,))
+    agent = ensemble_init(lambda k: sac_init(sac, k, obs_dim=4, act_dim=1),
+                          jax.random.key(0), 2)
+    obs = jnp.asarray([0.3, -0.2, 0.1, 0.5])
+    got = fusion_signals(PolicySpec(get_method("hybrid_lmc"), sac, sigma_h2=0.4))(
+        agent.actor_params, obs, jnp.float32(0.7))
+    mu, var = (np.asarray(x, np.float64)[:, 0] for x in member_moments(
+        GaussianActor(1, sac.hidden), agent.actor_params, obs))
+    var_pi = var.mean() + (mu**2).mean() - mu.mean() ** 2  # eq. (5) by hand, 2 members
+    assert float(got["var_pi"]) == pytest.approx(var_pi, rel=1e-5)
+    assert float(got["w"]) == pytest.approx(0.4 / (0.4 + var_pi), rel=1e-5)
+    assert float(got["var_members"] + got["var_disagreement"]) == pytest.approx(var_pi,
+                                                                                rel=1e-5)
+    for name in ("sac", "sac_lqr", "ddpg", "ddpg_lqr", "lqr"):
+        spec = PolicySpec(get_method(name), sac)
+        assert fusion_signals(spec)(agent.actor_params, obs, jnp.float32(0.7)) == {}
+    only = PolicySpec(get_method("bcf"), sac, ensemble_only=True)  # eq. (3) not executed
+    assert fusion_signals(only)(agent.actor_params, obs, jnp.float32(0.7)) == {}

@@ -46,6 +46,16 @@ def mixture_moments(mu_m: jax.Array, var_m: jax.Array,
     of the members in those proportions instead of the paper's uniform one (a one-hot
     weight gives that member's own moments; analysis only, the methods use uniform).
     """
+    mu_pi, var_members, disagreement = mixture_parts(mu_m, var_m, weights)
+    return mu_pi, jnp.maximum(var_members + disagreement, VAR_EPS)
+
+
+def mixture_parts(mu_m: jax.Array, var_m: jax.Array, weights: jax.Array | None = None
+                  ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(mu_Pi, mean_m var_m, mean_m mu_m^2 - mu_Pi^2): eq. (4)'s mean and the two terms of
+    eq. (5)'s variance, the members' mean variance and their disagreement (computed as
+    mean_m (mu_m - mu_Pi)^2, the same number without float cancellation); var_Pi is their
+    sum (:func:`mixture_moments` floors it at VAR_EPS). Arguments as mixture_moments'."""
     _check_members(mu_m, var_m)
     if weights is None:
         mean = functools.partial(jnp.mean, axis=0)
@@ -53,8 +63,13 @@ def mixture_moments(mu_m: jax.Array, var_m: jax.Array,
         w = jnp.reshape(weights / jnp.sum(weights), (-1,) + (1,) * (mu_m.ndim - 1))
         mean = lambda x: jnp.sum(w * x, axis=0)  # noqa: E731
     mu_pi = mean(mu_m)
-    var_pi = mean(var_m) + mean(jnp.square(mu_m - mu_pi))
-    return mu_pi, jnp.maximum(var_pi, VAR_EPS)
+    return mu_pi, mean(var_m), mean(jnp.square(mu_m - mu_pi))
+
+
+def ensemble_weight(var_pi: jax.Array, var_h=SIGMA_H2) -> jax.Array:
+    """w = sigma_H^2 / (sigma_H^2 + var_Pi): eq. (3)'s weight of the ensemble's mean,
+    mu_phi = w mu_Pi + (1 - w) mu_H (:func:`product_with_prior`)."""
+    return var_h / (var_h + var_pi)
 
 
 def product_with_prior(mu_pi: jax.Array, var_pi: jax.Array, mu_h: jax.Array,

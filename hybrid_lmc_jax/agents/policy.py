@@ -24,7 +24,14 @@ import jax.numpy as jnp
 
 from hybrid_lmc_jax.agents.ddpg import DDPGConfig, ddpg_act
 from hybrid_lmc_jax.agents.ensemble import member_moments, take_member
-from hybrid_lmc_jax.agents.fusion import SIGMA_H2, ensemble_mean_action, hybrid_sample
+from hybrid_lmc_jax.agents.fusion import (
+    SIGMA_H2,
+    VAR_EPS,
+    ensemble_mean_action,
+    ensemble_weight,
+    hybrid_sample,
+    mixture_parts,
+)
 from hybrid_lmc_jax.agents.networks import GaussianActor
 from hybrid_lmc_jax.agents.sac import SACConfig, sac_act
 from hybrid_lmc_jax.methods import Method
@@ -70,3 +77,28 @@ def policy_apply(spec: PolicySpec):
         return act(spec, params, obs, tau_lqr, key, deterministic=True)[0]
 
     return apply
+
+
+FUSION_SIGNALS = ("w", "var_pi", "var_members", "var_disagreement")
+"""What :func:`fusion_signals` reports per tick: eq. (3)'s w, eq. (5)'s var_Pi and its
+two terms."""
+
+
+def fusion_signals(spec: PolicySpec):
+    """``(params, obs, tau_lqr) -> {name: scalar}`` for one observation: eq. (3)'s ensemble
+    weight w = sigma_H^2 / (sigma_H^2 + var_Pi), var_Pi (eq. (5)) and its two terms, the
+    members' mean variance and their disagreement (:func:`fusion.mixture_parts`), averaged
+    over action dimensions. Methods that do not execute eq. (3) (no fusion, or BCF's
+    ``ensemble_only``) have none of them: the dict is empty."""
+    if spec.method.fusion != "fused" or spec.ensemble_only:
+        return lambda params, obs, tau_lqr: {}
+    actor = GaussianActor(spec.act_dim, spec.sac.hidden)
+
+    def signals(params, obs, tau_lqr):
+        del tau_lqr  # w does not depend on mu_H
+        _, var_members, disagreement = mixture_parts(*member_moments(actor, params, obs))
+        var_pi = jnp.maximum(var_members + disagreement, VAR_EPS)  # as mixture_moments
+        parts = (ensemble_weight(var_pi, spec.sigma_h2), var_pi, var_members, disagreement)
+        return {k: jnp.mean(v) for k, v in zip(FUSION_SIGNALS, parts, strict=True)}
+
+    return signals
