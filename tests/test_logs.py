@@ -161,3 +161,68 @@ def test_plot_writes_png_atomically(tmp_path, monkeypatch):
 def test_plot_rejects_missing_series(tmp_path):
     with pytest.raises(ValueError, match="eval_return"):
         plot_learning_curve([{"env_steps": 1}], tmp_path / "x.png")
+
+
+def signal_records(fused=True, learning_from=10_000, hot=False):
+    """Records of a training's chunks, as loop writes them (eq. (3)'s w only when fused);
+    ``hot``: a temperature that runs away (x 10 per 10k steps)."""
+    recs = []
+    for seed in range(2):
+        for step in range(0, 50_000, 10_000):
+            r = {"seed": seed, "env_steps": step, "learning": float(step >= learning_from),
+                 "alpha": (0.5 * 10 ** (step / 1e4 * hot)) if step >= learning_from else 0.0,
+                 "entropy": 0.1 * seed,
+                 "eval_return": 100.0, "eval_tau_phi_mean": 0.1, "eval_tau_phi_std": 0.3,
+                 "eval_reward_tracking": -1.0, "eval_reward_in_band": 90.0,
+                 "eval_reward_improving": 11.0}
+            if fused:
+                r.update(eval_w=0.3 + seed * 0.1, eval_var_pi=0.9, eval_var_members=0.8,
+                         eval_var_disagreement=0.1)
+            recs.append(r)
+    return recs
+
+
+def _titles(fig):
+    return [ax.get_title() for ax in fig.axes if ax.axison]
+
+
+def test_learning_signals_panels_and_the_skipped_ones():
+    from hybrid_lmc_jax.training.logs import learning_signals_figure
+
+    base = [{"eval_reward_in_band": 95.0, "eval_reward_tracking": -0.5}]
+    fig = learning_signals_figure(signal_records(), baseline=base)
+    titles = _titles(fig)
+    assert len(titles) == 8 and titles[0].startswith("eq. (3)") and titles[1].startswith(
+        "eq. (5)")
+    axes = {t.split(":")[0] if t.startswith("eq. (3)") else t: ax
+            for t, ax in zip(titles, fig.axes, strict=False)}
+    w = axes["eq. (3)"].get_lines()
+    assert len(w) == 1 and np.allclose(w[0].get_ydata(), 0.35)  # the mean over 2 seeds
+    (alpha,) = [ax for t, ax in axes.items() if t.startswith("temperature")]
+    assert np.all(alpha.get_lines()[0].get_xdata() >= 10_000)  # not the warm-up's zeros
+    assert alpha.get_yscale() == "linear"  # a calm temperature
+    assert axes["eq. (3)"].get_ylim() == (0.0, 1.0)
+    hot = learning_signals_figure(signal_records(hot=True))
+    assert [ax.get_yscale() for ax in hot.axes if ax.get_title().startswith("temp")] == ["log"]
+    in_band = axes["eq. (6) in-band indicator / episode"]
+    dashed = [ln for ln in in_band.get_lines() if ln.get_linestyle() == "--"]
+    assert len(dashed) == 1 and np.allclose(dashed[0].get_ydata(), 95.0)  # the LQR's
+    # without fusion (sac, ddpg, lqr, *_lqr): no w nor var_Pi panel, the rest kept
+    plain = _titles(learning_signals_figure(signal_records(fused=False)))
+    assert len(plain) == 6 and not any(t.startswith(("eq. (3)", "eq. (5)")) for t in plain)
+    ddpg = [{k: v for k, v in r.items() if k not in ("alpha", "entropy")}
+            for r in signal_records(fused=False)]
+    assert len(_titles(learning_signals_figure(ddpg))) == 4
+    with pytest.raises(ValueError, match="learning signal"):
+        learning_signals_figure(records())
+
+
+def test_learning_curve_writes_the_signals_beside_it_only_when_there_are_some(tmp_path):
+    plot_learning_curve(signal_records(), tmp_path / "learning_curve.png", ys="eval_return")
+    data = (tmp_path / "learning_signals.png").read_bytes()
+    assert data.startswith(PNG_SIGNATURE) and len(data) > 1000
+    other = tmp_path / "other"
+    plot_learning_curve(records(), other / "curve.png", ys="eval_return")
+    assert os.listdir(other) == ["curve.png"]
+    plot_learning_curve(signal_records(), other / "curve.png", ys="eval_return", signals=False)
+    assert os.listdir(other) == ["curve.png"]
