@@ -108,6 +108,88 @@ def _check_best_model(res):
     assert selection_info(ts, "final")["selected_env_steps"] == int(ts.env_steps)
 
 
+SIGNALS = ("eval_w", "eval_var_pi", "eval_var_members", "eval_var_disagreement",
+           "eval_tau_phi_mean", "eval_tau_phi_std", "eval_reward_tracking",
+           "eval_reward_in_band", "eval_reward_improving")
+FUSION_ONLY = ("eval_w", "eval_var_pi", "eval_var_members", "eval_var_disagreement")
+
+
+def test_evaluations_log_the_learning_signals(tmp_path, monkeypatch):
+    """Issue 25, "see it": every evaluation's record, in metrics.jsonl and TensorBoard,
+    carries eq. (3)'s w, var_Pi's two terms, alpha, the members' entropy, tau_phi's mean
+    and spread and eq. (6)'s terms (summing to the return); learning_signals.png is
+    drawn beside the learning curve; the LQR (no fusion) has no w nor var_Pi."""
+    from hybrid_lmc_jax.training.logs import (
+        learning_signals_figure,
+        lqr_baseline,
+        plot_learning_curve,
+        read_jsonl,
+    )
+
+    tb = []
+    monkeypatch.setattr(loop.TensorBoardLogger, "log", lambda self, step, rec: tb.append(rec))
+    runs, out = loop.make_runs(TINY), tmp_path / "run"
+    loop.train_loop(TINY, runs, str(out), progress=False, max_chunks=2, log=lambda s: None)
+    recs = read_jsonl(out / "metrics.jsonl")
+    assert len(recs) == len(tb) == 2
+    for r, logged in zip(recs, tb, strict=True):
+        for k in SIGNALS + ("alpha", "entropy"):
+            assert isinstance(r[k], float) and f"run/{k}" in logged, k
+        terms = r["eval_reward_tracking"] + r["eval_reward_in_band"] + r["eval_reward_improving"]
+        assert terms == pytest.approx(r["eval_return"], rel=1e-5, abs=1e-3)
+        assert r["eval_var_members"] + r["eval_var_disagreement"] == pytest.approx(
+            r["eval_var_pi"], rel=1e-5)
+        assert r["eval_var_disagreement"] >= 0 and r["eval_var_members"] > 0
+        # the mean of w = s / (s + var_Pi) over ticks is at least s / (s + mean var_Pi)
+        assert 0.4 / (0.4 + r["eval_var_pi"]) * (1 - 1e-5) <= r["eval_w"] < 1.0
+        assert abs(r["eval_tau_phi_mean"]) <= 1.0 and 0.0 < r["eval_tau_phi_std"] <= 1.0
+        assert r["alpha"] > 0 and r["learning"] == 1.0
+    base = lqr_baseline(SimpleNamespace(trainer=SimpleNamespace(config=TINY), runs=runs))
+    assert not any(k in base[0] for k in FUSION_ONLY)  # absent, not 0
+    assert base[0]["eval_tau_phi_mean"] == base[0]["eval_tau_phi_std"] == 0.0
+    assert base[0]["eval_reward_in_band"] > 0
+    plot_learning_curve(out / "metrics.jsonl", out / "learning_curve.png",
+                        ys=("eval_return", "eval_rmse_position"), baseline=base)
+    assert os.path.getsize(out / "learning_signals.png") > 1000
+    titles = [ax.get_title() for ax in learning_signals_figure(recs, baseline=base).axes]
+    assert sum(t.startswith(("eq. (3)", "eq. (5)", "eq. (6)")) for t in titles) == 5
+
+
+def test_eval_summary_learning_signals_by_hand():
+    """Two trials, three ticks, trial B falls on tick 2 (its tick 3 does not count)."""
+    from hybrid_lmc_jax.evaluation.metrics import accumulate, init_errors
+    from hybrid_lmc_jax.training.trainer import eval_summary
+
+    def tick(tau, terms):
+        z = jnp.zeros(2)
+        m = dict(x=z, x_des=z, xdot=z, xdot_des=z, theta=z, yaw=z, yaw_des=z,
+                 tau_phi=jnp.asarray(tau, jnp.float32))
+        return m | {f"reward_{k}": jnp.asarray(v, jnp.float32)
+                    for k, v in zip(("tracking", "in_band", "improving"), terms, strict=True)}
+
+    ticks = [(tick([0.5, -1.0], ([-0.1, -0.2], [1, 1], [1, 0])), [0.2, 0.6], [0, 0]),
+             (tick([0.5, 1.0], ([-0.1, -0.3], [1, 0], [0, 1])), [0.3, 0.4], [0, 1]),
+             (tick([-1.0, 9.0], ([-0.2, -9.0], [1, 9], [1, 9])), [0.4, 9.0], [0, 1])]
+    acc = init_errors((2,), ("w",))
+    for m, w, done in ticks:
+        reward = m["reward_tracking"] + m["reward_in_band"] + m["reward_improving"]
+        acc = accumulate(acc, m, reward, jnp.asarray(done, jnp.float32),
+                         {"w": jnp.asarray(w, jnp.float32)})
+    s = eval_summary(acc, SimpleNamespace(episode_steps=3))
+    # alive ticks: A 1-3, B 1-2; per-trial sums then the mean over the two trials
+    assert s["eval_reward_tracking"] == pytest.approx((-0.4 - 0.5) / 2)
+    assert s["eval_reward_in_band"] == pytest.approx((3 + 1) / 2)
+    assert s["eval_reward_improving"] == pytest.approx((2 + 1) / 2)
+    assert s["eval_return"] == pytest.approx(s["eval_reward_tracking"] + 2.0 + 1.5)
+    taus = np.array([0.5, 0.5, -1.0, -1.0, 1.0])  # the 5 alive ticks
+    assert s["eval_tau_phi_mean"] == pytest.approx(taus.mean())
+    assert s["eval_tau_phi_std"] == pytest.approx(taus.std(), rel=1e-6)
+    assert s["eval_w"] == pytest.approx(np.mean([0.2, 0.3, 0.4, 0.6, 0.4]))
+    assert "eval_var_pi" not in s
+    plain = eval_summary(init_errors((2,)), SimpleNamespace(episode_steps=3))
+    assert not any(k in plain for k in SIGNALS)  # a rollout without learning signals
+
+
 def test_keep_best_keeps_only_strictly_better_scores():
     params = {"w": jnp.zeros((2, 3))}
     ts = SimpleNamespace(agent=SimpleNamespace(actor_params=params), best_actor=params,
@@ -351,14 +433,17 @@ def test_batched_evaluations_equal_one_at_a_time(tmp_path, monkeypatch):
         1, 2, 3, 4]
     for a, b in zip(one.records, three.records, strict=True):
         assert a["env_steps"] == b["env_steps"] and a["reward"] == b["reward"]
-        for k in ("eval_return", "eval_rmse_position", "eval_fell"):
+        for k in ("eval_return", "eval_rmse_position", "eval_fell", "eval_w",
+                  "eval_reward_improving", "eval_tau_phi_std"):
             np.testing.assert_allclose(b[k], a[k], rtol=1e-5, atol=1e-7, err_msg=k)
     walls = [r["wall_s"] for r in three.records]
     assert walls == sorted(walls)
     assert walls[2] - walls[1] >= 1.0  # chunk 3's wall_s counts its batch's evaluations
-    for f in ("best_score", "best_env_steps"):
-        np.testing.assert_allclose(np.asarray(getattr(three.state, f)),
-                                   np.asarray(getattr(one.state, f)), rtol=1e-6)
+    # the best score is an eval_rmse_position above: the same tolerance (the batched
+    # program vmaps the evaluation over actors, which XLA may round differently)
+    np.testing.assert_array_equal(three.state.best_env_steps, one.state.best_env_steps)
+    np.testing.assert_allclose(np.asarray(three.state.best_score),
+                               np.asarray(one.state.best_score), rtol=1e-5)
     for a, b in zip(_leaves(one.state.best_actor), _leaves(three.state.best_actor),
                     strict=True):
         np.testing.assert_allclose(b, a, rtol=1e-6)

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 from hybrid_lmc_jax.evaluation.metrics import RunningErrors, accumulate, init_errors
 
 PolicyApply = Callable[[object, jax.Array, jax.Array, jax.Array], jax.Array]
+SignalsFn = Callable[[object, jax.Array, jax.Array], dict]
 
 
 def lqr_policy(params, obs, tau_lqr, key) -> jax.Array:
@@ -33,7 +34,7 @@ def _freeze(done_before, new, old):
 
 
 def make_rollout(env, policy_apply: PolicyApply, n_steps: int | None = None,
-                 record: bool = False):
+                 record: bool = False, signals: SignalsFn | None = None):
     """A function ``run(params, keys, phys, ref_params, gains, task_id, lqr_on)`` over a
     leading batch axis.
 
@@ -44,6 +45,11 @@ def make_rollout(env, policy_apply: PolicyApply, n_steps: int | None = None,
     config); mask_id: (B,) observation-mask indices into the env's ``obs_masks`` or None.
     Returns (RunningErrors of shape (B,),
     per-tick metrics stacked (T, B) if ``record`` else None). Not jitted: wrap it.
+
+    ``signals`` (e.g. ``policy.fusion_signals(spec)``): ``(params, obs, tau_lqr) -> {name:
+    scalar}`` for one robot, evaluated on the observation each action is taken on; given,
+    the RunningErrors' ``signals`` sum them with eq. (6)'s terms and tau_phi over the
+    alive ticks (:func:`metrics.finalize_signals`); None: no learning signals.
     """
     steps = env.episode_steps if n_steps is None else n_steps
 
@@ -54,17 +60,21 @@ def make_rollout(env, policy_apply: PolicyApply, n_steps: int | None = None,
         k_reset, k_act = jax.vmap(lambda k: tuple(jax.random.split(k)))(keys)
         state = reset(k_reset, phys, ref_params, gains, task_id, lqr_on, mask_id)
         act = jax.vmap(policy_apply, in_axes=(None, 0, 0, 0))
+        sig = None if signals is None else jax.vmap(signals, in_axes=(None, 0, 0))
+        names = None if sig is None else tuple(
+            jax.eval_shape(sig, params, state.obs, state.info["tau_lqr"]))
 
         def tick(carry, _):
             st, acc, k = carry
             k, kt = jax.vmap(lambda x: tuple(jax.random.split(x)))(k)
             a = act(params, st.obs, st.info["tau_lqr"], kt)
+            fusion = None if sig is None else sig(params, st.obs, st.info["tau_lqr"])
             nxt = jax.vmap(env.step)(st, a)
-            acc2 = accumulate(acc, nxt.metrics, nxt.reward, nxt.done)
+            acc2 = accumulate(acc, nxt.metrics, nxt.reward, nxt.done, fusion)
             nxt = _freeze(acc.fell, nxt, st)
             return (nxt, acc2, k), (nxt.metrics if record else None)
 
-        carry = (state, init_errors((b,)), k_act)
+        carry = (state, init_errors((b,), names), k_act)
         (_, acc, _), traj = jax.lax.scan(tick, carry, None, length=steps)
         return acc, traj
 

@@ -54,10 +54,10 @@ from hybrid_lmc_jax.agents import (
     select_one_mask,
 )
 from hybrid_lmc_jax.agents.fusion import SIGMA_H2
-from hybrid_lmc_jax.agents.policy import PolicySpec, act, policy_apply
+from hybrid_lmc_jax.agents.policy import PolicySpec, act, fusion_signals, policy_apply
 from hybrid_lmc_jax.agents.sac import Transition
 from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv
-from hybrid_lmc_jax.evaluation.metrics import finalize
+from hybrid_lmc_jax.evaluation.metrics import finalize, finalize_signals
 from hybrid_lmc_jax.evaluation.rollout import make_rollout
 from hybrid_lmc_jax.methods import Method, get_method
 from hybrid_lmc_jax.robot.params import bounds as param_bounds
@@ -410,8 +410,10 @@ def chunk(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState):
 # ----------------------------------------------------------------------------- evaluation
 def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec):
     """Deterministic evaluation on ``eval_trials`` fixed trials of the run's case range
-    (the same trials at every evaluation, so curves are comparable)."""
-    run = make_rollout(env, policy_apply(spec))
+    (the same trials at every evaluation, so curves are comparable), with the learning
+    signals (eq. (6)'s terms, tau_phi, and eqs. (3)-(5)'s w and var_Pi for fused methods;
+    :func:`eval_summary`)."""
+    run = make_rollout(env, policy_apply(spec), signals=fusion_signals(spec))
 
     def evaluate(actor_params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key):
         n = cfg.eval_trials
@@ -482,6 +484,12 @@ def selection_info(ts: TrainState, select: str) -> dict:
 
 
 def eval_summary(acc, env) -> dict:
+    """One run's evaluation record: return, RMSEs, falls, and the learning signals of
+    :func:`metrics.finalize_signals` prefixed ``eval_`` (``eval_reward_tracking`` /
+    ``_in_band`` / ``_improving``: eq. (6)'s terms per episode, summing to eval_return;
+    ``eval_tau_phi_mean`` / ``_std``; fused methods only: ``eval_w``, eq. (3)'s
+    sigma_H^2 / (sigma_H^2 + var_Pi), ``eval_var_pi`` = ``eval_var_members`` +
+    ``eval_var_disagreement``, eq. (5)'s two terms; means over the ticks)."""
     tm = finalize(acc, env.episode_steps)
     import numpy as np
 
@@ -489,7 +497,8 @@ def eval_summary(acc, env) -> dict:
             "eval_rmse_position": float(np.mean(tm.rmse[..., 0])),
             "eval_rmse_velocity": float(np.mean(tm.rmse[..., 1])),
             "eval_rmse_pitch": float(np.mean(tm.rmse[..., 2])),
-            "eval_fell": float(np.mean(tm.fell)), "eval_lasted": float(np.mean(tm.lasted))}
+            "eval_fell": float(np.mean(tm.fell)), "eval_lasted": float(np.mean(tm.lasted)),
+            **{f"eval_{k}": v for k, v in finalize_signals(acc).items()}}
 
 
 # ----------------------------------------------------------------------------- assembly
