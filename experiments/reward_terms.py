@@ -7,8 +7,10 @@ Eq. (6) (hybrid_lmc_jax/envs/reward.py) is the sum of three terms per 100 Hz tic
     improving 1(|err x| < |err' x|) 1(|err theta| < |err' theta|)
 
 This script rolls out the LQR alone and any exported policies (``--policy NPZ ...``) on
-one task and case, records every tick, recomputes the three terms from the recorded
-trajectory (checked against the env's own reward), and reports per controller: the mean
+one task and case, records every tick, reads the three terms from the env's metrics
+(``reward_tracking``, ``reward_in_band``, ``reward_improving``; a trajectory without them
+has them recomputed, ticks 1..T-1), checks their sum against the env's own reward, and
+reports per controller: the mean
 of each term per tick, the fraction of ticks on which ``improving`` fires, the episode
 return and the position RMSE. It answers whether a higher return means better tracking
 under eq. (6), or whether return is earned by the indicators. Every controller is scored
@@ -46,26 +48,37 @@ def parse_args(argv=None) -> argparse.Namespace:
 def terms_of(traj: dict, alive: np.ndarray) -> dict:
     """Mean per tick of the three terms of eq. (6), from recorded trajectories (trials, T).
 
-    Ticks 1..T-1 that count (``alive``): tick 0's err' needs the reset state, which the
-    trajectory does not hold. Also returns the largest difference between the terms' sum
-    and the env's own reward on those ticks (a check of this reconstruction)."""
+    The env's own terms (its metrics ``reward_<term>``) on every tick that counts
+    (``alive``); a trajectory without them has them recomputed on ticks 1..T-1 (tick 0's
+    err' needs the reset state, which the trajectory does not hold). Also returns the
+    largest difference between the terms' sum and the env's reward on those ticks and
+    ``terms_from`` ("env" or "recomputed")."""
+    env_terms = all(f"reward_{k}" in traj for k in TERMS)
+    first = 0 if env_terms else 1
+    per_tick = ({k: np.asarray(traj[f"reward_{k}"], np.float64) for k in TERMS} if env_terms
+                else _recomputed(traj))
+    mask = alive[:, first:]
+    n = max(int(mask.sum()), 1)
+    out = {k: float((v * mask).sum() / n) for k, v in per_tick.items()}
+    diff = (sum(per_tick.values()) - np.asarray(traj["reward"], np.float64)[:, first:])[mask]
+    out["max_abs_diff_to_env_reward"] = float(np.max(np.abs(diff), initial=0.0))
+    out["terms_from"] = "env" if env_terms else "recomputed"
+    out["return_per_trial"] = float((np.asarray(traj["reward"]) * alive).sum() / len(alive))
+    return out
+
+
+def _recomputed(traj: dict) -> dict:
+    """The three terms on ticks 1..T-1, recomputed from x, theta and x_des."""
     from hybrid_lmc_jax.envs.reward import PITCH_BAND, POSITION_BAND, REWARD_K
 
     x, th, xd = (np.asarray(traj[k], np.float64) for k in ("x", "theta", "x_des"))
     ex, eth = (xd - x)[:, 1:], -th[:, 1:]
     ex_p, eth_p = (xd[:, 1:] - x[:, :-1]), -th[:, :-1]
-    per_tick = {
+    return {
         "tracking": -np.sqrt((REWARD_K[0] * ex) ** 2 + (REWARD_K[1] * eth) ** 2),
         "in_band": ((np.abs(ex) < POSITION_BAND) & (np.abs(eth) < PITCH_BAND)).astype(float),
         "improving": ((np.abs(ex) < np.abs(ex_p)) & (np.abs(eth) < np.abs(eth_p))).astype(float),
     }
-    mask = alive[:, 1:]
-    n = max(int(mask.sum()), 1)
-    out = {k: float((v * mask).sum() / n) for k, v in per_tick.items()}
-    diff = (sum(per_tick.values()) - np.asarray(traj["reward"], np.float64)[:, 1:])[mask]
-    out["max_abs_diff_to_env_reward"] = float(np.max(np.abs(diff), initial=0.0))
-    out["return_per_trial"] = float((np.asarray(traj["reward"]) * alive).sum() / len(x))
-    return out
 
 
 def controllers(args) -> list[tuple[str, tuple]]:
@@ -121,9 +134,15 @@ def render(args, rows: dict, discussion: str = "(to be written)\n") -> str:
                      f"{r['improving']:.3f} | {r['return_per_trial']:.1f} | "
                      f"{r['position_rmse']:.3f} | {r['pitch_rmse']:.3f} | {r['fell']:g} |")
     diff = max(r["max_abs_diff_to_env_reward"] for r in rows.values())
-    lines += ["", f"The terms recomputed from the trajectories differ from the env's reward "
-              f"by at most {diff:.2g} per tick (ticks 1..T-1; tick 0 needs the reset state).",
-              "",
+    if all(r.get("terms_from") == "env" for r in rows.values()):
+        check = (f"The terms are the env's own (its metrics reward_tracking, reward_in_band, "
+                 f"reward_improving, every tick); their sum differs from the env's reward by "
+                 f"at most {diff:.2g} per tick.")
+    else:
+        check = (f"The terms recomputed from the trajectories differ from the env's reward "
+                 f"by at most {diff:.2g} per tick (ticks 1..T-1; tick 0 needs the reset "
+                 f"state).")
+    lines += ["", check, "",
               "## Discussion", "", discussion]
     return "\n".join(lines)
 

@@ -72,3 +72,19 @@ def test_render_keeps_a_written_discussion(tmp_path):
                                common.keep_section(str(md), "Discussion", "(to be written)\n"))
     assert "## Discussion\n\nMeasured by hand." in text
     assert "| LQR | -0.0100 | 1.000 | 0.400 | 1390.0 | 0.100 | 0.050 | 0 |" in text
+
+
+def test_the_envs_own_terms_are_read_when_the_trajectory_has_them():
+    traj = _traj(np.random.default_rng(2))
+    alive = np.ones(traj["x"].shape, bool)
+    alive[1, 20:] = False
+    parts = reward_terms._recomputed(traj)  # ticks 1..T-1; tick 0's terms made up below
+    for k, v in parts.items():
+        traj[f"reward_{k}"] = np.concatenate([np.full((3, 1), 0.5), v], axis=1)
+    traj["reward"][:, 0] = 1.5  # tick 0: the three made-up terms' sum
+    out = reward_terms.terms_of(traj, alive)
+    assert out["terms_from"] == "env" and out["max_abs_diff_to_env_reward"] < 1e-5
+    n = alive.sum()
+    assert np.isclose(out["in_band"], (traj["reward_in_band"] * alive).sum() / n)
+    assert reward_terms.terms_of({k: traj[k] for k in ("x", "x_des", "theta", "reward")},
+                                 alive)["terms_from"] == "recomputed"
