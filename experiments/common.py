@@ -275,15 +275,17 @@ def size_mode(sz: Size, quick: bool) -> str:
 
 
 def header(title: str, sz: Size, quick: bool, wall_s: float, train_s: float = 0.0,
-           mode: str | None = None, trains: bool = True) -> str:
+           mode: str | None = None, trains: bool = True, plant: str | None = None) -> str:
     """``train_s``: the trainings' chunks over all invocations (Trained.train_s, summed),
     which differs from ``wall_s`` when finished or stopped trainings were reused. ``mode``
     replaces the size line (full / reduced / quick) for runs that are not a table's;
     ``trains=False`` (a script that only evaluates) leaves out the training lines."""
     dev = jax.devices()[0]
     mode = mode or size_mode(sz, quick)
+    plant = plant or EnvConfig().plant
     return (f"# {title}\n\n"
-            f"- mode: {mode}\n- device: {len(jax.devices())} x {dev.device_kind} "
+            f"- mode: {mode}\n- plant: {plant} (docs/design.md)\n"
+            f"- device: {len(jax.devices())} x {dev.device_kind} "
             f"({jax.default_backend()}), host {platform.node() or 'unknown'}\n"
             f"- commit: {git_commit()}\n"
             f"- date: {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}\n"

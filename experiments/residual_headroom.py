@@ -15,6 +15,14 @@ the tables' trials (``common.evaluate_grid``):
    ``obs`` from the observation alone (the position-error history's last difference
    over one control tick), what the actor network sees. Both are linear in their inputs.
 
+3. Constant residuals tau_phi = b (a bias, the simplest correction of a steady offset),
+   b on a grid inside the bound, on Tasks 1-3 x cases 1-3: how much of the LQR's
+   position error a constant alone removes (the multi-body plant's LQR settles away from
+   its target; the WIP plant's does not).
+
+Rows of Table II and the shipped policy appear only where they ran on the plant
+evaluated here.
+
     python experiments/residual_headroom.py [--quick]
 """
 
@@ -66,6 +74,44 @@ def gain_change_policy(k_prior, action_scale: float, control_dt: float, source: 
     return apply
 
 
+BIASES = np.round(np.linspace(-1.0, 1.0, 21), 3)  # action units (x action_scale N m)
+QUICK_BIASES = np.asarray([-0.5, 0.0, 0.5])
+
+
+def constant_policy(b, obs, tau_lqr, key):
+    """tau_phi = b (action units): the same torque at every tick."""
+    del obs, tau_lqr, key
+    return jnp.reshape(b, (1,)).astype(jnp.float32)
+
+
+def bias_cells(env_cfg, biases: np.ndarray, trials: int) -> dict:
+    """Each constant residual on Tasks 1-3 x cases: position / pitch RMSE, lasted."""
+    cells = C.evaluate_grid(env_cfg, None, np.asarray(biases, np.float32), [1.0] * len(biases),
+                            C.TASKS, trials=trials, policy=constant_policy)
+    return {"bias": [float(b) for b in biases],
+            **{t: {c: {"position": cells.rmse[:, a, k, :, 0].mean(-1).tolist(),
+                       "pitch": cells.rmse[:, a, k, :, 2].mean(-1).tolist(),
+                       "lasted": cells.lasted[:, a, k].mean(-1).tolist()}
+                   for k, c in enumerate(C.CASE_NAMES)} for a, t in enumerate(C.TASKS)}}
+
+
+def bias_table(bc: dict, action_scale: float) -> str:
+    """Per task and case: the LQR (b = 0), the best constant, and its cut."""
+    b = np.asarray(bc["bias"])
+    zero = int(np.argmin(np.abs(b)))
+    lines = ["| task | case | LQR position (m) | best b (N m) | position (m) | x LQR | "
+             "pitch x LQR |", "|---|---|---|---|---|---|---|"]
+    for t in C.TASKS:
+        for c in C.CASE_NAMES:
+            r = bc[t][c]
+            pos = np.where(np.asarray(r["lasted"]) > 0.999, r["position"], np.inf)
+            i = int(np.argmin(pos))
+            lines.append(f"| {t} | {c} | {r['position'][zero]:.3f} | {b[i] * action_scale:+.1f} | "
+                         f"{r['position'][i]:.3f} | {r['position'][i] / r['position'][zero]:.2f} | "
+                         f"{r['pitch'][i] / r['pitch'][zero]:.2f} |")
+    return "\n".join(lines)
+
+
 def gain_grid(grid: dict, k_paper) -> np.ndarray:
     """The paper's gain first, then every combination of the grid's entries."""
     rows = [tuple(k_paper)] + [g for g in itertools.product(*grid.values())
@@ -94,6 +140,8 @@ def pretrained_cell(env_cfg, trials: int) -> dict | None:
     try:
         loaded = load_policy("pretrained")
     except ValueError:
+        return None
+    if loaded.env_config.plant != env_cfg.plant:  # trained on the other plant
         return None
     _, apply, params, _ = exported_setup(loaded, task="velocity", tasks=())
     batched = jax.tree_util.tree_map(lambda x: np.asarray(x)[None], params)
@@ -133,11 +181,15 @@ def residual_cells(env_cfg, k_paper, picked: dict, trials: int) -> dict:
     return out
 
 
-def table2_hybrid() -> dict | None:
-    """Table II's full-size Hybrid LMC and LQR position cells (gpu_h100_full), if present."""
+def table2_hybrid(plant: str) -> dict | None:
+    """Table II's full-size Hybrid LMC and LQR position cells (gpu_h100_full), if present
+    and run on ``plant`` (a file without a plant ran on the wip plant)."""
     try:
-        t = json.load(open(TABLE2))["table"]
+        doc = json.load(open(TABLE2))
+        t = doc["table"]
     except (OSError, ValueError, KeyError):
+        return None
+    if doc.get("plant", "wip") != plant:
         return None
     return {m: {task: {c: t[task][c]["position"][m]["mean"] for c in C.CASE_NAMES}
                 for task in EVAL_TASKS} for m in ("lqr", "hybrid_lmc")}
@@ -216,9 +268,11 @@ def main(argv=None) -> int:
     pre = pretrained_cell(sweep_env, sz.trials)
     picked = pick(sweep)
     cells = residual_cells(env_cfg, env_cfg.lqr_gains, picked, sz.trials)
+    bc = bias_cells(env_cfg, QUICK_BIASES if a.quick else BIASES, sz.trials)
     wall = time.monotonic() - t0
-    t2 = None if a.quick else table2_hybrid()
+    t2 = None if a.quick else table2_hybrid(env_cfg.plant)
     doc = dict(sweep=sweep, pretrained=pre, picked=picked, cells=cells, table2=t2, trials=sz.trials,
+               biases=bc, plant=env_cfg.plant,
                episode_time=sz.episode_time, action_scale=env_cfg.action_scale,
                wall_s=wall, quick=a.quick)
     C.write(a.out_dir, "residual_headroom.json", json.dumps(doc, indent=1) + "\n")
@@ -229,7 +283,7 @@ def main(argv=None) -> int:
     text = (C.header("Residual headroom: hand-made residuals within the action bound",
                      sz, a.quick, wall, mode=("QUICK (CPU smoke run, not a result)" if a.quick
                                               else "full-size evaluation, no training"),
-                     trains=False)
+                     trains=False, plant=env_cfg.plant)
             + f"\nAction bound: |tau_phi| <= {env_cfg.action_scale:g} N m (the env clips "
               f"every policy's action). Trials: {sz.trials} per cell, the tables' keys.\n\n"
             + "## 1. The LQR alone with other gains (Task 2, case 1)\n\n"
@@ -240,7 +294,11 @@ def main(argv=None) -> int:
             + sweep_table(sweep, pre) + "\n\n"
             + "## 2. Gain-change residuals on the paper's LQR (position RMSE, m; x LQR)\n\n"
             + "".join(f"- {k}: K_g = {[int(v) for v in g]}\n" for k, g in picked.items())
-            + "\n" + cells_table(cells, t2) + "\n\n## Discussion\n\n" + discussion)
+            + "\n" + cells_table(cells, t2) + "\n\n"
+            + "## 3. Constant residuals tau_phi = b on the paper's LQR\n\n"
+            + f"b on {len(bc['bias'])} values in [-1, 1] x {env_cfg.action_scale:g} N m; the "
+              "best b of each cell (no fall) and its position and pitch RMSE x the LQR's.\n\n"
+            + bias_table(bc, env_cfg.action_scale) + "\n\n## Discussion\n\n" + discussion)
     C.write(a.out_dir, "residual_headroom.md", text)
     print(f"wrote {md}")
     return 0

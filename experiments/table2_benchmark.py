@@ -373,7 +373,7 @@ def main(argv=None) -> int:
     C.write(a.out_dir, "table2_benchmark.md", "\n".join(parts))
     C.write(a.out_dir, "table2_benchmark.json", json.dumps(
         {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
-         "train_s": train_s, "groups_here": list(groups),
+         "train_s": train_s, "groups_here": list(groups), "plant": C.EnvConfig().plant,
          "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick},
         indent=1) + "\n")
     print(f"wrote {md_path} ({wall:.0f} s)")
