@@ -32,7 +32,7 @@ test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" tests $(ARGS)
 
 train: $(STAMP)
-	$(VENV)/bin/hlmc train --method hybrid_lmc --task velocity --out runs/default $(ARGS)
+	$(VENV)/bin/hlmc train --method hybrid_lmc --task velocity --video --out runs/default $(ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check hybrid_lmc_jax tests experiments
