@@ -253,19 +253,49 @@ def plot_tracking(res, path, dt):
     _save(fig, path)
 
 
-def plot_curves(records, path, task_names=("velocity", "balance")):
-    """Fig. 6 (a, b): evaluation return against env steps, mean and spread over seeds."""
+def lqr_curve_baseline(sz, tasks=("velocity", "balance")) -> list[dict]:
+    """The LQR on the trainings' own evaluation trials (``logs.lqr_baseline``: the eval
+    keys of each seed, the run's task and case), one record per (task, seed) with its
+    ``task`` and ``seed``: the trials every method's curve of that task and seed was
+    evaluated on (the table's cells use other trials). No training: the runs only name
+    the trials."""
+    from types import SimpleNamespace
+
+    from hybrid_lmc_jax.training.logs import lqr_baseline
+
+    cfg = C.train_config("sac", C.TASKS, sz)
+    runs = loop.make_runs(cfg, sz.seeds, tasks=tuple(tasks), methods=("sac",))
+    base = lqr_baseline(SimpleNamespace(trainer=SimpleNamespace(config=cfg), runs=runs))
+    return [{**b, "task": r.task, "seed": r.seed} for r, b in zip(runs, base, strict=True)]
+
+
+def baseline_mean(baseline, y: str, seeds, **match) -> list[dict]:
+    """One record: the mean of ``y`` over the baseline records of ``seeds`` that match
+    ``match`` (the curves' mean is over the same seeds); [] when none has it."""
+    vals = [b[y] for b in baseline or () if b.get("seed") in seeds
+            and all(b.get(k) == v for k, v in match.items()) and y in b]
+    return [{y: float(np.mean(vals))}] if vals else []
+
+
+def curves_figure(records, task_names=("velocity", "balance"), baseline=None):
+    """Fig. 6 (a, b): evaluation return against env steps, mean and spread over seeds, and
+    the LQR's return on the same evaluation trials dashed (``baseline``: records of
+    :func:`lqr_curve_baseline`)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from hybrid_lmc_jax.training.logs import draw_baseline
+
     fig, axes = plt.subplots(1, len(task_names), figsize=(6 * len(task_names), 4))
     for ax, task, tag in zip(np.atleast_1d(axes), task_names, "ab", strict=False):
+        seeds = set()
         for m in METHOD_ORDER[1:]:
             rs = [r for r in records if r.get("method") == m and r.get("task") == task
                   and "eval_return" in r]
             if not rs:
                 continue
+            seeds |= {r.get("seed") for r in rs}
             steps = sorted({r["env_steps"] for r in rs})
             ys = np.array([[r["eval_return"] for r in rs if r["env_steps"] == s] for s in steps],
                           dtype=object)
@@ -274,11 +304,22 @@ def plot_curves(records, path, task_names=("velocity", "balance")):
             hi = np.array([np.max(y) for y in ys])
             ax.plot(steps, mean, label=NAMES[m])
             ax.fill_between(steps, lo, hi, alpha=0.2)
+        draw_baseline(ax, baseline_mean(baseline, "eval_return", seeds, task=task),
+                      "eval_return")
         ax.set_title(f"({tag}) {task}: evaluation return")
         ax.set_xlabel("env steps per run")
         ax.legend(fontsize=7)
     fig.tight_layout()
+    return fig
+
+
+def plot_curves(records, path, task_names=("velocity", "balance"), baseline=None):
+    """:func:`curves_figure` written to ``path`` (PNG)."""
+    import matplotlib.pyplot as plt
+
+    fig = curves_figure(records, task_names, baseline)
     _save(fig, path)
+    plt.close(fig)
 
 
 def _save(fig, path):
@@ -352,7 +393,8 @@ def main(argv=None) -> int:
     dt = res["lqr"]["cells"].dt
     os.makedirs(a.out_dir, exist_ok=True)
     plot_tracking(res, os.path.join(a.out_dir, "fig5_tracking.png"), dt)
-    plot_curves(records, os.path.join(a.out_dir, "fig6ab_learning_curves.png"))
+    plot_curves(records, os.path.join(a.out_dir, "fig6ab_learning_curves.png"),
+                baseline=lqr_curve_baseline(sz))
     wall = time.monotonic() - t0
     md_path = os.path.join(a.out_dir, "table2_benchmark.md")
     discussion = C.keep_section(md_path, "Discussion", DEFAULT_DISCUSSION)
@@ -368,7 +410,8 @@ def main(argv=None) -> int:
     for i, task in enumerate(C.TASKS):
         parts.append(f"## Task {i + 1}: {task}\n\n{markdown_table(table, task)}\n")
     parts += ["## Summary\n\n" + facts(table),
-              "Figures: fig5_tracking.png (Fig. 5), fig6ab_learning_curves.png (Fig. 6 a, b).\n",
+              "Figures: fig5_tracking.png (Fig. 5), fig6ab_learning_curves.png (Fig. 6 a, b; "
+              "dashed: the LQR on the curves' evaluation trials).\n",
               "## Discussion\n\n" + discussion]
     C.write(a.out_dir, "table2_benchmark.md", "\n".join(parts))
     C.write(a.out_dir, "table2_benchmark.json", json.dumps(

@@ -52,7 +52,7 @@ def run(sz, work):
         results[mask]["lasted"] = float(cells.lasted[idx].mean())
         records[mask] = [r for r in tr.records if r.get("obs_mask") == mask]
     results["lqr"] = lqr_reference(tr.env_config, sz)
-    return results, records, tr.train_s
+    return results, records, tr.train_s, curve_baseline(tr)
 
 
 def lqr_reference(env_config, sz) -> dict:
@@ -80,23 +80,52 @@ def table(results) -> str:
     return "\n".join(lines)
 
 
-def plot(records, path):
+def curve_baseline(tr) -> list[dict]:
+    """The LQR on each run's own evaluation trials (``logs.lqr_baseline``), one record
+    per run with its ``seed``: the trials the curves were evaluated on (the table's cells
+    use other trials)."""
+    from hybrid_lmc_jax.training.logs import lqr_baseline
+
+    return [{**b, "seed": r.seed} for r, b in zip(tr.runs, lqr_baseline(tr.program),
+                                                  strict=True)]
+
+
+def figure(records, baseline=None):
+    """Fig. 6 (c): each observation's evaluation return against env steps (mean, min-max
+    over seeds) and the LQR's on the same evaluation trials dashed (``baseline``: records
+    of :func:`curve_baseline`, averaged over the curves' seeds)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from hybrid_lmc_jax.training.logs import draw_baseline
+
     fig, ax = plt.subplots(figsize=(6.5, 4))
+    seeds = set()
     for mask, label in ABLATIONS:
         rs = [r for r in records[mask] if "eval_return" in r]
+        seeds |= {r.get("seed") for r in rs}
         steps = sorted({r["env_steps"] for r in rs})
         ys = [[r["eval_return"] for r in rs if r["env_steps"] == s] for s in steps]
         ax.plot(steps, [np.mean(y) for y in ys], label=label)
         ax.fill_between(steps, [np.min(y) for y in ys], [np.max(y) for y in ys], alpha=0.2)
+    vals = [b["eval_return"] for b in baseline or () if b.get("seed") in seeds]
+    if vals:
+        draw_baseline(ax, [{"eval_return": float(np.mean(vals))}], "eval_return")
     ax.set_title("(c) ablation: evaluation return (velocity task)")
     ax.set_xlabel("env steps per run")
     ax.legend(fontsize=8)
     fig.tight_layout()
+    return fig
+
+
+def plot(records, path, baseline=None):
+    """:func:`figure` written to ``path`` (PNG)."""
+    import matplotlib.pyplot as plt
+
+    fig = figure(records, baseline)
     _save(fig, path)
+    plt.close(fig)
 
 
 def main(argv=None) -> int:
@@ -104,9 +133,9 @@ def main(argv=None) -> int:
     sz = C.size(a.quick, a.seeds, a.steps, a.trials)
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table3")
     t0 = time.monotonic()
-    results, records, train_s = run(sz, work)
+    results, records, train_s, baseline = run(sz, work)
     os.makedirs(a.out_dir, exist_ok=True)
-    plot(records, os.path.join(a.out_dir, "fig6c_ablation_curves.png"))
+    plot(records, os.path.join(a.out_dir, "fig6c_ablation_curves.png"), baseline)
     wall = time.monotonic() - t0
     md = os.path.join(a.out_dir, "table3_ablation.md")
     full = results["full"]["velocity"]["position"]["mean"]
@@ -123,7 +152,8 @@ def main(argv=None) -> int:
         "Cells: ours (mean ± std over seeds) [the paper's value; the LQR's from its Table "
         "II]. Trained on the velocity task, case 1; evaluated on case 1.\n",
         table(results) + "\n",
-        "## Summary\n\n" + summary, "Figure: fig6c_ablation_curves.png (Fig. 6 c).\n",
+        "## Summary\n\n" + summary, "Figure: fig6c_ablation_curves.png (Fig. 6 c; "
+        "dashed: the LQR on the curves' evaluation trials).\n",
         "## Discussion\n\n" + C.keep_section(md, "Discussion", "(to be written)\n")])
     C.write(a.out_dir, "table3_ablation.md", text)
     C.write(a.out_dir, "table3_ablation.json", json.dumps(

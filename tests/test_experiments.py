@@ -228,3 +228,23 @@ def test_iteration_profile_solver_iterations_reach_the_env():
     one = bench.train_config(P.plan_for(True, 1), "sac")
     assert one.env.sim.iterations == 1 and cfg.env.sim.iterations == 4
     assert T.env_for(one).robot.mj_model.opt.iterations == 1
+
+
+def test_table3_curves_draw_the_lqr_on_the_curves_trials_dashed():
+    """Issue 27, item 3: Fig. 6 (c) carries the LQR's return on the curves' evaluation
+    trials (mean over the curves' seeds) as a dashed, labelled line."""
+    import matplotlib.pyplot as plt
+    import table3_ablation as T3
+
+    records = {m: [{"seed": s, "env_steps": n, "eval_return": 1.0 + s + n}
+                   for s in (0, 1) for n in (100, 200)] for m, _ in T3.ABLATIONS}
+    base = [{"seed": 0, "eval_return": 2.0}, {"seed": 1, "eval_return": 4.0},
+            {"seed": 5, "eval_return": 99.0}]
+    fig = T3.figure(records, base)
+    try:
+        (ax,) = fig.axes
+        (line,) = [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
+        assert line.get_label() == "LQR (same trials)"
+        assert line.get_ydata()[0] == pytest.approx(3.0)
+    finally:
+        plt.close(fig)

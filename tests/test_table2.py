@@ -81,3 +81,61 @@ def test_table2_best_method_ranks_fallen_methods_last():
     for m in METHOD_ORDER:
         cell[m]["fell_trials"] = 1
     assert T2.best_method(cell) == "ddpg"  # all fell: the lowest RMSE
+
+
+def _curve_records(methods, tasks, seeds=(0, 1), steps=(100, 200)):
+    return [{"method": m, "task": t, "seed": s, "env_steps": n, "eval_return": 10.0 + s + n / 100}
+            for m in methods for t in tasks for s in seeds for n in steps]
+
+
+def _dashed(ax):
+    return [ln for ln in ax.get_lines() if ln.get_linestyle() == "--"]
+
+
+def test_table2_curves_draw_the_lqr_on_the_curves_trials_dashed():
+    """Issue 27, item 3: Fig. 6 (a, b) carries the LQR's return on the same evaluation
+    trials (the mean over the curves' seeds) as one dashed line a panel, labelled."""
+    import matplotlib.pyplot as plt
+    import table2_benchmark as T2
+
+    records = _curve_records(("sac", "hybrid_lmc"), ("velocity",)) + _curve_records(
+        ("sac",), ("balance",), seeds=(0,))
+    base = [{"task": t, "seed": s, "eval_return": v} for t, s, v in
+            (("velocity", 0, 4.0), ("velocity", 1, 6.0), ("velocity", 7, 99.0),
+             ("balance", 0, 3.0), ("balance", 1, 99.0))]
+    fig = T2.curves_figure(records, baseline=base)
+    try:
+        for ax, want in zip(fig.axes, (5.0, 3.0), strict=True):  # seeds 0-1; seed 0 only
+            (line,) = _dashed(ax)
+            assert line.get_label() == "LQR (same trials)"
+            assert line.get_ydata()[0] == pytest.approx(want)
+            assert "LQR (same trials)" in [t.get_text() for t in ax.get_legend().get_texts()]
+    finally:
+        plt.close(fig)
+    fig = T2.curves_figure(records)  # without a baseline: no dashed line
+    try:
+        assert not any(_dashed(ax) for ax in fig.axes)
+    finally:
+        plt.close(fig)
+
+
+def test_table2_lqr_curve_baseline_names_each_runs_task_and_seed(monkeypatch):
+    """The baseline is logs.lqr_baseline of runs naming the trainings' trials: one record
+    per (task, seed), each tagged with its run's task and seed."""
+    import common as C
+    import table2_benchmark as T2
+
+    from hybrid_lmc_jax.training import logs
+
+    seen = {}
+
+    def fake(program):
+        seen["runs"] = program.runs
+        return [{"run": r.name, "eval_return": float(i)} for i, r in enumerate(program.runs)]
+
+    monkeypatch.setattr(logs, "lqr_baseline", fake)
+    base = T2.lqr_curve_baseline(C.size(True, 2, 800, 2))
+    assert sorted((b["task"], b["seed"]) for b in base) == sorted(
+        (r.task, r.seed) for r in seen["runs"])
+    assert {b["task"] for b in base} == {"velocity", "balance"}
+    assert len({b["seed"] for b in base}) == 2

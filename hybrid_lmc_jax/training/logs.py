@@ -316,10 +316,11 @@ def _draw(ax, series, y: str, n_seeds: int) -> dict:
     return colors
 
 
-def _draw_baseline(ax, baseline: Sequence[Mapping], y: str, group: str | None, colors: dict,
-                   label: str) -> None:
+def draw_baseline(ax, baseline: Sequence[Mapping], y: str, group: str | None = None,
+                  colors: Mapping | None = None, label: str = "LQR (same trials)") -> None:
     """Each baseline record's value of `y` as a dashed horizontal line, in its group's
-    colour (grey without groups), labelled once."""
+    colour (grey without groups), labelled once. The experiments' curves use it too."""
+    colors = colors or {}
     for rec in baseline:
         v = rec.get(y)
         if not (isinstance(v, int | float) and math.isfinite(v)):
@@ -393,7 +394,7 @@ def learning_curve_figure(source, x: str = "env_steps", ys: Sequence[str] = ("ev
     axes = fig.subplots(len(ys), 1, sharex=True, squeeze=False)[:, 0]
     for ax, y in zip(axes, ys, strict=True):
         colors = _draw(ax, _series(records, x, y, group), y, n_seeds)
-        _draw_baseline(ax, base, y, group, colors, f"{baseline_label} (same trials)")
+        draw_baseline(ax, base, y, group, colors, f"{baseline_label} (same trials)")
         if ax.get_legend_handles_labels()[1]:
             ax.legend(fontsize="small")
     axes[-1].set_xlabel(x)
@@ -471,7 +472,7 @@ def learning_signals_figure(source, x: str = "env_steps", group: str | None = No
         _draw_panel(ax, updated if kind == "update" else records, x, keys, group, palette,
                     n_seeds)
         if kind == "baseline":
-            _draw_baseline(ax, _baseline_records(baseline), keys[0][0], group, palette,
+            draw_baseline(ax, _baseline_records(baseline), keys[0][0], group, palette,
                            f"{baseline_label} (same trials)")
         ax.set_title(name, fontsize="medium")
         if ax.get_legend_handles_labels()[1]:
