@@ -1,7 +1,7 @@
 """What XLA compiler options do to the trainer's compile time and its time per chunk.
 
-Bench section 4 (session 9, H200) spent 36.0 of ours' 44.0 s to brax's return compiling
-(init 7 s + chunk 29 s on the H100), and the iteration profile (session 10, H100) found
+Bench section 4 (H200, commit 0f6f683) spent 36.0 of ours' 44.0 s to brax's return compiling
+(init 7 s + chunk 29 s on the H100), and the iteration profile (H100, commit cd4e85d) found
 the env step launch-bound: ~2,900 kernels per 512-env tick, 3.8 ms of device work in an
 11.9 ms (traced) iteration. Two kinds of option address these: less autotuning at compile
 time (``xla_gpu_autotune_level``, ``xla_gpu_enable_triton_gemm``) and CUDA-graph command

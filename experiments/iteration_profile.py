@@ -1,6 +1,6 @@
 """Where a training iteration's time goes: ours' collect + update, piece by piece.
 
-Bench section 4 (an H200, session 9) found brax's SAC loop 18 % faster per env step than
+Bench section 4 (an H200, commit 0f6f683) found brax's SAC loop 18 % faster per env step than
 ours on the same env with the same update-to-data ratio (74.1k against 62.9k env steps/s
 at 512 envs, 16 gradient steps of batch 256 per 512 env steps), and ours' compilation 36
 of its 44 s to the common return. This script splits one iteration of that configuration
