@@ -18,18 +18,36 @@ automatic temperature. Choices the paper leaves open:
 
 Terminations vs truncations: ``Transition.discount`` is 0 at a fall and 1 otherwise, so a
 time-limit truncation still bootstraps from Q(s', a').
+
+Which policy a member's losses take their actions from, in the fused methods (Algorithm 1
+says "Update ... policy ... based on SAC" and is silent on it), two readings:
+
+- ``own`` (default, ``fused=None``): each member is a SAC agent on its own: the critic
+  target's a', the actor loss's a and the temperature's log pi are those of the member's
+  own tanh-Gaussian pi_m, although the buffer holds the executed (fused) actions.
+- ``fused`` (:class:`FusedPolicy`): a member's actions in all three losses are samples of
+  the executed policy phi of eq. (3) (the mixture of eqs. (4)-(5) over the M members with
+  this member's output live and the others' fixed, times the LQR prior N(mu_H, sigma_H^2)),
+  so its gradient is that of the executed action: a member sees that eq. (3) passes only
+  w = sigma_H^2 / (sigma_H^2 + var_Pi) of its mean to the wheels. Needs mu_H of s and s'
+  in the batch (``Transition.mu_h``, ``next_mu_h``).
+
+``SACConfig.alpha_max`` optionally bounds the temperature (None: unbounded, as Haarnoja
+et al.; the BCF run of Table II had one member's alpha diverge).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
+from hybrid_lmc_jax.agents.ensemble import member_moments
+from hybrid_lmc_jax.agents.fusion import mixture_moments, product_with_prior
 from hybrid_lmc_jax.agents.networks import (
     Critic,
     GaussianActor,
@@ -43,7 +61,9 @@ class Transition(NamedTuple):
 
     obs (B, obs_dim), action (B, act_dim) in normalized units [-1, 1] (the executed
     policy part), reward (B,), next_obs (B, obs_dim), discount (B,): 0 where s' is a
-    termination (fall), 1 otherwise (including time-limit truncation).
+    termination (fall), 1 otherwise (including time-limit truncation). mu_h, next_mu_h
+    (B, act_dim): the LQR prior's mean at s and s' (tau_LQR / action_scale), stored only
+    for the ``fused`` reading of the losses (module docstring); None otherwise.
     """
 
     obs: jax.Array
@@ -51,6 +71,8 @@ class Transition(NamedTuple):
     reward: jax.Array
     next_obs: jax.Array
     discount: jax.Array
+    mu_h: jax.Array | None = None
+    next_mu_h: jax.Array | None = None
 
 
 def check_transition(batch: Transition) -> None:
@@ -86,9 +108,24 @@ class SACConfig:
     critic_dtype: str = "float32"
     """Compute dtype of the critics' matmuls: "float32" or "bfloat16" (parameters, Adam and
     the losses stay float32; the actor, which is exported, is always float32)."""
+    alpha_max: float | None = None
+    """Upper bound on the temperature alpha after each step (None: unbounded)."""
 
     def __post_init__(self):
         compute_dtype(self.critic_dtype)  # ValueError naming the choices
+        if self.alpha_max is not None and not self.alpha_max > 0:
+            raise ValueError(f"alpha_max must be > 0 or None, got {self.alpha_max}")
+
+
+class FusedPolicy(NamedTuple):
+    """The executed policy phi of eq. (3) that a member's losses act with in the ``fused``
+    reading (module docstring): ``actor_params`` of all M members (stacked, taken before
+    the step; only this member's live parameters get a gradient), the member's index, and
+    sigma_H^2."""
+
+    actor_params: Any
+    member: jax.Array
+    var_h: float
 
 
 class SACNetworks(NamedTuple):
@@ -120,9 +157,31 @@ def target_entropy_of(cfg: SACConfig, act_dim: int) -> float:
     return -float(act_dim) if cfg.target_entropy is None else float(cfg.target_entropy)
 
 
+def policy_moments(actor: GaussianActor, fused: FusedPolicy | None = None):
+    """``(actor_params, obs, mu_h) -> (mu, log_std)``: the pre-tanh Gaussian a member's
+    losses sample from. ``fused=None``: the member's own pi_m (mu_h unused). Otherwise phi
+    of eq. (3): eqs. (4)-(5) over the members with member ``fused.member`` replaced by the
+    live ``actor_params``, times N(mu_h, sigma_H^2)."""
+    if fused is None:
+        return lambda actor_params, obs, mu_h: actor.apply(actor_params, obs)
+
+    def moments(actor_params, obs, mu_h):
+        mu, log_std = actor.apply(actor_params, obs)
+        mu_m, var_m = member_moments(actor, fused.actor_params, obs)
+        mu_m = mu_m.at[fused.member].set(mu)
+        var_m = var_m.at[fused.member].set(jnp.exp(2.0 * log_std))
+        mu_phi, var_phi = product_with_prior(*mixture_moments(mu_m, var_m), mu_h, fused.var_h)
+        return mu_phi, 0.5 * jnp.log(var_phi)
+
+    return moments
+
+
 def make_sac_losses(actor: GaussianActor, critic: Critic, gamma: float, target_entropy: float,
-                    reward_scale: float = 1.0):
+                    reward_scale: float = 1.0, fused: FusedPolicy | None = None):
     """Returns (critic_loss, actor_loss, alpha_loss), pure functions returning (loss, aux).
+
+    pi below is :func:`policy_moments`' Gaussian (the member's own, or eq. (3)'s phi when
+    ``fused`` is given), squashed by tanh:
 
     critic_loss(critic_params, actor_params, target_critic_params, alpha, batch, key):
         y = reward_scale r + gamma d (min_i Q'_i(s', a') - alpha log pi(a'|s')),
@@ -133,10 +192,11 @@ def make_sac_losses(actor: GaussianActor, critic: Critic, gamma: float, target_e
         mean(alpha * stopgrad(-log pi(a|s) - target_entropy))  (Haarnoja v2, eq. (18));
         aux = mean log pi.
     """
+    pi = policy_moments(actor, fused)
 
     def critic_loss(critic_params, actor_params, target_critic_params, alpha, batch, key):
-        mu, log_std = actor.apply(actor_params, batch.next_obs)
-        next_a, next_logp = sample_tanh_gaussian(mu, log_std, key)
+        next_a, next_logp = sample_tanh_gaussian(
+            *pi(actor_params, batch.next_obs, batch.next_mu_h), key)
         next_q = critic.apply(target_critic_params, batch.next_obs, next_a)
         next_v = jnp.min(next_q, axis=-1) - alpha * next_logp
         y = batch.reward * reward_scale + gamma * batch.discount * next_v
@@ -145,14 +205,12 @@ def make_sac_losses(actor: GaussianActor, critic: Critic, gamma: float, target_e
         return 0.5 * jnp.mean(jnp.sum(err * err, axis=-1)), jnp.mean(q)
 
     def actor_loss(actor_params, critic_params, alpha, batch, key):
-        mu, log_std = actor.apply(actor_params, batch.obs)
-        a, logp = sample_tanh_gaussian(mu, log_std, key)
+        a, logp = sample_tanh_gaussian(*pi(actor_params, batch.obs, batch.mu_h), key)
         min_q = jnp.min(critic.apply(critic_params, batch.obs, a), axis=-1)
         return jnp.mean(alpha * logp - min_q), jnp.mean(logp)
 
     def alpha_loss(log_alpha, actor_params, batch, key):
-        mu, log_std = actor.apply(actor_params, batch.obs)
-        _, logp = sample_tanh_gaussian(mu, log_std, key)
+        _, logp = sample_tanh_gaussian(*pi(actor_params, batch.obs, batch.mu_h), key)
         gap = jax.lax.stop_gradient(-logp - target_entropy)
         return jnp.mean(jnp.exp(log_alpha) * gap), jnp.mean(logp)
 
@@ -195,20 +253,26 @@ def gradient_step(opt, loss_fn, params, opt_state, *args):
     return optax.apply_updates(params, updates), opt_state, loss, aux
 
 
-def sac_update(cfg: SACConfig, state: SACState, batch: Transition,
-               key: jax.Array) -> tuple[SACState, dict]:
+def sac_update(cfg: SACConfig, state: SACState, batch: Transition, key: jax.Array,
+               fused: FusedPolicy | None = None) -> tuple[SACState, dict]:
     """One gradient step of critic, actor and temperature, then the target update.
 
     batch: a Transition with leading axis B. Returns the new state and scalar metrics
     critic_loss, actor_loss, alpha_loss, alpha (after the step), entropy (-mean log pi
     of the pre-update actor's samples) and q_mean (mean Q(s, a) over critics and batch).
     Pure: jit it with ``functools.partial(sac_update, cfg)``; vmap it for an ensemble.
+    ``fused``: the losses act with eq. (3)'s executed policy (module docstring; the batch
+    must carry mu_h and next_mu_h).
     """
     check_transition(batch)
+    if fused is not None:
+        assert batch.mu_h is not None and batch.next_mu_h is not None, \
+            "the fused reading needs mu_h and next_mu_h in the batch"
     act_dim = batch.action.shape[-1]
     nets = make_sac_networks(cfg, act_dim)
     critic_loss, actor_loss, alpha_loss = make_sac_losses(
-        nets.actor, nets.critic, cfg.gamma, target_entropy_of(cfg, act_dim), cfg.reward_scale)
+        nets.actor, nets.critic, cfg.gamma, target_entropy_of(cfg, act_dim), cfg.reward_scale,
+        fused)
     opt = optax.adam(cfg.lr)
     k_critic, k_actor, k_alpha = jax.random.split(key, 3)
     alpha = jnp.exp(state.log_alpha)
@@ -222,6 +286,8 @@ def sac_update(cfg: SACConfig, state: SACState, batch: Transition,
     log_alpha, alpha_opt, al_loss, logp = gradient_step(
         opt, alpha_loss, state.log_alpha, state.alpha_opt_state,
         state.actor_params, batch, k_alpha)
+    if cfg.alpha_max is not None:
+        log_alpha = jnp.minimum(log_alpha, jnp.log(cfg.alpha_max))
 
     new_state = SACState(
         actor_params=actor_params,

@@ -53,9 +53,10 @@ from hybrid_lmc_jax.agents import (
     sac_update,
     select_one_mask,
 )
+from hybrid_lmc_jax.agents.ensemble import where_members
 from hybrid_lmc_jax.agents.fusion import SIGMA_H2
 from hybrid_lmc_jax.agents.policy import PolicySpec, act, fusion_signals, policy_apply
-from hybrid_lmc_jax.agents.sac import Transition
+from hybrid_lmc_jax.agents.sac import FusedPolicy, Transition
 from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv
 from hybrid_lmc_jax.evaluation.metrics import finalize, finalize_signals
 from hybrid_lmc_jax.evaluation.rollout import make_rollout
@@ -87,6 +88,9 @@ class TrainConfig:
     warmup_steps: int = 2_000  # env steps before the first update
     sigma_h2: float = SIGMA_H2  # the LQR prior's variance, eq. (3)
     agent_selection: str = "all"  # all | random_one (see the module docstring)
+    # which policy a fused method's members take their losses' actions from: their own
+    # pi_m ("own") or eq. (3)'s executed phi ("fused"); agents/sac.py's docstring
+    actor_loss_at: str = "own"
     sac: SACConfig = SACConfig()
     ddpg: DDPGConfig = DDPGConfig()
     iters_per_chunk: int = 50  # iterations per jitted chunk (host work in between)
@@ -114,6 +118,12 @@ class TrainConfig:
                      "eval_batch"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.actor_loss_at not in ("own", "fused"):
+            raise ValueError(f"actor_loss_at must be 'own' or 'fused', got "
+                             f"{self.actor_loss_at!r}")
+        if self.actor_loss_at == "fused" and m.fusion != "fused":
+            raise ValueError(f"actor_loss_at='fused' is the reading of eq. (3)'s fused "
+                             f"methods (bcf, hybrid_lmc); method {m.name} has no fusion")
         if self.members is not None and self.members < 1:
             raise ValueError(f"members must be >= 1, got {self.members}")
         if self.members not in (None, 1) and m.fusion != "fused":
@@ -213,9 +223,11 @@ def _agent_init(cfg: TrainConfig, sz: Sizes, key):
     return ensemble_init(fn, key, sz.members)
 
 
-def _example_transition(sz: Sizes) -> Transition:
+def _example_transition(cfg: TrainConfig, sz: Sizes) -> Transition:
     z = jnp.zeros((), jnp.float32)
-    return Transition(jnp.zeros(sz.obs_dim), jnp.zeros(sz.act_dim), z, jnp.zeros(sz.obs_dim), z)
+    mu_h = jnp.zeros(sz.act_dim) if cfg.actor_loss_at == "fused" else None
+    return Transition(jnp.zeros(sz.obs_dim), jnp.zeros(sz.act_dim), z, jnp.zeros(sz.obs_dim), z,
+                      mu_h, mu_h)
 
 
 def _reset_pool(env, key, lo, hi, n, task_id, lqr_on, mask_id, stagger=False):
@@ -241,7 +253,7 @@ def init_state(cfg: TrainConfig, env, sz: Sizes, key, phys_lo, phys_hi, task_id,
     agent = _agent_init(cfg, sz, k_agent)
     return TrainState(
         agent=agent,
-        buffer=buffer_init(_example_transition(sz), cfg.buffer_size),
+        buffer=buffer_init(_example_transition(cfg, sz), cfg.buffer_size),
         env_state=_reset_pool(env, k_env, lo, hi, n, task_id, lqr_on, mask_id, cfg.stagger),
         key=k_run,
         iteration=jnp.zeros((), jnp.int32),
@@ -277,13 +289,23 @@ class _Tick(NamedTuple):
     fell: jax.Array  # number of falls
 
 
-def collect_tick(spec: PolicySpec, env, actor_params, pool, carry, key):
+def _prior_mean(spec: PolicySpec, tau_lqr):
+    """mu_H = tau_LQR / action_scale per env, (N, act_dim): eq. (3)'s prior mean."""
+    return jnp.broadcast_to((tau_lqr / spec.action_scale)[:, None],
+                            tau_lqr.shape + (spec.act_dim,))
+
+
+def collect_tick(spec: PolicySpec, env, actor_params, pool, carry, key, store_prior=False):
+    """One tick of all envs; ``store_prior``: the transitions carry mu_H of s and s' (the
+    ``fused`` reading of the losses)."""
     st, ep_ret, ep_len = carry
     keys = jax.random.split(key, ep_ret.shape[0])
     a, var_pi = jax.vmap(act, in_axes=(None, None, 0, 0, 0))(
         spec, actor_params, st.obs, st.info["tau_lqr"], keys)
     nxt = jax.vmap(env.step)(st, a)
-    tr = Transition(st.obs, a, nxt.reward, nxt.obs, 1.0 - nxt.done)
+    prior = ((_prior_mean(spec, st.info["tau_lqr"]), _prior_mean(spec, nxt.info["tau_lqr"]))
+             if store_prior else (None, None))
+    tr = Transition(st.obs, a, nxt.reward, nxt.obs, 1.0 - nxt.done, *prior)
     end = jnp.maximum(nxt.done, nxt.info["truncation"])  # a fall or the time limit
     ret = ep_ret + nxt.reward
     # counted: episodes that started at t = 0 (not a staggered first one)
@@ -299,7 +321,21 @@ def collect_tick(spec: PolicySpec, env, actor_params, pool, carry, key):
 def _update_fn(cfg: TrainConfig):
     if get_method(cfg.method).learner == "ddpg":
         return masked_update(functools.partial(ddpg_update, cfg.ddpg))
+    if cfg.actor_loss_at == "fused":
+        return functools.partial(_fused_step, cfg)
     return masked_update(functools.partial(sac_update, cfg.sac))
+
+
+def _fused_step(cfg: TrainConfig, agent, batches, keys, mask):
+    """masked_update's step for the ``fused`` reading: member m's losses act with eq. (3)'s
+    phi over all members' actors as they were before the step (its own live)."""
+    def one(state, batch, key, m):
+        fused = FusedPolicy(agent.actor_params, m, cfg.sigma_h2)
+        return sac_update(cfg.sac, state, batch, key, fused)
+
+    members = jnp.arange(mask.shape[0])
+    new, metrics = jax.vmap(one)(agent, batches, keys, members)
+    return where_members(mask, new, agent), metrics
 
 
 def update_phase(cfg: TrainConfig, sz: Sizes, agent, buffer, key):
@@ -343,7 +379,8 @@ def iteration(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState
     key, k_pool, k_collect, k_upd = jax.random.split(ts.key, 4)
     pool = _reset_pool(env, k_pool, ts.phys_lo, ts.phys_hi, cfg.num_envs, ts.task_id,
                        ts.lqr_on, ts.mask_id)
-    tick = functools.partial(collect_tick, spec, env, ts.agent.actor_params, pool)
+    tick = functools.partial(collect_tick, spec, env, ts.agent.actor_params, pool,
+                             store_prior=cfg.actor_loss_at == "fused")
     carry = (ts.env_state, ts.ep_return, ts.ep_length)
     (env_state, ep_ret, ep_len), ticks = jax.lax.scan(
         tick, carry, jax.random.split(k_collect, cfg.collect_steps))

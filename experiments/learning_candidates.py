@@ -1,0 +1,227 @@
+"""What lets Hybrid LMC's ensemble take the correction (issue 25, item 2): each candidate
+trained against the paper's settings, one change at a time, on Task 2 (velocity) case 1,
+5 seeds, each run's best model evaluated on 50 trials of that cell beside the LQR on the
+same trials.
+
+A candidate is one reading of the paper or one choice it is silent on (CANDIDATES says
+which); eq. (6) and sigma_H^2 = 0.4 stay as the paper gives them. The results file
+accumulates: every invocation adds or replaces the candidates it ran (a candidate
+already in the JSON is reported as it was unless ``--rerun``), so a table stopped by a
+time limit keeps what finished.
+
+    python experiments/learning_candidates.py --candidates baseline,fused_loss
+    python experiments/learning_candidates.py --quick --candidates baseline
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import common as C  # noqa: E402
+
+from hybrid_lmc_jax.cliutil import UserError  # noqa: E402
+from hybrid_lmc_jax.evaluation.plots import save_figure  # noqa: E402
+from hybrid_lmc_jax.training import loop  # noqa: E402
+from hybrid_lmc_jax.training.presets import preset  # noqa: E402
+
+NAME = "learning_candidates"
+TARGET = 0.6  # Hybrid LMC's position RMSE / the LQR's on Task 2 case 1 (issue 25's goal)
+TRIALS = 50
+
+
+class Candidate(NamedTuple):
+    what: str  # the change, in words
+    reading: str  # why it is within the paper: a reading of it, or a choice it leaves open
+    change: object  # TrainConfig -> TrainConfig
+
+
+def _sac(**kw):
+    return lambda cfg: dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, **kw))
+
+
+def _paper_schedule(cfg):
+    """The ``paper`` preset's replay ratio (1,000 gradient steps of batch 64 per 1,000 env
+    steps of one env), same env steps, warm-up and evaluations (a chunk as many env steps
+    as the baseline's, at least one iteration) as the baseline."""
+    p = preset("paper")
+    per_chunk = cfg.num_envs * cfg.collect_steps * cfg.iters_per_chunk
+    return dataclasses.replace(cfg, num_envs=p.num_envs, collect_steps=p.collect_steps,
+                               grad_steps=p.grad_steps, batch_size=p.batch_size,
+                               iters_per_chunk=max(1, per_chunk // p.collect_steps))
+
+
+CANDIDATES: dict[str, Candidate] = {
+    "baseline": Candidate(
+        "the `fast` preset as shipped (members' losses at their own samples, target "
+        "entropy -1, alpha unbounded, reward scale 1)", "the project's defaults", lambda c: c),
+    "paper_schedule": Candidate(
+        "the `paper` preset's replay ratio: 1,000 gradient steps of batch 64 per 1,000 "
+        "env steps of one env", "Training Details (Spinning Up's schedule)", _paper_schedule),
+    "longer": Candidate(
+        "3 x the env steps", "the paper trains 2e6 steps (500 epochs of 4,000)",
+        lambda c: dataclasses.replace(c, total_steps=3 * c.total_steps)),
+    "fused_loss": Candidate(
+        "each member's losses act with eq. (3)'s executed phi (own output live, the other "
+        "members' fixed, times the LQR prior) instead of its own pi_m",
+        "Algorithm 1 is silent on which policy the SAC update's actions come from",
+        lambda c: dataclasses.replace(c, actor_loss_at="fused")),
+    "target_entropy_-3": Candidate(
+        "target entropy -3 instead of -act_dim = -1 (narrower members: smaller var_Pi, "
+        "larger w)", "the paper says 'automatic temperature' and gives no target",
+        _sac(target_entropy=-3.0)),
+    "alpha_max_0.2": Candidate(
+        "temperature bounded at alpha <= 0.2", "the paper gives no bound (BCF's alpha "
+        "diverged in Table II)", _sac(alpha_max=0.2)),
+    "reward_scale_10": Candidate(
+        "rewards x 10 in the critic target (the entropy bonus 10 x smaller against Q)",
+        "the paper is silent on reward scaling", _sac(reward_scale=10.0)),
+}
+
+
+def config_of(name: str, sz):
+    base = C.train_config("hybrid_lmc", ("velocity",), sz)
+    return CANDIDATES[name].change(base)
+
+
+def evaluate(cfg, tr, trials: int) -> dict:
+    hyb = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, [1.0] * len(tr.runs),
+                          ("velocity",), cases=("case1",), trials=trials)
+    lqr = C.evaluate_grid(tr.env_config, None, np.zeros((1,)), [1.0], ("velocity",),
+                          cases=("case1",), trials=trials, lqr_only=True)
+    h = hyb.rmse[:, 0, 0]  # (seeds, trials, 4)
+    q = lqr.rmse[0, 0, 0].mean(axis=0)  # (4,)
+    last = [r for r in tr.records if "eval_w" in r]
+    w = {}
+    for r in last:
+        w[r.get("run")] = r["eval_w"]  # each run's last evaluation
+    return {
+        "position_ratio": (h[..., 0].mean(axis=1) / q[0]).tolist(),
+        "pitch_ratio": (h[..., 2].mean(axis=1) / q[2]).tolist(),
+        "position": h[..., 0].mean(axis=1).tolist(),
+        "pitch": h[..., 2].mean(axis=1).tolist(),
+        "lqr_position": float(q[0]), "lqr_pitch": float(q[2]),
+        "fell": float(hyb.fell.sum()), "lqr_fell": float(lqr.fell.sum()),
+        "return": hyb.ret[:, 0, 0].mean(axis=1).tolist(), "lqr_return": float(lqr.ret.mean()),
+        "eval_w_last": [float(v) for v in w.values()],
+        "train_s": tr.train_s,
+        "config": {"num_envs": cfg.num_envs, "collect_steps": cfg.collect_steps,
+                   "grad_steps": cfg.grad_steps, "batch_size": cfg.batch_size,
+                   "total_steps": cfg.total_steps, "actor_loss_at": cfg.actor_loss_at,
+                   "sac": dataclasses.asdict(cfg.sac)},
+    }
+
+
+def _pm(v) -> str:
+    v = np.asarray(v, float)
+    return f"{v.mean():.3f} ± {v.std():.3f}" if v.size > 1 else f"{v.mean():.3f}"
+
+
+def table(results: dict) -> str:
+    lines = ["| candidate | position / LQR | pitch / LQR | falls | return (LQR) | w at the "
+             "last evaluation | training s |", "|---|---|---|---|---|---|---|"]
+    for name in CANDIDATES:
+        if name not in results:
+            continue
+        r = results[name]
+        w = _pm(r["eval_w_last"]) if r["eval_w_last"] else "-"
+        lines.append(f"| {name} | {_pm(r['position_ratio'])} | {_pm(r['pitch_ratio'])} | "
+                     f"{r['fell']:.0f} | {np.mean(r['return']):.0f} ({r['lqr_return']:.0f}) | "
+                     f"{w} | "
+                     f"{r['train_s']:.0f} |")
+    return "\n".join(lines)
+
+
+def plot(results: dict, path: str) -> str:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in CANDIDATES if n in results]
+    fig, ax = plt.subplots(figsize=(max(5, 1.2 * len(names)), 3.6))
+    for i, n in enumerate(names):
+        v = np.asarray(results[n]["position_ratio"])
+        ax.bar(i, v.mean(), color="C0", alpha=0.5)
+        ax.plot(np.full(v.shape, i), v, "k.", ms=5)
+    ax.axhline(1.0, color="k", ls="--", lw=1, label="LQR")
+    ax.axhline(TARGET, color="C3", ls=":", lw=1.2, label=f"goal {TARGET} x LQR")
+    ax.set_xticks(range(len(names)), names, rotation=25, ha="right", fontsize=8)
+    ax.set_ylabel("position RMSE / LQR's")
+    ax.set_title("Hybrid LMC, Task 2 case 1: each candidate (dots: seeds)")
+    ax.legend(fontsize=8)
+    return save_figure(fig, path)
+
+
+def _load(path: str) -> dict:
+    try:
+        return json.load(open(path))["results"]
+    except (OSError, ValueError, KeyError):
+        return {}
+
+
+def main(argv=None) -> int:
+    extra = (("--candidates", dict(default="baseline,fused_loss", type=lambda s: C.choice_list(
+        "--candidates", s, CANDIDATES), help=f"comma list of: {', '.join(CANDIDATES)}")),
+             ("--rerun", dict(action="store_true", help="retrain candidates already in the "
+                                                       "results JSON")))
+    a = C.parse_args(__doc__.splitlines()[0], argv, extra)
+    sz = C.size(a.quick, a.seeds, a.steps, a.trials)
+    trials = a.trials or (2 if a.quick else TRIALS)
+    work = a.work_dir or os.path.join(a.out_dir, "runs", NAME)
+    js = os.path.join(a.out_dir, f"{NAME}.json")
+    results, t0, train_s = _load(js), time.monotonic(), 0.0
+    try:
+        for name in a.candidates:
+            if name in results and not a.rerun:
+                print(f"{name}: in {js} already (--rerun retrains it)")
+                continue
+            cfg = config_of(name, sz)
+            tr = C.train_group(cfg, loop.make_runs(cfg, sz.seeds), os.path.join(work, name))
+            results[name] = evaluate(cfg, tr, trials)
+            train_s += tr.train_s
+            print(f"{name}: position / LQR {_pm(results[name]['position_ratio'])}")
+            _write(a, sz, results, time.monotonic() - t0, train_s, trials)
+    except KeyboardInterrupt:
+        print("stopped: the finished candidates are written", file=sys.stderr)
+        return 130
+    if not results:
+        raise UserError("no candidate ran")
+    _write(a, sz, results, time.monotonic() - t0, train_s, trials)
+    return 0
+
+
+def _write(a, sz, results, wall, train_s, trials):
+    md_path = os.path.join(a.out_dir, f"{NAME}.md")
+    head = C.header("Learning candidates: Hybrid LMC on Task 2 case 1 (issue 25, item 2)",
+                    sz, a.quick, wall, train_s)
+    rows = "\n".join(f"- **{n}**: {c.what}. Within the paper: {c.reading}."
+                     for n, c in CANDIDATES.items())
+    good = [n for n, r in results.items() if np.mean(r["position_ratio"]) <= TARGET
+            and r["fell"] == 0 and np.mean(r["pitch_ratio"]) <= 1.0]
+    verdict = (f"Candidates at the goal (position <= {TARGET} x the LQR, pitch <= the LQR's, no "
+               f"fall): {', '.join(good) if good else 'none'}.")
+    text = (f"{head}- evaluation: {trials} trials of Task 2 case 1 per run (each run's best "
+            f"model), the LQR on the same trials\n\n## Candidates\n\n{rows}\n\n## Results\n\n"
+            f"mean ± std over seeds; ratios are each seed's RMSE over the LQR's on the same "
+            f"trials.\n\n{table(results)}\n\n{verdict}\n\n![candidates]({NAME}.png)\n\n"
+            f"## Discussion\n\n"
+            + C.keep_section(md_path, "Discussion", "(to be written after reading the numbers)\n"))
+    plot(results, os.path.join(a.out_dir, f"{NAME}.png"))
+    C.write(a.out_dir, f"{NAME}.json", json.dumps({"results": results}, indent=1))
+    C.write(a.out_dir, f"{NAME}.md", text)
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

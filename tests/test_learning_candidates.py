@@ -1,0 +1,100 @@
+"""experiments/learning_candidates.py without training: each candidate changes what it
+says and nothing else, and the results accumulate over invocations."""
+
+import dataclasses
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "experiments"))
+
+import common as C  # noqa: E402
+import learning_candidates as LC  # noqa: E402
+
+SZ = C.size(True)
+
+
+def _diff(a, b, prefix=""):
+    out = set()
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if dataclasses.is_dataclass(x) and f.name in ("sac", "ddpg"):
+            out |= _diff(x, y, f"{f.name}.")
+        elif x != y:
+            out.add(prefix + f.name)
+    return out
+
+
+@pytest.mark.parametrize("name,changed", [
+    ("baseline", set()),
+    ("longer", {"total_steps"}),
+    ("fused_loss", {"actor_loss_at"}),
+    ("target_entropy_-3", {"sac.target_entropy"}),
+    ("alpha_max_0.2", {"sac.alpha_max"}),
+    ("reward_scale_10", {"sac.reward_scale"}),
+    ("paper_schedule", {"num_envs", "collect_steps", "grad_steps", "batch_size",
+                        "iters_per_chunk"}),
+])
+def test_each_candidate_changes_only_its_own_fields(name, changed):
+    base, cfg = LC.config_of("baseline", SZ), LC.config_of(name, SZ)
+    assert _diff(base, cfg) == changed
+    assert cfg.method == "hybrid_lmc" and cfg.env.task == "velocity"
+
+
+def test_paper_schedule_keeps_the_env_steps_between_evaluations():
+    big = SZ._replace(overrides={**SZ.overrides, "num_envs": 512, "collect_steps": 1,
+                                 "iters_per_chunk": 100})
+    base, cfg = LC.config_of("baseline", big), LC.config_of("paper_schedule", big)
+    assert cfg.num_envs * cfg.collect_steps * cfg.iters_per_chunk == 51_000
+    assert base.num_envs * base.collect_steps * base.iters_per_chunk == 51_200
+    assert (cfg.grad_steps, cfg.batch_size) == (1000, 64)
+
+
+def _fake(monkeypatch, calls):
+    def train_group(cfg, runs, work_dir, log=print):
+        calls.append(os.path.basename(work_dir))
+        return C.Trained(runs, None, [{"run": r.name, "eval_w": 0.4} for r in runs], None,
+                         cfg.env, 0.0, None, 12.0)
+
+    def evaluate(cfg, tr, trials):
+        k = len(calls)
+        return {"position_ratio": [0.5 * k, 0.5 * k], "pitch_ratio": [0.9, 0.9],
+                "position": [0.1, 0.1], "pitch": [0.02, 0.02], "lqr_position": 0.2,
+                "lqr_pitch": 0.02, "fell": 0.0, "lqr_fell": 0.0, "return": [900.0, 910.0],
+                "lqr_return": 880.0, "eval_w_last": [0.4, 0.4], "train_s": 12.0,
+                "config": {}}
+
+    monkeypatch.setattr(C, "train_group", train_group)
+    monkeypatch.setattr(LC, "evaluate", evaluate)
+
+
+def test_results_accumulate_and_a_finished_candidate_is_not_retrained(monkeypatch, tmp_path):
+    calls = []
+    _fake(monkeypatch, calls)
+    out = str(tmp_path)
+    assert LC.main(["--quick", "--candidates", "baseline", "--out-dir", out]) == 0
+    assert LC.main(["--quick", "--candidates", "baseline,fused_loss", "--out-dir", out]) == 0
+    assert calls == ["baseline", "fused_loss"]  # baseline was kept, not retrained
+    doc = json.load(open(os.path.join(out, "learning_candidates.json")))["results"]
+    assert set(doc) == {"baseline", "fused_loss"}
+    md = open(os.path.join(out, "learning_candidates.md")).read()
+    assert "| baseline | 0.500 ± 0.000 |" in md and "| fused_loss | 1.000 ± 0.000 |" in md
+    assert "at the goal (position <= 0.6 x the LQR, pitch <= the LQR's, no fall): baseline." in md
+    assert os.path.isfile(os.path.join(out, "learning_candidates.png"))
+    assert LC.main(["--quick", "--candidates", "baseline", "--rerun", "--out-dir", out]) == 0
+    assert calls[-1] == "baseline"
+    assert np.isclose(json.load(open(os.path.join(out, "learning_candidates.json")))
+                      ["results"]["baseline"]["position_ratio"][0], 1.5)
+
+
+def test_an_unknown_candidate_exits_2_in_one_line(capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        LC.main(["--candidates", "baseline,bigger_net", "--out-dir", str(tmp_path)])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "bigger_net unknown" in err
+    assert not os.listdir(tmp_path)
