@@ -98,7 +98,7 @@ def learn(cfg, seconds, out_dir):
     curve, t0 = [], time.perf_counter()
     while time.perf_counter() - t0 < seconds and int(ts.iteration[0]) < prog.trainer.sizes.iterations:
         ts, m = prog.chunk(ts)
-        ev = loop._eval_records(prog, ts)[0]
+        ev = loop.eval_records(prog, ts)[0]
         curve.append({"wall_s": time.perf_counter() - t0, "env_steps": int(m["env_steps"][0]),
                       "alpha": float(m["alpha"][0]), "var_pi": float(m["var_pi"][0]), **ev})
         print(json.dumps(curve[-1]), flush=True)

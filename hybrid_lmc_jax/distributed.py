@@ -4,7 +4,7 @@
 and this process's id from the cluster (SLURM, Open MPI, Cloud TPU) or from
 ``JAX_COORDINATOR_ADDRESS``, ``JAX_NUM_PROCESSES`` and ``JAX_PROCESS_ID``; afterwards
 ``jax.devices()`` lists every host's devices and the same jitted program (see
-``training.loop.state_sharding``) spans them. Every process runs the same command; only
+``training.sharding.state_sharding``) spans them. Every process runs the same command; only
 the primary one (process 0) writes files.
 
 Status: exercised on one host only (this project has had no multi-host machine); the

@@ -141,7 +141,7 @@ def _setups(policies, method, task, episode_time, ensemble_only, plant=None) -> 
 
 
 def _check_devices(devices) -> None:
-    from hybrid_lmc_jax.training.loop import resolve_devices
+    from hybrid_lmc_jax.training.sharding import resolve_devices
 
     try:
         resolve_devices(devices)
@@ -314,7 +314,7 @@ def sweep_command(a) -> int:
 
 
 def _read_training_dir(d: str):
-    from hybrid_lmc_jax.training.loop import load_config
+    from hybrid_lmc_jax.training.configio import load_config
 
     if not os.path.isdir(d):
         raise UserError(f"{d}: no such training directory")

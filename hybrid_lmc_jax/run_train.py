@@ -59,7 +59,7 @@ def _config(a):
 def training_config(out: str, what: str):
     """(TrainConfig, runs) of the training directory ``out``; a missing or unreadable
     config.json is a UserError whose one line starts with ``what`` (e.g. "--resume DIR")."""
-    from hybrid_lmc_jax.training.loop import load_config
+    from hybrid_lmc_jax.training.configio import load_config
 
     try:
         cfg, runs = load_config(out)
@@ -170,10 +170,10 @@ def train_command(a) -> int:
         layout_of,
         make_runs,
         resolve_devices,
-        resolved_members,
         train_loop,
     )
     from hybrid_lmc_jax.training.memory import DoesNotFit
+    from hybrid_lmc_jax.training.trainer import resolved_members
 
     if a.distributed:
         from hybrid_lmc_jax.distributed import initialize

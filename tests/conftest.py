@@ -43,9 +43,9 @@ def _free_compiled_programs():
     import jax
 
     from hybrid_lmc_jax.evaluation import evaluate
-    from hybrid_lmc_jax.training import loop
+    from hybrid_lmc_jax.training import program
 
-    loop._build_program.cache_clear()
+    program._build_program.cache_clear()
     evaluate._RUNS.clear()
     common = sys.modules.get("common")  # experiments/common.py, when a test imported it
     if common is not None and hasattr(common, "_eval_fn"):

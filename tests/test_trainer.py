@@ -251,7 +251,7 @@ def test_short_hybrid_lmc_run_improves_and_does_not_recompile(tmp_path):
     runs = loop.make_runs(LEARN)
     prog = loop.build_program(LEARN, runs)
     ts = prog.init()
-    start = loop._eval_records(prog, ts)[0]["eval_return"]
+    start = loop.eval_records(prog, ts)[0]["eval_return"]
     res = loop.train_loop(LEARN, runs, str(tmp_path / "learn"), progress=False,
                           log=lambda s: None)
     end = res.records[-1]["eval_return"]
@@ -421,8 +421,8 @@ def test_batched_evaluations_equal_one_at_a_time(tmp_path, monkeypatch):
     update = loop.Progress.update
     monkeypatch.setattr(loop.Progress, "update", lambda self, n, **f: (
         bar.append((n, "rmse_x" in f)), update(self, n, **f))[1])
-    drain = loop._PendingEvals.drain
-    monkeypatch.setattr(loop._PendingEvals, "drain", lambda self, ts: (
+    drain = loop.PendingEvals.drain
+    monkeypatch.setattr(loop.PendingEvals, "drain", lambda self, ts: (
         time.sleep(1.0), drain(self, ts))[1])  # a slow batch of evaluations
     three = loop.train_loop(dataclasses.replace(TINY, checkpoint_every=3, eval_batch=3),
                             runs, str(tmp_path / "three"), progress=False, log=lambda s: None)
@@ -459,12 +459,12 @@ def test_compile_ahead_gives_the_same_training_and_can_be_turned_off(tmp_path, m
     other value is refused in one line before a file is written."""
     made = []
 
-    class Counted(loop._Ahead):
+    class Counted(loop.Ahead):
         def __init__(self, jitted, args, name):
             made.append(name)
             super().__init__(jitted, args, name)
 
-    monkeypatch.setattr(loop, "_Ahead", Counted)
+    monkeypatch.setattr(loop, "Ahead", Counted)
     runs = loop.make_runs(TINY)
 
     def train(name):

@@ -244,7 +244,7 @@ def _run(cfg, apply, params, cases, trials, seed, gains, record, n_steps, task_i
     all_keys = jnp.tile(keys, (n_tasks * n_cases, 1))
     all_gains = jnp.asarray(np.tile(np.repeat(g, trials, axis=0), (n_tasks, 1)))
     task_id = jnp.asarray(np.repeat(np.asarray(task_ids, np.int32), per_task))
-    from hybrid_lmc_jax.training.loop import resolve_devices
+    from hybrid_lmc_jax.training.sharding import resolve_devices
 
     n = n_tasks * per_task
     batch, padded = split_batch((all_keys, phys, all_gains, task_id), resolve_devices(devices))

@@ -510,7 +510,7 @@ def _draw_panel(ax, records, x: str, keys, group: str | None, palette: dict,
 def lqr_baseline(program) -> list[dict]:
     """The LQR on each run's own evaluation trials, one record per run: ``{"run",
     "eval_return", "eval_rmse_position", ...}``. The trials are the training's: the eval
-    keys ``PRNGKey(10_000 + seed)`` of ``loop._build_program``, the run's case range,
+    keys ``PRNGKey(10_000 + seed)`` of ``program._build_program``, the run's case range,
     task and mask, through the trainer's own ``evaluate`` of an ``lqr`` config (the
     numbers of ``bench.lqr_evaluations``, without building and initializing a whole
     program: one compiled rollout of ``eval_trials`` robots per run)."""
@@ -519,7 +519,7 @@ def lqr_baseline(program) -> list[dict]:
     import jax
     import jax.numpy as jnp
 
-    from hybrid_lmc_jax.training.loop import run_arrays
+    from hybrid_lmc_jax.training.runs import run_arrays
     from hybrid_lmc_jax.training.trainer import eval_summary, make_train
 
     cfg = program.trainer.config

@@ -138,7 +138,7 @@ class TrainConfig:
 
 class Sizes(NamedTuple):
     """Sizes derived from a TrainConfig (never written back into it), and the device
-    layout of the minibatches (see training.loop.state_sharding)."""
+    layout of the minibatches (see training.sharding.state_sharding)."""
 
     members: int
     steps_per_iter: int

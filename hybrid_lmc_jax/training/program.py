@@ -1,0 +1,124 @@
+"""The jitted programs of a set of runs (:class:`Program`): init, chunk, evaluation and
+best-actor bookkeeping, vmapped over the runs and laid out on the devices
+(:mod:`hybrid_lmc_jax.training.sharding`); cached, so the same device configuration
+compiles once."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from hybrid_lmc_jax import xla_options
+from hybrid_lmc_jax.training.memory import check_fits, tree_bytes
+from hybrid_lmc_jax.training.runs import Run, check_runs, run_arrays
+from hybrid_lmc_jax.training.sharding import (
+    layout_of,
+    minibatch_sharding,
+    resolve_devices,
+    state_sharding,
+)
+from hybrid_lmc_jax.training.trainer import (
+    TrainConfig,
+    Trainer,
+    keep_best,
+    keep_best_of,
+    make_train,
+    resolved_members,
+    sizes_of,
+)
+
+
+class Program(NamedTuple):
+    trainer: Trainer
+    runs: list[Run]
+    init: object  # jitted: () -> TrainState batched over runs
+    chunk: object  # jitted: TrainState -> (TrainState, metrics)
+    evaluate: object  # jitted: TrainState -> eval RunningErrors batched over runs
+    devices: int = 1
+    sharding: object = None  # the TrainState's shardings (see state_sharding)
+    layout: str = "single"  # single, runs, envs or members (see layout_of)
+    keep_best: object = None  # jitted: (TrainState, scores (runs,)) -> TrainState
+    # jitted: (TrainState, actors stacked (eval_batch, runs, ...)) -> RunningErrors
+    # (eval_batch, runs, ...): the evaluation of several chunks' actors in one program
+    evaluate_many: object = None
+    # jitted: (TrainState, actor (runs, ...), env_steps (runs,), scores (runs,)) -> TrainState
+    keep_snapshot: object = None
+
+
+# Fields that only the host loop reads: programs differing in them compile the same.
+_HOST_ONLY = {"total_steps": 1, "eval_every": 1, "checkpoint_every": 1,
+              "checkpoint_buffer": True, "eval_batch": 1}
+
+
+def build_program(cfg: TrainConfig, runs: list[Run], devices: int | None = None,
+                  layout: str = "auto") -> Program:
+    """The jitted program of ``runs`` (cached: same device config -> same compilation),
+    on the first ``devices`` devices (default: all) laid out as ``layout`` (see
+    :func:`state_sharding`)."""
+    key = dataclasses.replace(cfg, **_HOST_ONLY)
+    prog = _build_program(key, tuple(runs), resolve_devices(devices), layout)
+    # the cached trainer's whole-run ``train`` was built for the normalized total_steps:
+    # the host loop drives chunks itself, so it is dropped here rather than left wrong
+    trainer = prog.trainer._replace(config=cfg, sizes=sizes_of(cfg, prog.trainer.env),
+                                    train=None)
+    return prog._replace(trainer=trainer, runs=list(runs))
+
+
+@functools.lru_cache(maxsize=8)
+def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
+                   layout: str = "auto") -> Program:
+    check_runs(cfg, list(runs))
+    opts = xla_options.checked()  # a bad HLMC_XLA_OPTIONS fails before any tracing
+    members = resolved_members(cfg)
+    layout = layout_of(n_dev, len(runs), cfg.num_envs, members, layout)
+    tr = make_train(cfg, minibatch_sharding(layout, n_dev, cfg.batch_size))
+    keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in runs])
+    lo = jnp.asarray([r.phys_lo for r in runs], jnp.float32)
+    hi = jnp.asarray([r.phys_hi for r in runs], jnp.float32)
+    task_id, lqr_on, mask_id = run_arrays(cfg, list(runs))
+    eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
+
+    def init_fn():
+        return jax.vmap(tr.init)(keys, lo, hi, task_id, lqr_on, mask_id)
+
+    sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs,
+                              members, layout)
+    init = jax.jit(init_fn, out_shardings=sharding, compiler_options=opts)
+    # chunk and keep donate their TrainState: its buffers become the result's, so a
+    # training holds one state (not the old and the new) and the replay buffer is
+    # updated in place; the caller must not use the state it passed in
+    chunk = jax.jit(jax.vmap(tr.chunk), in_shardings=(sharding,),
+                    out_shardings=(sharding, None), donate_argnums=0, compiler_options=opts)
+    ev = jax.vmap(tr.evaluate)
+    evaluate = jax.jit(lambda ts: ev(ts.agent.actor_params, ts.phys_lo, ts.phys_hi,
+                                     ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
+                       in_shardings=(sharding,), compiler_options=opts)
+    keep = jax.jit(jax.vmap(keep_best), in_shardings=(sharding, None), out_shardings=sharding,
+                   donate_argnums=0, compiler_options=opts)
+    ev_many = jax.vmap(ev, in_axes=(0,) + (None,) * 6)  # over the kept actors
+    evaluate_many = jax.jit(lambda ts, actors: ev_many(
+        actors, ts.phys_lo, ts.phys_hi, ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
+        in_shardings=(sharding, None), compiler_options=opts)
+    keep_snapshot = jax.jit(jax.vmap(keep_best_of), in_shardings=(sharding, None, None, None),
+                            out_shardings=sharding, donate_argnums=0, compiler_options=opts)
+    return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout, keep,
+                   evaluate_many, keep_snapshot)
+
+
+def state_spec(prog: Program):
+    """The TrainState's shapes, dtypes and shardings, without allocating it."""
+    return jax.tree_util.tree_map(
+        lambda s, sh: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh),
+        jax.eval_shape(prog.init), prog.sharding)
+
+
+def memory_plan(prog: Program) -> str:
+    """Check, before anything is allocated, that the runs' state fits the device."""
+    shapes = jax.eval_shape(prog.init)
+    items = {"replay buffer": tree_bytes(shapes.buffer), "agents": tree_bytes(shapes.agent),
+             "env states": tree_bytes(shapes.env_state)}
+    return check_fits(items)
