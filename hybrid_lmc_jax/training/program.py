@@ -61,10 +61,9 @@ def build_program(cfg: TrainConfig, runs: list[Run], devices: int | None = None,
     :func:`state_sharding`)."""
     key = dataclasses.replace(cfg, **_HOST_ONLY)
     prog = _build_program(key, tuple(runs), resolve_devices(devices), layout)
-    # the cached trainer's whole-run ``train`` was built for the normalized total_steps:
-    # the host loop drives chunks itself, so it is dropped here rather than left wrong
-    trainer = prog.trainer._replace(config=cfg, sizes=sizes_of(cfg, prog.trainer.env),
-                                    train=None)
+    # the cached trainer was built for the normalized host-only fields: it gets the real
+    # config back, and the sizes (chunks) of its total_steps
+    trainer = prog.trainer._replace(config=cfg, sizes=sizes_of(cfg, prog.trainer.env))
     return prog._replace(trainer=trainer, runs=list(runs))
 
 

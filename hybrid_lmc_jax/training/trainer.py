@@ -185,7 +185,6 @@ class Trainer(NamedTuple):
     init: Any  # (key, phys_lo, phys_hi, task_id, lqr_on, mask_id) -> TrainState
     chunk: Any  # TrainState -> (TrainState, metrics)
     evaluate: Any  # (params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key) -> RunningErrors
-    train: Any  # key -> (TrainState, per-chunk metrics): the whole run, pure
 
 
 def resolved_members(cfg: TrainConfig) -> int:
@@ -545,19 +544,12 @@ def phys_range(cfg: TrainConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
 
 
 def make_train(cfg: TrainConfig, batch_sharding=None) -> Trainer:
-    """All pure functions of a configuration; ``train(key)`` runs the whole schedule.
-    ``batch_sharding``: see :class:`Sizes` (multi-device data parallelism)."""
+    """All pure functions of a configuration; the host loop (training/loop.py) drives them
+    chunk by chunk. ``batch_sharding``: see :class:`Sizes` (multi-device data parallelism)."""
     env = env_for(cfg)
     sz = sizes_of(cfg, env)._replace(batch_sharding=batch_sharding)
     spec = spec_for(cfg, env)
     init = functools.partial(init_state, cfg, env, sz)
     chunk_fn = functools.partial(chunk, cfg, sz, spec, env)
-    lo, hi = phys_range(cfg)
-    task_id, lqr_on = env.task_index, float(get_method(cfg.method).lqr_in_loop)
-
-    def train(key):
-        ts = init(key, lo, hi, task_id, lqr_on, env.mask_index)
-        return jax.lax.scan(lambda s, _: chunk_fn(s), ts, None, length=sz.chunks)
-
     return Trainer(cfg, sz, get_method(cfg.method), spec, env, init, chunk_fn,
-                   make_evaluate(cfg, env, spec), train)
+                   make_evaluate(cfg, env, spec))
