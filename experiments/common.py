@@ -31,10 +31,10 @@ from hybrid_lmc_jax.agents.policy import policy_apply  # noqa: E402
 from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv  # noqa: E402
 from hybrid_lmc_jax.evaluation.metrics import finalize  # noqa: E402
 from hybrid_lmc_jax.evaluation.rollout import lqr_policy, make_rollout  # noqa: E402
+from hybrid_lmc_jax.fileio import atomic_write_text  # noqa: E402
 from hybrid_lmc_jax.robot import ParamBatch, get_case  # noqa: E402
 from hybrid_lmc_jax.robot.params import as_batch  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
-from hybrid_lmc_jax.training.checkpoint import atomic_write_text  # noqa: E402
 from hybrid_lmc_jax.training.logs import read_jsonl  # noqa: E402
 from hybrid_lmc_jax.training.presets import preset  # noqa: E402
 from hybrid_lmc_jax.training.trainer import selected_actor  # noqa: E402

@@ -1963,7 +1963,7 @@ def carried_sections(prev: dict, quick: bool, run_now) -> dict:
 
 
 def _write(doc: dict, out: str, changes: str) -> None:
-    from hybrid_lmc_jax.training.checkpoint import atomic_write_text
+    from hybrid_lmc_jax.fileio import atomic_write_text
 
     os.makedirs(out, exist_ok=True)
     doc["targets"] = evaluate_targets(doc["sections"])

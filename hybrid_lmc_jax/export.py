@@ -45,9 +45,9 @@ from hybrid_lmc_jax.control import default_gains
 from hybrid_lmc_jax.envs.config_io import env_config_from_dict
 from hybrid_lmc_jax.envs.observation import MASKS, OBS_NAMES, mask_indices
 from hybrid_lmc_jax.envs.satyrr_env import EnvConfig
+from hybrid_lmc_jax.fileio import atomic_write_bytes, to_jsonable
 from hybrid_lmc_jax.methods import METHODS
 from hybrid_lmc_jax.robot import params as P
-from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes, to_jsonable
 
 FORMAT = deploy.FORMAT
 # realistic scales of the golden observations, by entry name (m, rad, m/s, rad/s, N m)

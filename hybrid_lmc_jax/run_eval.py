@@ -201,7 +201,7 @@ def eval_command(a) -> int:
            "lasted": rec["lasted"]}
     if a.plot:
         from hybrid_lmc_jax.evaluation.plots import figure_bytes, tracking_figure
-        from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes
+        from hybrid_lmc_jax.fileio import atomic_write_bytes
 
         fig = tracking_figure(res, 0, 0, f"{setup.method} on {res.task} ({a.engine})")
         _write(atomic_write_bytes, a.plot, figure_bytes(fig, a.plot), what=a.plot)
@@ -285,7 +285,7 @@ def sweep_command(a) -> int:
         all_rows.extend(S.rows(s.label, s.method, res))
     # everything rendered first, then written: a failure leaves no output half done
     from hybrid_lmc_jax.evaluation.plots import figure_bytes
-    from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes
+    from hybrid_lmc_jax.fileio import atomic_write_bytes
 
     outputs = []
     if a.out:

@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 
-from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes
+from hybrid_lmc_jax.fileio import atomic_write_bytes
 
 
 def _figure(rows: int, cols: int, size):

@@ -318,7 +318,7 @@ def write_gif(path: str, images: Iterable[np.ndarray], ms: int) -> int:
     one; the caption's clock makes every frame of a clip differ)."""
     from PIL import Image
 
-    from hybrid_lmc_jax.training.checkpoint import atomic_writer
+    from hybrid_lmc_jax.fileio import atomic_writer
 
     it = iter(images)
     first = Image.fromarray(next(it)).quantize(96, dither=Image.Dither.NONE)
@@ -340,7 +340,7 @@ def write_mp4(path: str, images: Iterable[np.ndarray], ms: int) -> int:
 
     import av
 
-    from hybrid_lmc_jax.training.checkpoint import atomic_writer
+    from hybrid_lmc_jax.fileio import atomic_writer
 
     n = 0
     with atomic_writer(path) as f, av.open(f, "w", format="mp4") as out:

@@ -13,8 +13,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from hybrid_lmc_jax.evaluation.evaluate import EvalResult, evaluate_policy
+from hybrid_lmc_jax.fileio import atomic_write_text
 from hybrid_lmc_jax.robot import AXES, PhysicalParams
-from hybrid_lmc_jax.training.checkpoint import atomic_write_text
 
 
 def grid(mass: Sequence[float], gear: Sequence[float], friction: Sequence[float],

@@ -1,5 +1,9 @@
-"""Training: device replay buffer, memory checks, atomic checkpoints, logs and progress."""
+"""Training: device replay buffer, memory checks, atomic checkpoints, logs and progress.
 
+The atomic writes and :func:`to_jsonable` live in :mod:`hybrid_lmc_jax.fileio` and are
+re-exported here."""
+
+from hybrid_lmc_jax.fileio import atomic_write_bytes, atomic_write_text, atomic_writer, to_jsonable
 from hybrid_lmc_jax.training.buffer import (
     DEFAULT_CAPACITY,
     BufferState,
@@ -12,13 +16,9 @@ from hybrid_lmc_jax.training.buffer import (
 )
 from hybrid_lmc_jax.training.checkpoint import (
     CheckpointManager,
-    atomic_write_bytes,
-    atomic_write_text,
-    atomic_writer,
     latest_checkpoint,
     load_checkpoint,
     save_checkpoint,
-    to_jsonable,
 )
 from hybrid_lmc_jax.training.logs import (
     JsonlLogger,

@@ -1,11 +1,5 @@
-"""Atomic writes and whole-training-state checkpoints of arbitrary pytrees.
-
-Every file the project writes (checkpoints, JSON, CSV, npz exports, PNG) should go
-through :func:`atomic_writer` / :func:`atomic_write_bytes` / :func:`atomic_write_text`:
-the data goes to a temporary file in the destination's directory, is flushed and
-fsync'ed, and only then ``os.replace``'d onto the final name (then the directory is
-fsync'ed). A crash or an exception leaves either the previous file or the new one, never
-a half-written one, and removes the temporary file.
+"""Whole-training-state checkpoints of arbitrary pytrees, written atomically
+(:func:`hybrid_lmc_jax.fileio.atomic_writer`).
 
 Checkpoint format (``.npz``, readable with ``numpy.load(path, allow_pickle=False)``):
 
@@ -27,122 +21,25 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import enum
-import io
 import json
 import os
 import pathlib
 import re
-import tempfile
 import zipfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hybrid_lmc_jax.fileio import atomic_writer, to_jsonable
+from hybrid_lmc_jax.fileio import is_prng_key as _is_key
+
 FORMAT = "hybrid_lmc_jax.checkpoint/1"
 _META = "__metadata__"
 _PREFIX = "tree"
 _CKPT_RE = re.compile(r"^ckpt_(\d+)\.npz$")
-
-
-# ----------------------------------------------------------------------------- atomic writes
-
-
-def _umask() -> int:
-    """The process umask (read without changing it for longer than a call)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _fsync_dir(directory: str) -> None:
-    """fsync a directory so a rename in it survives a power cut (best effort)."""
-    with contextlib.suppress(OSError):
-        fd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def _open_temp(path: str) -> tuple[int, str]:
-    """A temp file beside `path` (hidden, ``.tmp`` suffix); one-line OSError if impossible."""
-    directory = os.path.dirname(os.path.abspath(path))
-    try:
-        os.makedirs(directory, exist_ok=True)
-        return tempfile.mkstemp(dir=directory, prefix=f".{os.path.basename(path)}.", suffix=".tmp")
-    except OSError as e:
-        raise OSError(
-            e.errno, f"cannot write {path}: directory {directory} is not writable ({e.strerror})"
-        ) from None
-
-
-@contextlib.contextmanager
-def atomic_writer(path: str | os.PathLike) -> Iterator[io.BufferedWriter]:
-    """Context manager yielding a binary file; on clean exit it atomically becomes `path`.
-
-    On an exception inside the block (or a failed fsync/replace) the temporary file is
-    removed, the exception propagates and any previous file at `path` is untouched.
-    """
-    path = os.fspath(path)
-    fd, tmp = _open_temp(path)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(os.path.dirname(os.path.abspath(path)))
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> str:
-    """Write `data` to `path` atomically (temp file, fsync, os.replace); returns the path."""
-    with atomic_writer(path) as f:
-        f.write(data)
-    return os.fspath(path)
-
-
-def atomic_write_text(path: str | os.PathLike, text: str, encoding: str = "utf-8") -> str:
-    """Write `text` to `path` atomically; returns the path."""
-    return atomic_write_bytes(path, text.encode(encoding))
-
-
-# ------------------------------------------------------------------------------ JSON values
-
-
-def to_jsonable(x: Any) -> Any:
-    """Plain JSON types from numpy/jax scalars and arrays, dataclasses, enums, paths, tuples.
-
-    Non-finite floats are kept as float('nan') / inf: callers choose how to write them.
-    """
-    if isinstance(x, bool | str | type(None)):
-        return x
-    if isinstance(x, int | float):
-        return x
-    if isinstance(x, Mapping):
-        return {str(k): to_jsonable(v) for k, v in x.items()}
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return {f.name: to_jsonable(getattr(x, f.name)) for f in dataclasses.fields(x)}
-    if isinstance(x, enum.Enum):
-        return to_jsonable(x.value)
-    if isinstance(x, os.PathLike):
-        return os.fspath(x)
-    if isinstance(x, np.generic | np.ndarray | jax.Array):
-        a = np.asarray(jax.random.key_data(x) if _is_key(x) else x)
-        return a.item() if a.ndim == 0 else a.tolist()
-    if hasattr(x, "_asdict"):
-        return to_jsonable(x._asdict())
-    if isinstance(x, list | tuple | set | frozenset):
-        return [to_jsonable(v) for v in x]
-    return str(x)
 
 
 # ---------------------------------------------------------------------------- tree handling
@@ -181,11 +78,6 @@ def _strip(tree, exclude: tuple[str, ...]):
     for name in exclude:
         tree = _top_set(tree, name, None)
     return tree
-
-
-def _is_key(x) -> bool:
-    """A new-style typed PRNG key array (or its ShapeDtypeStruct)."""
-    return hasattr(x, "dtype") and jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
 def _flat(tree) -> list[tuple[str, Any]]:

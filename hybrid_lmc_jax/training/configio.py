@@ -10,7 +10,8 @@ import os
 
 from hybrid_lmc_jax.agents import DDPGConfig, SACConfig
 from hybrid_lmc_jax.envs.config_io import ENV_NESTED, build, env_config_from_dict
-from hybrid_lmc_jax.training.checkpoint import atomic_write_text, latest_checkpoint, to_jsonable
+from hybrid_lmc_jax.fileio import atomic_write_text, to_jsonable
+from hybrid_lmc_jax.training.checkpoint import latest_checkpoint
 from hybrid_lmc_jax.training.runs import Run
 from hybrid_lmc_jax.training.trainer import TrainConfig
 

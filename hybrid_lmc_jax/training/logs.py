@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from hybrid_lmc_jax.training.checkpoint import atomic_write_bytes, to_jsonable
+from hybrid_lmc_jax.fileio import atomic_write_bytes, to_jsonable
 
 # --------------------------------------------------------------------------------- JSON lines
 
