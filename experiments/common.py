@@ -32,6 +32,7 @@ from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv  # noqa: E402
 from hybrid_lmc_jax.evaluation.metrics import finalize  # noqa: E402
 from hybrid_lmc_jax.evaluation.rollout import lqr_policy, make_rollout  # noqa: E402
 from hybrid_lmc_jax.fileio import atomic_write_text  # noqa: E402
+from hybrid_lmc_jax.provenance import git_state  # noqa: E402
 from hybrid_lmc_jax.robot import ParamBatch, get_case  # noqa: E402
 from hybrid_lmc_jax.robot.params import as_batch  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
@@ -257,8 +258,6 @@ def keep_section(path: str, title: str, default: str) -> str:
 
 def git_commit() -> str:
     """HEAD's short hash, "+dirty" when tracked files differ (``HLMC_COMMIT`` overrides)."""
-    from hybrid_lmc_jax.bench import git_state
-
     commit, dirty = git_state()
     return commit[:7] + ("+dirty" if dirty else "") if commit != "unknown" else commit
 

@@ -11,6 +11,7 @@ import sys
 
 from hybrid_lmc_jax.choices import check_method, check_plant, check_task, physical_cases
 from hybrid_lmc_jax.cliutil import UserError
+from hybrid_lmc_jax.provenance import INFO_PACKAGES, versions
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -389,26 +390,6 @@ def export_command(a) -> int:
 
 # ----------------------------------------------------------------------------- info
 
-VERSIONED = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax", "control",
-             "numpy", "hybrid_lmc_jax")
-
-
-def versions() -> dict[str, str]:
-    import importlib.metadata as md
-    import platform
-
-    out = {"python": platform.python_version()}
-    for name in VERSIONED:
-        try:
-            out[name] = md.version(name)
-        except md.PackageNotFoundError:
-            out[name] = "not installed"
-    from hybrid_lmc_jax import __version__
-
-    out["hybrid_lmc_jax"] = __version__
-    return out
-
-
 def policy_info(path: str) -> dict:
     """What a policy file holds (numpy only: read and validated by deploy)."""
     from hybrid_lmc_jax import deploy
@@ -461,7 +442,8 @@ def info_command(a) -> int:
             raise UserError(str(e)) from None
     import jax
 
-    doc = {"versions": versions(), "devices": [str(d) for d in jax.devices()],
+    doc = {"versions": versions(INFO_PACKAGES, python=True),
+           "devices": [str(d) for d in jax.devices()],
            "default_backend": jax.default_backend()}
     if pol is not None:
         doc["policy"] = pol
