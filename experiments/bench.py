@@ -4,7 +4,7 @@
                                 [--devices N] [--budget S] [--steps N] [--train K=V,...]
 
 Writes experiments/results/bench.{md,json} (experiments/results/quick/ with --quick).
-How every number is measured: the docstring of hybrid_lmc_jax/bench.py.
+How every number is measured: the docstrings of the hybrid_lmc_jax/bench/ package.
 """
 
 from __future__ import annotations

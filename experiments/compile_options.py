@@ -34,7 +34,9 @@ import common as C  # noqa: E402
 from update_profile import write_profile  # noqa: E402
 
 from hybrid_lmc_jax import bench, xla_options  # noqa: E402
+from hybrid_lmc_jax.fileio import clean_json  # noqa: E402
 from hybrid_lmc_jax.methods import TRAINED_METHODS  # noqa: E402
+from hybrid_lmc_jax.provenance import device_info, environment_record  # noqa: E402
 
 CMDBUF_WHILE = ("--xla_gpu_enable_command_buffer="
                 "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL")
@@ -71,8 +73,8 @@ def measure(method: str, quick: bool, chunks: int, concurrent: bool = False) -> 
     (init_c, c_init), (chunk_c, c_chunk), (eval_c, c_eval) = (
         progs[k] for k in ("init", "chunk", "evaluate"))
     ts = bench.block_ready(init_c())
-    first, times, (ts_out, m) = bench._timed(bench.threaded(chunk_c, ts), chunks)
-    e_first, e_times, _ = bench._timed(lambda: eval_c(ts_out), 2)
+    first, times, (ts_out, m) = bench.timed(bench.threaded(chunk_c, ts), chunks)
+    e_first, e_times, _ = bench.timed(lambda: eval_c(ts_out), 2)
     steps = cfg.num_envs * cfg.collect_steps * cfg.iters_per_chunk
     med = bench.median_of(times)
     return {"status": "ok", "options": xla_options.describe(),
@@ -83,7 +85,7 @@ def measure(method: str, quick: bool, chunks: int, concurrent: bool = False) -> 
             "chunk_median_s": med, "env_steps_per_chunk": steps,
             "env_steps_per_s": steps / med, "eval_median_s": bench.median_of(e_times),
             "chunk_mean_reward": float(np.mean(jax.device_get(m["reward"]))),
-            "config": bench._config_record(cfg)}
+            "config": bench.config_record(cfg)}
 
 
 def run_variant(name: str, method: str, quick: bool, chunks: int) -> dict:
@@ -197,9 +199,9 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.child:
         rec = measure(a.method, a.quick, a.chunks, a.concurrent)
-        print(json.dumps(bench.clean_json(rec)), flush=True)
+        print(json.dumps(clean_json(rec)), flush=True)
         return 0
-    env = bench.environment_record(bench.device_info(), None)
+    env = environment_record(device_info(), None)
     params = {"method": a.method, "chunks": a.chunks, "quick": a.quick,
               "repeats": a.repeats}
     name = "compile_options_quick" if a.quick else "compile_options"

@@ -33,6 +33,7 @@ import common as C  # noqa: E402
 
 from hybrid_lmc_jax import bench as B  # noqa: E402
 from hybrid_lmc_jax.evaluation.plots import save_figure  # noqa: E402
+from hybrid_lmc_jax.fileio import clean_json  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
 from hybrid_lmc_jax.training.trainer import resolved_members  # noqa: E402
 
@@ -265,7 +266,7 @@ def write_results(a, out, lqr, cfg, seconds, steps, wall, pending) -> str:
         table(out) + left, f"![curves]({NAME}.png)\n", "## Summary\n\n" + ranking(out),
         "## Discussion\n\n" + C.keep_section(md, "Discussion", "(to be written)\n")])
     C.write(a.out_dir, NAME + ".md", text)
-    C.write(a.out_dir, NAME + ".json", json.dumps(B.clean_json(
+    C.write(a.out_dir, NAME + ".json", json.dumps(clean_json(
         {"points": out, "lqr": lqr, "seconds_per_point": seconds, "eval_every": a.eval_every,
          "wall_s": wall, "pending_points": pending, "quick": a.quick,
          "commit": C.git_commit()}),

@@ -41,6 +41,7 @@ from update_profile import summarize, traced_calls, write_profile  # noqa: E402
 
 from hybrid_lmc_jax import bench  # noqa: E402
 from hybrid_lmc_jax.methods import TRAINED_METHODS  # noqa: E402
+from hybrid_lmc_jax.provenance import device_info, environment_record  # noqa: E402
 
 PIECES = ("env step", "collect, one pool", "collect", "iteration, no update", "iteration",
           "update phase")
@@ -205,13 +206,13 @@ def main(argv=None) -> int:
     iters, reps = (a.iters or (3 if a.quick else 50)), (2 if a.quick else 3)
     log_dir = a.work_dir or tempfile.mkdtemp(prefix="iteration_profile_")
     results, configs = {}, {}
-    env = bench.environment_record(bench.device_info(), None)
+    env = environment_record(device_info(), None)
     name = ("iteration_profile_quick" if a.quick else "iteration_profile") + (
         f"_iter{a.solver_iterations}" if a.solver_iterations else "")
     for method in a.methods:  # the files are rewritten after each method: a call cut
         # at its time limit keeps the finished ones; a chunk = one traced call
         cfg = bench.train_config(plan, method, iters_per_chunk=iters)
-        configs[method] = bench._config_record(cfg)
+        configs[method] = bench.config_record(cfg)
         results[method] = profile_method(cfg, iters, reps, log_dir, a.pieces)
         for r in results[method]:
             print(f"{method}: {r['piece']}: {r['wall_us_per_iter']:,.1f} us/iteration, "

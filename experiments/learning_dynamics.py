@@ -33,6 +33,7 @@ import common as C  # noqa: E402
 from hybrid_lmc_jax import bench as B  # noqa: E402
 from hybrid_lmc_jax.cliutil import UserError  # noqa: E402
 from hybrid_lmc_jax.evaluation.plots import save_figure  # noqa: E402
+from hybrid_lmc_jax.fileio import clean_json  # noqa: E402
 from hybrid_lmc_jax.methods import get_method  # noqa: E402
 from hybrid_lmc_jax.run_train import training_config  # noqa: E402
 
@@ -250,7 +251,7 @@ def main(argv=None) -> int:
            "lqr_rmse": lqr, "summary": sm,
            "series": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                       for k, v in s.items()}, "wall_s": wall}
-    C.write(a.out_dir, f"{name}.json", json.dumps(B.clean_json(doc), indent=1) + "\n")
+    C.write(a.out_dir, f"{name}.json", json.dumps(clean_json(doc), indent=1) + "\n")
     plot(s, sm, os.path.join(a.out_dir, f"{name}.png"))
     md = os.path.join(a.out_dir, f"{name}.md")
     discussion = C.keep_section(md, "Discussion", "(to be written after reading the "

@@ -43,8 +43,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common as C  # noqa: E402
 from paper_values import METHOD_ORDER, TABLE2  # noqa: E402
 
-from hybrid_lmc_jax.bench import clean_json  # noqa: E402
-from hybrid_lmc_jax.fileio import atomic_write_bytes  # noqa: E402
+from hybrid_lmc_jax.fileio import (
+    atomic_write_bytes,  # noqa: E402
+    clean_json,  # noqa: E402
+)
 from hybrid_lmc_jax.training import loop  # noqa: E402
 
 NAMES = {"lqr": "LQR", "ddpg": "DDPG", "sac": "SAC", "ddpg_lqr": "DDPG+LQR",

@@ -27,6 +27,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common as C  # noqa: E402
 
 from hybrid_lmc_jax import bench  # noqa: E402
+from hybrid_lmc_jax.fileio import clean_json  # noqa: E402
+from hybrid_lmc_jax.provenance import device_info, environment_record  # noqa: E402
 
 
 def trace_events(log_dir: str) -> list[dict]:
@@ -185,7 +187,7 @@ def main(argv=None) -> int:
         print(f"M={r['members']}: {r['wall_us_per_update']:.1f} us/update wall"
               + ("" if busy is None else f", {busy:.1f} us busy on the device")
               + f", {r['kernels_per_update']:.1f} {r['events']} events")
-    env = bench.environment_record(bench.device_info(), None)
+    env = environment_record(device_info(), None)
     params = {"updates": updates, "reps": reps, "hidden": list(hidden), "buffer": cap,
               "critic_dtype": a.critic_dtype}
     name = ("update_profile_quick" if a.quick else "update_profile") + (
@@ -197,7 +199,7 @@ def main(argv=None) -> int:
 
 def write_profile(out_dir: str, name: str, doc: dict, md: str) -> None:
     """``name``.json (plain JSON, non-finite numbers as null) and ``name``.md."""
-    C.write(out_dir, name + ".json", json.dumps(bench.clean_json(doc), indent=1))
+    C.write(out_dir, name + ".json", json.dumps(clean_json(doc), indent=1))
     C.write(out_dir, name + ".md", md)
 
 

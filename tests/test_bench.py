@@ -14,6 +14,8 @@ import pytest
 
 from hybrid_lmc_jax import bench
 from hybrid_lmc_jax.cli import main
+from hybrid_lmc_jax.fileio import clean_json
+from hybrid_lmc_jax.provenance import VERSION_PACKAGES, git_state
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # Faster XLA CPU compilation for the bench subprocesses (compilation is most of a --quick
@@ -36,7 +38,7 @@ def _check_environment(env):
     assert isinstance(env["card"], str) and env["card"]
     assert isinstance(env["device_count"], int) and env["device_count"] >= 1
     assert env["devices_used"] == 1
-    assert set(env["versions"]) == set(bench.VERSION_PACKAGES)
+    assert set(env["versions"]) == set(VERSION_PACKAGES)
     assert all(isinstance(v, str) and v for v in env["versions"].values())
     assert isinstance(env["git_commit"], str) and env["git_commit"]
     assert env["git_dirty"] in (True, False, None)
@@ -293,7 +295,7 @@ def test_markdown_renders_errors_and_non_finite_numbers():
                                              {"members": 10, "batch": 256,
                                               "status": "skipped", "error": "budget"}]}}}
     doc["targets"] = bench.evaluate_targets(doc["sections"])
-    clean = bench.clean_json(doc)
+    clean = clean_json(doc)
     json.dumps(clean, allow_nan=False)
     assert clean["sections"]["updates"]["rows"][0]["updates_per_s"] is None
     md = bench.render_md(clean, "## Changes\n\nx\n")
@@ -356,9 +358,9 @@ def test_brax_run_stops_at_a_spent_section_budget_and_keeps_its_curve(monkeypatc
 
 def test_hlmc_commit_overrides_git(monkeypatch):
     monkeypatch.setenv("HLMC_COMMIT", "0123abc")
-    assert bench.git_state() == ("0123abc", False)
+    assert git_state() == ("0123abc", False)
     monkeypatch.delenv("HLMC_COMMIT")
-    assert bench.git_state()[0] != "0123abc"  # git's own answer again
+    assert git_state()[0] != "0123abc"  # git's own answer again
 
 
 def test_peer_ratio_needs_a_trained_evaluation_on_both_sides():
@@ -392,7 +394,7 @@ def test_carried_sections_keep_the_sections_not_run_and_never_mix_modes():
 
 
 def test_bench_figure_draws_every_section_or_says_why(tmp_path, capsys):
-    from hybrid_lmc_jax import bench_plots as BP
+    from hybrid_lmc_jax.bench import plots as BP
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     with open(os.path.join(root, "experiments", "results", "bench.json")) as f:
@@ -420,8 +422,8 @@ def test_git_state_ignores_written_results_but_not_code(monkeypatch, tmp_path):
     for cmd in (["init", "-q"], ["add", "."], ["commit", "-qm", "c"]):
         subprocess.run(git + cmd, check=True)
     head = subprocess.run(git + ["rev-parse", "HEAD"], capture_output=True, text=True).stdout
-    assert bench.git_state(str(tmp_path)) == (head.strip(), False)
+    assert git_state(str(tmp_path)) == (head.strip(), False)
     (tmp_path / "experiments" / "results" / "x.json").write_text('{"a": 1}')
-    assert bench.git_state(str(tmp_path)) == (head.strip(), False)  # a run's own output
+    assert git_state(str(tmp_path)) == (head.strip(), False)  # a run's own output
     (tmp_path / "code.py").write_text("a = 2\n")
-    assert bench.git_state(str(tmp_path)) == (head.strip(), True)
+    assert git_state(str(tmp_path)) == (head.strip(), True)

@@ -41,6 +41,7 @@ def test_unknown_option_fails_at_program_build(monkeypatch):
     """XLA's own check, one line, raised by loop.build_program before anything is traced;
     the bench's environment record names the options in force."""
     from hybrid_lmc_jax import bench
+    from hybrid_lmc_jax.provenance import device_info, environment_record
     from hybrid_lmc_jax.training import loop
 
     monkeypatch.setenv(X.ENV, "--xla_not_an_option=1")
@@ -54,7 +55,7 @@ def test_unknown_option_fails_at_program_build(monkeypatch):
     with pytest.raises(ValueError, match="not a valid enum value"):
         X.checked()
     monkeypatch.setenv(X.ENV, "--xla_gpu_autotune_level=0")
-    rec = bench.environment_record(bench.device_info(), None)
+    rec = environment_record(device_info(), None)
     assert rec["trainer_xla_options"] == "--xla_gpu_autotune_level=0 (HLMC_XLA_OPTIONS)"
 
 

@@ -1,4 +1,5 @@
-"""``bench.png``: the figures of ``hlmc bench`` (written beside bench.md / bench.json).
+"""``bench.png``: the figures of ``hlmc bench`` (written beside bench.md / bench.json): the
+report's figure half (:mod:`hybrid_lmc_jax.bench.report` writes the markdown).
 
 Five panels, one per section, each drawn from bench.json alone: (1) physics steps/s of
 the env and the bare reference against the number of envs; (2) an update's cost
@@ -8,7 +9,7 @@ the peer: the evaluation return of ours and brax's SAC against wall-clock, with 
 common return; (5) peak device memory of each measured point beside its planned state.
 A section that did not run (or failed) gets a panel that says so.
 
-    python -m hybrid_lmc_jax.bench_plots experiments/results/bench.json   # -> bench.png
+    python -m hybrid_lmc_jax.bench.plots experiments/results/bench.json   # -> bench.png
 """
 
 from __future__ import annotations
@@ -151,13 +152,13 @@ def write_bench_png(doc: dict, path: str) -> str:
 def main(argv=None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1:
-        print("usage: python -m hybrid_lmc_jax.bench_plots BENCH.json", file=sys.stderr)
+        print("usage: python -m hybrid_lmc_jax.bench.plots BENCH.json", file=sys.stderr)
         return 2
     try:
         with open(args[0]) as f:
             doc = json.load(f)
     except (OSError, ValueError) as e:
-        print(f"bench_plots: cannot read {args[0]}: {e}", file=sys.stderr)
+        print(f"bench.plots: cannot read {args[0]}: {e}", file=sys.stderr)
         return 1
     out = os.path.join(os.path.dirname(os.path.abspath(args[0])), "bench.png")
     print(write_bench_png(doc, out))
