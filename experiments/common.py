@@ -37,7 +37,7 @@ from hybrid_lmc_jax.robot import ParamBatch, get_case  # noqa: E402
 from hybrid_lmc_jax.robot.params import as_batch  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
 from hybrid_lmc_jax.training.logs import read_jsonl  # noqa: E402
-from hybrid_lmc_jax.training.presets import preset  # noqa: E402
+from hybrid_lmc_jax.training.presets import build_config  # noqa: E402
 from hybrid_lmc_jax.training.trainer import selected_actor  # noqa: E402
 
 TASKS = ("balance", "velocity", "position")  # Tasks 1, 2, 3
@@ -113,12 +113,13 @@ def parse_args(description: str, argv=None, extra=()) -> argparse.Namespace:
 
 def train_config(method: str, tasks: tuple[str, ...], sz: Size, obs_mask: str = "full",
                  members: int | None = None, obs_masks: tuple[str, ...] = ()) -> object:
-    env = EnvConfig(task=tasks[0], tasks=tasks if len(tasks) > 1 else (),
-                    episode_time=sz.episode_time, obs_mask=obs_masks[0] if obs_masks
-                    else obs_mask, obs_masks=obs_masks)
-    over = dict(sz.overrides)
-    return preset("fast", method=method, env=env, total_steps=sz.steps, members=members,
-                  checkpoint_every=10**6, **over)
+    """The fast preset for ``method`` on ``tasks`` at size ``sz`` (through
+    :func:`hybrid_lmc_jax.training.presets.build_config`)."""
+    env = dict(task=tasks[0], tasks=tasks if len(tasks) > 1 else (),
+               episode_time=sz.episode_time, obs_mask=obs_masks[0] if obs_masks else obs_mask,
+               obs_masks=obs_masks)
+    return build_config("fast", method, env=env, total_steps=sz.steps, members=members,
+                        checkpoint_every=10**6, **sz.overrides)
 
 
 class Trained(NamedTuple):

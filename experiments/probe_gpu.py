@@ -1,6 +1,6 @@
 """A first look at a GPU: env throughput, trainer chunk cost, and a short Hybrid LMC
 learning curve against the LQR's RMSE. Writes probe.json to --out. Not a benchmark (see
-bench.py); it informs the fast preset.
+``hlmc bench``, hybrid_lmc_jax/bench/); it informs the fast preset.
 
     python experiments/probe_gpu.py --out DIR [--learn-seconds 150]
 """

@@ -11,10 +11,12 @@ from hybrid_lmc_jax.cliutil import UserError
 
 
 def _config(a):
-    from hybrid_lmc_jax.envs import EnvConfig, ParamRanges, mask_indices
+    """(TrainConfig, the physical cases of a multi-case training or None) from ``hlmc
+    train``'s options, through :func:`hybrid_lmc_jax.training.presets.build_config`."""
+    from hybrid_lmc_jax.envs import ParamRanges, mask_indices
     from hybrid_lmc_jax.methods import get_method
     from hybrid_lmc_jax.robot import SimOptions
-    from hybrid_lmc_jax.training.presets import preset
+    from hybrid_lmc_jax.training.presets import build_config
 
     check_method(a.method)
     check_task(a.task, a.episode_time)
@@ -29,12 +31,12 @@ def _config(a):
     env_kw = dict(task=a.task, episode_time=a.episode_time, obs_mask=a.obs_mask,
                   sim=SimOptions(plant=a.plant))
     if a.lqr_gains is not None:
-        env_kw["lqr_gains"] = tuple(a.lqr_gains)
+        env_kw["lqr_gains"] = a.lqr_gains
     if a.reward_k is not None:
         if min(a.reward_k) < 0:
             raise UserError(f"--reward-k must be >= 0 (eq. (6) subtracts K ||e||), got "
                             f"{','.join(f'{k:g}' for k in a.reward_k)}")
-        env_kw["reward_k"] = tuple(a.reward_k)
+        env_kw["reward_k"] = a.reward_k
     if a.randomize:
         env_kw["randomize"] = ParamRanges()
     if len(cases) == 1:
@@ -48,9 +50,9 @@ def _config(a):
         raise UserError(f"--sigma-h2 is the LQR prior of the fused methods (bcf, hybrid_lmc); "
                         f"method {a.method} has none")
     try:
-        cfg = preset(a.preset, method=a.method, env=EnvConfig(**env_kw), seed=a.seed,
-                     agent_selection=a.agent_selection,
-                     checkpoint_buffer=a.checkpoint_buffer, **over)
+        cfg = build_config(a.preset, a.method, env=env_kw, seed=a.seed,
+                           agent_selection=a.agent_selection,
+                           checkpoint_buffer=a.checkpoint_buffer, **over)
     except ValueError as e:
         raise UserError(str(e)) from None
     return cfg, (cases if len(cases) > 1 else None)

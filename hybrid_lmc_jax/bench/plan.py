@@ -9,10 +9,9 @@ import os
 from typing import Any
 
 from hybrid_lmc_jax.bench.overrides import _SAC_FLOATS, BenchError, parse_train_overrides
-from hybrid_lmc_jax.envs import EnvConfig
 from hybrid_lmc_jax.methods import get_method
 from hybrid_lmc_jax.robot import SimOptions, get_case
-from hybrid_lmc_jax.training.presets import preset
+from hybrid_lmc_jax.training.presets import build_config
 
 SCHEMA = "hlmc-bench/1"
 SECTIONS: dict[int, tuple[str, str]] = {
@@ -155,24 +154,22 @@ def make_plan(o: BenchOptions) -> Plan:
 
 
 def train_config(plan: Plan, method: str, **extra):
-    """The fast preset for ``method`` on velocity / case 1 with the plan's overrides."""
+    """The fast preset for ``method`` on velocity / case 1 with the plan's overrides
+    (and ``extra``), sorted into TrainConfig, env and SAC fields for
+    :func:`hybrid_lmc_jax.training.presets.build_config`."""
     ov = dict(plan.train_overrides)
     ov.update(extra)
-    sac_kw = {k: ov.pop(k) for k in ("hidden", "critic_dtype", *_SAC_FLOATS) if k in ov}
-    episode_time = ov.pop("episode_time", None)
-    ov.pop("solver_iterations", None)
-    env_kw: dict[str, Any] = {"task": "velocity", "params": get_case("case1"),
-                              "sim": sim_options(plan)}
+    sac = {k: ov.pop(k) for k in ("hidden", "critic_dtype", *_SAC_FLOATS) if k in ov}
+    env: dict[str, Any] = {"task": "velocity", "params": get_case("case1"),
+                           "sim": sim_options(plan)}
+    ov.pop("solver_iterations", None)  # in sim
     if "reward_k" in ov:
-        env_kw["reward_k"] = tuple(float(k) for k in ov.pop("reward_k"))
-    if episode_time is not None:
-        env_kw["episode_time"] = float(episode_time)
+        env["reward_k"] = tuple(float(k) for k in ov.pop("reward_k"))
+    if "episode_time" in ov:
+        env["episode_time"] = float(ov.pop("episode_time"))
     if get_method(method).fusion != "fused":
         ov.pop("members", None)
-    if "hidden" in sac_kw:
-        sac_kw["hidden"] = tuple(int(h) for h in sac_kw["hidden"])
-    cfg = preset("fast", method=method, env=EnvConfig(**env_kw), **ov)
-    return dataclasses.replace(cfg, sac=dataclasses.replace(cfg.sac, **sac_kw))
+    return build_config("fast", method, env=env, sac=sac, **ov)
 
 
 def config_record(cfg) -> dict:

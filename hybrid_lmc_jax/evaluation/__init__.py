@@ -3,8 +3,8 @@
 
 The public names below are imported lazily (on first use): the trainer imports
 ``evaluation.rollout`` and ``evaluation.metrics`` while ``training`` is still being
-imported, and the evaluation modules import ``training.checkpoint`` for their atomic
-writes, so eager re-exports here would make that a cycle.
+imported, so eager re-exports here would import every evaluation module (and what they
+import) in the middle of that.
 """
 
 from __future__ import annotations

@@ -26,13 +26,17 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
+from typing import Any
 
 import jax
 
-from hybrid_lmc_jax.agents import SACConfig
+from hybrid_lmc_jax.agents import DDPGConfig, SACConfig
+from hybrid_lmc_jax.envs import EnvConfig
 from hybrid_lmc_jax.training.trainer import TrainConfig
 
 PRESETS = ("fast", "paper")
+_ENV_TUPLES = ("tasks", "obs_masks", "lqr_gains", "reward_k")  # EnvConfig's tuple fields
 
 
 def on_accelerator() -> bool:
@@ -62,3 +66,33 @@ def preset(name: str, **overrides) -> TrainConfig:
     else:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     return dataclasses.replace(base, **overrides)
+
+
+def build_config(name: str = "fast", method: str = "hybrid_lmc", *,
+                 env: EnvConfig | Mapping[str, Any] | None = None,
+                 sac: SACConfig | Mapping[str, Any] | None = None,
+                 ddpg: DDPGConfig | Mapping[str, Any] | None = None, **fields) -> TrainConfig:
+    """The one TrainConfig builder: ``hlmc train`` (``run_train._config``), ``hlmc bench``
+    (``bench.plan.train_config``) and the experiment scripts (``common.train_config``)
+    each turn their own options into these arguments and call it.
+
+    Preset ``name`` for ``method`` with ``fields`` (other TrainConfig fields) set, on
+    ``env``: an EnvConfig, or the keywords of one (its tuple fields given as any
+    sequence); default the preset's. ``sac`` / ``ddpg``: a SACConfig / DDPGConfig, or the
+    fields of the preset's to replace (``hidden`` as any sequence of ints). A config
+    TrainConfig or EnvConfig rejects raises its ValueError."""
+    if env is not None:
+        if not isinstance(env, EnvConfig):
+            env = EnvConfig(**{k: tuple(v) if k in _ENV_TUPLES else v for k, v in env.items()})
+        fields["env"] = env
+    cfg = preset(name, method=method, **fields)
+    nested = {}
+    for key, given in (("sac", sac), ("ddpg", ddpg)):
+        if isinstance(given, Mapping):
+            kw = dict(given)
+            if "hidden" in kw:
+                kw["hidden"] = tuple(int(h) for h in kw["hidden"])
+            given = dataclasses.replace(getattr(cfg, key), **kw)
+        if given is not None:
+            nested[key] = given
+    return dataclasses.replace(cfg, **nested) if nested else cfg
