@@ -141,6 +141,32 @@ def test_reward_eq6_by_hand():
     assert got == pytest.approx([-0.0316228, 1.0, 0.0], abs=1e-6)
 
 
+def test_the_mujoco_engines_reward_is_the_envs():
+    """The C engine's numpy eq. (6) (evaluation/mujoco_engine.py, float64, one tick at a
+    time) equals envs/reward.py's on the same ticks: random ones over and around both
+    bands, with the paper's K and another, and the edges (|err x| at the band, errors
+    equal to the previous tick's: not improving)."""
+    from hybrid_lmc_jax.evaluation.mujoco_engine import reward_eq6 as mj_reward_eq6
+
+    rng = np.random.default_rng(6)
+    n = 2000
+    # float32-exact inputs: the env computes in float32, the engine in float64
+    x_des, x, x_prev = (rng.uniform(-2.0, 2.0, n).astype(np.float32) for _ in range(3))
+    theta, theta_prev = (rng.uniform(-0.6, 0.6, n).astype(np.float32) for _ in range(2))
+    edges = np.array([[1.0, 0.0, 0.1, 0.5, 0.2],  # |err x| = 1: out of band
+                      [0.5, 0.25, 0.1, 0.25, 0.2],  # x = x_prev: not improving
+                      [0.5, 0.25, 0.1, 0.0, 0.1],  # theta = theta_prev: not improving
+                      [0.0, 0.0, 0.0, 0.5, 0.3]], np.float32)  # on target
+    cols = [np.concatenate([c, e]) for c, e in zip((x_des, x, theta, x_prev, theta_prev),
+                                                    edges.T, strict=True)]
+    for k in ((0.1, 0.1), (5.0, 2.5)):
+        want = np.asarray(reward_eq6(*cols, k=k))
+        got = np.array([mj_reward_eq6(*map(float, tick), k) for tick in zip(*cols, strict=True)])
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    indicators = np.round(got - np.asarray(reward_terms_eq6(*cols, k=k)[0]), 4)
+    assert set(indicators[:n]) == {0.0, 1.0, 2.0}  # the random ticks reach every sum
+    assert indicators[n:].tolist() == [0.0, 1.0, 1.0, 2.0]  # the edges, by hand
+
 def test_new_params_and_references_do_not_retrace():
     env = SatyrrEnv(task="velocity", randomize=ParamRanges())
     traces = {"n": 0}
