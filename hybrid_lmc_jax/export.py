@@ -37,10 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from hybrid_lmc_jax import __version__, deploy
-from hybrid_lmc_jax.agents.ddpg import DDPGConfig
+from hybrid_lmc_jax.agents.learners import LEARNERS, actor_kind, config_of, get_learner
 from hybrid_lmc_jax.agents.networks import LOG_STD_MAX, LOG_STD_MIN
 from hybrid_lmc_jax.agents.policy import PolicySpec, act, policy_apply
-from hybrid_lmc_jax.agents.sac import SACConfig
 from hybrid_lmc_jax.control import default_gains
 from hybrid_lmc_jax.envs.config_io import env_config_from_dict
 from hybrid_lmc_jax.envs.observation import MASKS, OBS_NAMES, mask_indices
@@ -68,22 +67,20 @@ def _json(x: Any) -> np.ndarray:
     return _s(json.dumps(to_jsonable(x), sort_keys=True))
 
 
-def _actor_kind(spec: PolicySpec) -> str:
-    return {"sac": "gaussian", "ddpg": "deterministic", None: "none"}[spec.method.learner]
-
-
 def _hidden(spec: PolicySpec) -> tuple[int, ...]:
-    kind = _actor_kind(spec)
-    return () if kind == "none" else (spec.sac if kind == "gaussian" else spec.ddpg).hidden
+    """The actor's hidden widths: its learner's config's (agents/learners.py)."""
+    if spec.method.learner is None:
+        return ()
+    return config_of(spec, get_learner(spec.method.learner)).hidden
 
 
 def actor_arrays(spec: PolicySpec, actor_params, obs_dim: int) -> dict[str, np.ndarray]:
     """``actor/Dense_{i}/kernel|bias`` float32 arrays with the member axis; checks shapes."""
-    if _actor_kind(spec) == "none":
+    if actor_kind(spec.method) == "none":
         return {}
     layers = actor_params["params"]
     hidden = _hidden(spec)
-    out = spec.act_dim * (2 if _actor_kind(spec) == "gaussian" else 1)
+    out = spec.act_dim * (2 if actor_kind(spec.method) == "gaussian" else 1)
     dims = [obs_dim, *hidden, out]
     if sorted(layers) != [f"Dense_{i}" for i in range(len(hidden) + 1)]:
         raise ValueError(f"actor layers {sorted(layers)} do not match hidden {hidden}")
@@ -108,7 +105,7 @@ def _header(spec: PolicySpec, cfg: EnvConfig, members: int) -> dict[str, np.ndar
         "format": _s(FORMAT), "version": _s(__version__), "method": _s(m.name),
         "fusion": _s(m.fusion), "learner": _s(m.learner or "none"),
         "lqr_in_loop": np.array(m.lqr_in_loop), "members": np.array(members, np.int64),
-        "actor_kind": _s(_actor_kind(spec)), "act_dim": np.array(spec.act_dim, np.int64),
+        "actor_kind": _s(actor_kind(spec.method)), "act_dim": np.array(spec.act_dim, np.int64),
         "hidden": np.asarray(_hidden(spec), np.int64).reshape(-1),
         "log_std_min": np.array(LOG_STD_MIN, f), "log_std_max": np.array(LOG_STD_MAX, f),
         "obs_names": _json(list(OBS_NAMES)), "obs_mask_name": _s(cfg.obs_mask),
@@ -125,7 +122,8 @@ def _header(spec: PolicySpec, cfg: EnvConfig, members: int) -> dict[str, np.ndar
         "plant": _s(cfg.plant), "leg_link_length": np.array(P.L_SINE, f),
         "hip_height": np.array(P.H_HIP, f),
         "env_config": _json(dataclasses.asdict(cfg)),
-        "sac_config": _json(spec.sac), "ddpg_config": _json(spec.ddpg),
+        **{f"{name}_config": _json(config_of(spec, learner))
+           for name, learner in LEARNERS.items()},
     }
 
 
@@ -243,12 +241,13 @@ def _spec(raw) -> PolicySpec:
             (m.fusion, m.learner or "none", m.lqr_in_loop):
         raise ValueError(f"fusion / learner / lqr_in_loop do not match method {name!r}")
     hidden = tuple(int(h) for h in raw["hidden"])
-    kind = deploy._str(raw, "actor_kind")
-    return PolicySpec(m, _config(raw, "sac_config", SACConfig, hidden if kind == "gaussian" else None),
-                      _config(raw, "ddpg_config", DDPGConfig,
-                              hidden if kind == "deterministic" else None),
-                      float(raw["action_scale"]), float(raw["sigma_h2"]),
-                      bool(raw["ensemble_only"]), int(raw["act_dim"]))
+    # every learner's config; the method's learner's actor has the file's hidden widths
+    configs = {name: _config(raw, f"{name}_config", learner.config,
+                             hidden if name == m.learner else None)
+               for name, learner in LEARNERS.items()}
+    return PolicySpec(m, action_scale=float(raw["action_scale"]),
+                      sigma_h2=float(raw["sigma_h2"]), ensemble_only=bool(raw["ensemble_only"]),
+                      act_dim=int(raw["act_dim"]), **configs)
 
 
 def _params(raw) -> dict:

@@ -17,7 +17,7 @@ import dataclasses
 @dataclasses.dataclass(frozen=True)
 class Method:
     name: str
-    learner: str | None  # "sac" | "ddpg" | None
+    learner: str | None  # a key of agents.learners.LEARNERS ("sac", "ddpg"), or None
     members: int  # default ensemble size M
     fusion: str  # "none" | "direct" | "fused"
     lqr_in_loop: bool  # does the env add tau_LQR to the executed torque?

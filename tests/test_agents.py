@@ -321,3 +321,55 @@ def test_bfloat16_critic_is_close_to_float32_and_keeps_float32_params():
 def test_sac_config_rejects_unknown_critic_dtype():
     with pytest.raises(ValueError, match="unknown compute dtype 'float16'.*bfloat16"):
         SACConfig(critic_dtype="float16")
+
+
+def test_learner_table_rows_are_complete():
+    """Every learner of the table (agents/learners.py) has what its docstring asks: its
+    config as a field named as it in TrainConfig and PolicySpec (default: its config's
+    default) and in config.json's reader, ``hidden`` widths, an actor kind deploy.py
+    computes; every method's learner is in the table, a fused method's is Gaussian."""
+    import dataclasses
+    import inspect
+
+    from hybrid_lmc_jax import deploy
+    from hybrid_lmc_jax.agents.learners import LEARNERS, STUB, get_learner, learner_of
+    from hybrid_lmc_jax.agents.policy import PolicySpec
+    from hybrid_lmc_jax.methods import METHODS
+    from hybrid_lmc_jax.training import configio
+    from hybrid_lmc_jax.training.trainer import TrainConfig
+
+    for owner in (TrainConfig, PolicySpec):
+        fields = {f.name: f for f in dataclasses.fields(owner)}
+        for name, learner in LEARNERS.items():
+            assert learner.name == name
+            assert fields[name].type in (learner.config, learner.config.__name__)
+            assert fields[name].default == learner.config()
+    for name, learner in LEARNERS.items():
+        assert configio._NESTED[name] is learner.config
+        assert isinstance(learner.config().hidden, tuple)
+        assert learner.actor_kind in deploy._KINDS and learner.actor_kind != "none"
+    for m in METHODS.values():
+        assert learner_of(m) is LEARNERS[m.learner or STUB]
+        if m.fusion == "fused":  # eqs. (3)-(5) fuse Gaussians; actor_loss_at="fused"
+            assert learner_of(m).actor_kind == "gaussian"
+            assert "fused" in inspect.signature(learner_of(m).update).parameters
+    with pytest.raises(ValueError, match="unknown learner 'td3'; choose one of sac, ddpg"):
+        get_learner("td3")
+
+
+@pytest.mark.parametrize("method", ["sac", "ddpg"])
+def test_policy_acts_through_the_learner_table(method):
+    """A direct method's action is its learner's own ``act`` on member 0."""
+    from hybrid_lmc_jax.agents.policy import PolicySpec, act
+    from hybrid_lmc_jax.methods import METHODS
+
+    spec = PolicySpec(METHODS[method], SAC_CFG, DDPG_CFG, act_dim=ACT)
+    init, own = ((sac_init, sac_act) if method == "sac" else (ddpg_init, ddpg_act))
+    cfg = SAC_CFG if method == "sac" else DDPG_CFG
+    params = ensemble_init(lambda k: init(cfg, k, OBS, ACT), jax.random.PRNGKey(0), 1)
+    obs, key = jnp.linspace(-1.0, 1.0, OBS), jax.random.PRNGKey(3)
+    for det in (True, False):
+        a, var = act(spec, params.actor_params, obs, jnp.zeros(()), key, det)
+        np.testing.assert_array_equal(a, own(cfg, take_member(params.actor_params, 0), obs,
+                                             key, det))
+        np.testing.assert_array_equal(var, np.zeros(ACT))

@@ -1,4 +1,5 @@
-"""Agents: networks, SAC and DDPG, ensemble stacking and the fusion rules of eqs. (3)-(5)."""
+"""Agents: networks, SAC and DDPG (one table of learners, ``learners.LEARNERS``), ensemble
+stacking and the fusion rules of eqs. (3)-(5)."""
 
 from hybrid_lmc_jax.agents.ddpg import (
     DDPGConfig,
@@ -27,6 +28,7 @@ from hybrid_lmc_jax.agents.fusion import (
     mixture_moments,
     product_with_prior,
 )
+from hybrid_lmc_jax.agents.learners import LEARNERS, Learner, get_learner, learner_of
 from hybrid_lmc_jax.agents.networks import (
     LOG_STD_MAX,
     LOG_STD_MIN,
@@ -55,6 +57,7 @@ from hybrid_lmc_jax.agents.sac import (
 )
 
 __all__ = [
+    "LEARNERS",
     "LOG_STD_MAX",
     "LOG_STD_MIN",
     "SIGMA_H2",
@@ -64,6 +67,7 @@ __all__ = [
     "DDPGState",
     "DeterministicActor",
     "GaussianActor",
+    "Learner",
     "QNetwork",
     "SACConfig",
     "SACNetworks",
@@ -77,8 +81,10 @@ __all__ = [
     "ensemble_mean_action",
     "ensemble_update",
     "gaussian_moments",
+    "get_learner",
     "gradient_step",
     "hybrid_sample",
+    "learner_of",
     "make_ddpg_losses",
     "make_ddpg_networks",
     "make_sac_losses",

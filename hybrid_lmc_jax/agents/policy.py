@@ -22,7 +22,7 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from hybrid_lmc_jax.agents.ddpg import DDPGConfig, ddpg_act
+from hybrid_lmc_jax.agents.ddpg import DDPGConfig
 from hybrid_lmc_jax.agents.ensemble import member_moments, take_member
 from hybrid_lmc_jax.agents.fusion import (
     SIGMA_H2,
@@ -32,14 +32,15 @@ from hybrid_lmc_jax.agents.fusion import (
     hybrid_sample,
     mixture_parts,
 )
-from hybrid_lmc_jax.agents.networks import GaussianActor
-from hybrid_lmc_jax.agents.sac import SACConfig, sac_act
+from hybrid_lmc_jax.agents.learners import config_of, get_learner
+from hybrid_lmc_jax.agents.sac import SACConfig
 from hybrid_lmc_jax.methods import Method
 
 
 @dataclasses.dataclass(frozen=True)
 class PolicySpec:
-    """Everything static about how a method acts (hashable: a jit static argument)."""
+    """Everything static about how a method acts (hashable: a jit static argument); each
+    learner's hyperparameters in the field named as it (agents/learners.py)."""
 
     method: Method
     sac: SACConfig = SACConfig()
@@ -50,6 +51,12 @@ class PolicySpec:
     act_dim: int = 1
 
 
+def _gaussian_actor(spec: PolicySpec):
+    """The members' actor of a fused method: its learner's, a Gaussian one (eqs. (4)-(5))."""
+    learner = get_learner(spec.method.learner)
+    return learner.networks(config_of(spec, learner), spec.act_dim).actor
+
+
 def act(spec: PolicySpec, actor_params, obs: jax.Array, tau_lqr: jax.Array, key: jax.Array,
         deterministic=False) -> tuple[jax.Array, jax.Array]:
     """(action (act_dim,), sigma_Pi^2 (act_dim,) or zeros) for one observation."""
@@ -57,12 +64,10 @@ def act(spec: PolicySpec, actor_params, obs: jax.Array, tau_lqr: jax.Array, key:
     if m.fusion == "none":
         return zeros, zeros
     if m.fusion == "direct":
-        p = take_member(actor_params, 0)
-        if m.learner == "ddpg":
-            return ddpg_act(spec.ddpg, p, obs, key, deterministic), zeros
-        return sac_act(spec.sac, p, obs, key, deterministic), zeros
-    actor = GaussianActor(spec.act_dim, spec.sac.hidden)
-    mu_m, var_m = member_moments(actor, actor_params, obs)
+        learner = get_learner(m.learner)
+        return learner.act(config_of(spec, learner), take_member(actor_params, 0), obs, key,
+                           deterministic), zeros
+    mu_m, var_m = member_moments(_gaussian_actor(spec), actor_params, obs)
     if spec.ensemble_only:
         return ensemble_mean_action(mu_m), zeros
     mu_h = jnp.broadcast_to(tau_lqr / spec.action_scale, (spec.act_dim,))
@@ -92,7 +97,7 @@ def fusion_signals(spec: PolicySpec):
     ``ensemble_only``) have none of them: the dict is empty."""
     if spec.method.fusion != "fused" or spec.ensemble_only:
         return lambda params, obs, tau_lqr: {}
-    actor = GaussianActor(spec.act_dim, spec.sac.hidden)
+    actor = _gaussian_actor(spec)
 
     def signals(params, obs, tau_lqr):
         del tau_lqr  # w does not depend on mu_H

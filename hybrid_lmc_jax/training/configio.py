@@ -8,14 +8,15 @@ import dataclasses
 import json
 import os
 
-from hybrid_lmc_jax.agents import DDPGConfig, SACConfig
+from hybrid_lmc_jax.agents.learners import LEARNERS
 from hybrid_lmc_jax.envs.config_io import ENV_NESTED, build, env_config_from_dict
 from hybrid_lmc_jax.fileio import atomic_write_text, to_jsonable
 from hybrid_lmc_jax.training.checkpoint import latest_checkpoint
 from hybrid_lmc_jax.training.runs import Run
 from hybrid_lmc_jax.training.trainer import TrainConfig
 
-_NESTED = {**ENV_NESTED, "sac": SACConfig, "ddpg": DDPGConfig}
+# the dataclasses inside a TrainConfig: the env's, and each learner's config by its name
+_NESTED = {**ENV_NESTED, **{name: learner.config for name, learner in LEARNERS.items()}}
 
 __all__ = ["config_doc", "env_config_from_dict", "has_training", "load_config", "same_config",
            "save_config", "to_dict", "train_config_from_dict"]

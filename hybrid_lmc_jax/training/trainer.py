@@ -45,16 +45,13 @@ from flax import struct
 from hybrid_lmc_jax.agents import (
     DDPGConfig,
     SACConfig,
-    ddpg_init,
-    ddpg_update,
     ensemble_init,
     masked_update,
-    sac_init,
-    sac_update,
     select_one_mask,
 )
 from hybrid_lmc_jax.agents.ensemble import where_members
 from hybrid_lmc_jax.agents.fusion import SIGMA_H2
+from hybrid_lmc_jax.agents.learners import config_of, configs_of, learner_of
 from hybrid_lmc_jax.agents.policy import PolicySpec, act, fusion_signals, policy_apply
 from hybrid_lmc_jax.agents.sac import FusedPolicy, Transition
 from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv
@@ -91,6 +88,7 @@ class TrainConfig:
     # which policy a fused method's members take their losses' actions from: their own
     # pi_m ("own") or eq. (3)'s executed phi ("fused"); agents/sac.py's docstring
     actor_loss_at: str = "own"
+    # each learner's hyperparameters, in the field named as it (agents/learners.py)
     sac: SACConfig = SACConfig()
     ddpg: DDPGConfig = DDPGConfig()
     iters_per_chunk: int = 50  # iterations per jitted chunk (host work in between)
@@ -208,17 +206,17 @@ def env_for(cfg: TrainConfig) -> SatyrrEnv:
 
 
 def spec_for(cfg: TrainConfig, env: SatyrrEnv) -> PolicySpec:
-    return PolicySpec(get_method(cfg.method), cfg.sac, cfg.ddpg, cfg.env.action_scale,
-                      cfg.sigma_h2, False, env.action_size)
+    return PolicySpec(get_method(cfg.method), action_scale=cfg.env.action_scale,
+                      sigma_h2=cfg.sigma_h2, ensemble_only=False, act_dim=env.action_size,
+                      **configs_of(cfg))
 
 
 # ----------------------------------------------------------------------------- init
 def _agent_init(cfg: TrainConfig, sz: Sizes, key):
-    m = get_method(cfg.method)
-    if m.learner == "ddpg":
-        fn = functools.partial(ddpg_init, cfg.ddpg, obs_dim=sz.obs_dim, act_dim=sz.act_dim)
-    else:  # SAC learners; the LQR gets a (never trained) SAC stub to keep one pytree shape
-        fn = functools.partial(sac_init, cfg.sac, obs_dim=sz.obs_dim, act_dim=sz.act_dim)
+    # the method's learner (agents/learners.py); the LQR gets a never trained stub
+    learner = learner_of(get_method(cfg.method))
+    fn = functools.partial(learner.init, config_of(cfg, learner), obs_dim=sz.obs_dim,
+                           act_dim=sz.act_dim)
     return ensemble_init(fn, key, sz.members)
 
 
@@ -318,19 +316,19 @@ def collect_tick(spec: PolicySpec, env, actor_params, pool, carry, key, store_pr
 
 # ----------------------------------------------------------------------------- update
 def _update_fn(cfg: TrainConfig):
-    if get_method(cfg.method).learner == "ddpg":
-        return masked_update(functools.partial(ddpg_update, cfg.ddpg))
+    learner = learner_of(get_method(cfg.method))
     if cfg.actor_loss_at == "fused":
-        return functools.partial(_fused_step, cfg)
-    return masked_update(functools.partial(sac_update, cfg.sac))
+        return functools.partial(_fused_step, cfg, learner)
+    return masked_update(functools.partial(learner.update, config_of(cfg, learner)))
 
 
-def _fused_step(cfg: TrainConfig, agent, batches, keys, mask):
+def _fused_step(cfg: TrainConfig, learner, agent, batches, keys, mask):
     """masked_update's step for the ``fused`` reading: member m's losses act with eq. (3)'s
-    phi over all members' actors as they were before the step (its own live)."""
+    phi over all members' actors as they were before the step (its own live); the
+    learner's update takes it as ``fused`` (agents/learners.py)."""
     def one(state, batch, key, m):
         fused = FusedPolicy(agent.actor_params, m, cfg.sigma_h2)
-        return sac_update(cfg.sac, state, batch, key, fused)
+        return learner.update(config_of(cfg, learner), state, batch, key, fused)
 
     members = jnp.arange(mask.shape[0])
     new, metrics = jax.vmap(one)(agent, batches, keys, members)
