@@ -381,3 +381,19 @@ def test_train_refuses_bad_compile_settings_before_writing(capsys, tmp_path, mon
                             "--out", out, "--no-progress"], capsys)
     assert code == 2 and says in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
+
+
+def test_build_config_takes_each_learners_config_by_its_name():
+    """presets.build_config, hlmc train's, bench's and the experiments' builder: a learner's
+    config (agents/learners.py) by its name, given whole or as fields of the preset's."""
+    import dataclasses
+
+    from hybrid_lmc_jax.agents import DDPGConfig
+    from hybrid_lmc_jax.training.presets import build_config, preset
+
+    cfg = build_config("fast", "ddpg_lqr", sac={"hidden": [32, 32], "lr": 3e-4},
+                       ddpg=DDPGConfig(noise_std=0.2), seed=3)
+    assert cfg.sac == dataclasses.replace(preset("fast").sac, hidden=(32, 32), lr=3e-4)
+    assert cfg.ddpg == DDPGConfig(noise_std=0.2)
+    assert (cfg.method, cfg.seed) == ("ddpg_lqr", 3)
+    assert build_config("paper", "sac", sac=None) == preset("paper", method="sac")

@@ -42,8 +42,10 @@ Adding a learner, say TD3 (deterministic actor, twin critics, delayed actor upda
    ``tests/test_agents.py`` checks that every row has them.
 
 The trainer's init and update, the policy's ``act``, config.json's reader
-(``training/configio.py``) and the export (``export.py``) dispatch through this table;
-no other code of the package tests a learner's name.
+(``training/configio.py``), the TrainConfig builder (``training/presets.build_config``:
+each learner's config by its name), bench's ``--train`` parser (``bench/overrides.py``)
+and the export (``export.py``) dispatch through this table; no other code of the
+package tests a learner's name.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ import math
 import re
 from typing import Any
 
+from hybrid_lmc_jax.agents.learners import LEARNERS
 from hybrid_lmc_jax.agents.networks import compute_dtype
 from hybrid_lmc_jax.training.trainer import TrainConfig
 
@@ -35,7 +36,7 @@ _EXTRA_KEYS.update({k: f"SAC {k} (SACConfig)" for k in _SAC_FLOATS})
 def _train_field_types() -> dict[str, type]:
     out = {}
     for f in dataclasses.fields(TrainConfig):
-        if f.name in ("method", "env", "sac", "ddpg"):
+        if f.name in ("method", "env", *LEARNERS):  # nested: not scalars
             continue
         d = f.default
         out[f.name] = int if f.name == "members" else type(d)

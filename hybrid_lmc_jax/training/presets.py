@@ -31,7 +31,8 @@ from typing import Any
 
 import jax
 
-from hybrid_lmc_jax.agents import DDPGConfig, SACConfig
+from hybrid_lmc_jax.agents import SACConfig
+from hybrid_lmc_jax.agents.learners import LEARNERS
 from hybrid_lmc_jax.envs import EnvConfig
 from hybrid_lmc_jax.training.trainer import TrainConfig
 
@@ -69,25 +70,25 @@ def preset(name: str, **overrides) -> TrainConfig:
 
 
 def build_config(name: str = "fast", method: str = "hybrid_lmc", *,
-                 env: EnvConfig | Mapping[str, Any] | None = None,
-                 sac: SACConfig | Mapping[str, Any] | None = None,
-                 ddpg: DDPGConfig | Mapping[str, Any] | None = None, **fields) -> TrainConfig:
+                 env: EnvConfig | Mapping[str, Any] | None = None, **fields) -> TrainConfig:
     """The one TrainConfig builder: ``hlmc train`` (``run_train._config``), ``hlmc bench``
     (``bench.plan.train_config``) and the experiment scripts (``common.train_config``)
     each turn their own options into these arguments and call it.
 
     Preset ``name`` for ``method`` with ``fields`` (other TrainConfig fields) set, on
     ``env``: an EnvConfig, or the keywords of one (its tuple fields given as any
-    sequence); default the preset's. ``sac`` / ``ddpg``: a SACConfig / DDPGConfig, or the
-    fields of the preset's to replace (``hidden`` as any sequence of ints). A config
-    TrainConfig or EnvConfig rejects raises its ValueError."""
+    sequence); default the preset's. A learner's name (``sac``, ``ddpg``: the table of
+    agents/learners.py): its config (SACConfig, DDPGConfig), or the fields of the preset's
+    to replace (``hidden`` as any sequence of ints). A config TrainConfig or EnvConfig
+    rejects raises its ValueError."""
+    learners = {key: fields.pop(key) for key in LEARNERS if key in fields}
     if env is not None:
         if not isinstance(env, EnvConfig):
             env = EnvConfig(**{k: tuple(v) if k in _ENV_TUPLES else v for k, v in env.items()})
         fields["env"] = env
     cfg = preset(name, method=method, **fields)
     nested = {}
-    for key, given in (("sac", sac), ("ddpg", ddpg)):
+    for key, given in learners.items():
         if isinstance(given, Mapping):
             kw = dict(given)
             if "hidden" in kw:
