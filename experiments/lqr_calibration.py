@@ -69,6 +69,10 @@ FINE_HALF, FINE_STEP = 0.0025, 0.00025
 SCALES = np.round(np.arange(0.2, 1.61, 0.1), 3)
 SCALE_FINE_HALF, SCALE_FINE_STEP = 0.05, 0.01
 VARIANTS = {
+    "the plant before: CoM along the torso's vertical axis, servos kp 400 / kv 12":
+        SimOptions(case_com_axis="z", leg_kp=400.0, leg_kv=12.0),
+    "CoM along the ray, servos kp 400 / kv 12": SimOptions(leg_kp=400.0, leg_kv=12.0),
+    "CoM along the torso's vertical axis, servos kp 1,200 / kv 21": SimOptions(case_com_axis="z"),
     "legs' mass in their links (no actuators at the hip)": SimOptions(leg_actuator_mass=0.0),
     "Table II's CoM along the torso's lateral axis": SimOptions(case_com_axis="y"),
     "wip plant (eq. (1)'s pendulum) with a torso offset": SimOptions(plant="wip"),

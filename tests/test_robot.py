@@ -97,15 +97,20 @@ def test_batched_model_instance_i_carries_set_i(plant):
         d = robot.init_data(m)
         d = mjx.forward(m, d.replace(ctrl=robot.ctrl(1.0, 0.0, jnp.zeros(len(robot.idx.act_legs)))))
         ipos = d.xipos[torso] - d.xpos[torso]
-        return (d.qfrc_bias[2], ipos, d.qfrc_actuator[robot.idx.qvel_wheel_l],
+        about_axle = d.xipos[torso] - d.xpos[1]  # body 1: the free root, on the axle
+        return (d.qfrc_bias[2], ipos, about_axle, d.qfrc_actuator[robot.idx.qvel_wheel_l],
                 d._impl.contact.friction[:, 0] if hasattr(d, "_impl") else d.contact.friction[:, 0])
 
-    bias_z, ipos, f_act, mu = jax.jit(jax.vmap(probe, in_axes=(in_axes,)))(model)
+    bias_z, ipos, axle, f_act, mu = jax.jit(jax.vmap(probe, in_axes=(in_axes,)))(model)
     for k, p in enumerate(SETS):
         total = P.LEGS_MASS + p.mass + P.M_W
         assert float(bias_z[k]) == pytest.approx(total * P.GRAVITY, rel=1e-5)
         assert float(ipos[k, 2]) == pytest.approx(z0 + p.com, abs=1e-5)
-        assert float(ipos[k, 0]) == pytest.approx(p.torso_com_x, abs=1e-6)
+        # case_com_axis "ray" (default): the case's com rises along the ray from the axle
+        # through the CoM, which keeps its angle about the axle: x / z there is what
+        # torso_com_x gives at com = 0 (at rest the torso is upright over the axle)
+        z = float(axle[k, 2])
+        assert float(axle[k, 0]) == pytest.approx(p.torso_com_x * z / (z - p.com), abs=1e-6)
         assert float(f_act[k]) == pytest.approx(p.gear, rel=1e-6)
         np.testing.assert_allclose(np.asarray(mu[k]), p.friction, rtol=1e-6)
 
@@ -246,13 +251,18 @@ def mjx_vs_mujoco_error(plant: str = "satyrr"):
 
 
 # Tolerances. In float64 MJX reproduces MuJoCo's C engine to rounding (seen: 5e-14 on
-# qpos, both plants): 1e-8 on qpos and qvel. In float32 the stiff soft contact of the
-# first step (wheels placed at zero penetration) resolves differently by up to 0.14 rad/s
-# of wheel speed, a transient gone within 20 ms; positions stay within 1.7e-3 (seen, the
-# satyrr plant) while the open-loop robot falls to 0.8 rad: 5e-3 on qpos. (Past that,
-# on its way through the floor, the rounding grows chaotically: 0.035 by 1 s.)
-TOL_F64 = 1e-8
-TOL_F32_QPOS = 5e-3
+# qpos, both plants) with leg servos of kv 12 N m s/rad, or with the shipped kv 21 at a
+# 1 ms step; with kv 21 at the shipped 2 ms step the two engines part by 7e-7 on qpos and
+# 5e-5 rad/s on qvel over the 0.6 s (seen; kp does not matter, the torque limit neither):
+# they treat the servos' implicit damping differently at that step, a difference 1e4 x
+# below the float32 one. Hence 1e-5 on qpos and 1e-3 on qvel. In float32 the stiff soft
+# contact of the first step (wheels placed at zero penetration) resolves differently by
+# up to 0.14 rad/s of wheel speed, a transient gone within 20 ms; positions stay within
+# 1.7e-3 with kp 400 / kv 12 servos and 5.3e-3 with the shipped 1,200 / 21 (seen, the
+# satyrr plant) while the open-loop robot falls to 0.8 rad: 1e-2 on qpos. (Past that, on
+# its way through the floor, the rounding grows chaotically: 0.035 by 1 s.)
+TOL_F64_QPOS, TOL_F64_QVEL = 1e-5, 1e-3
+TOL_F32_QPOS = 1e-2
 
 
 @pytest.mark.parametrize("plant", PLANTS)
@@ -270,4 +280,4 @@ def test_mjx_matches_mujoco_c_engine_float64():
                          timeout=600, env={**os.environ, "JAX_ENABLE_X64": "1"})
     assert out.returncode == 0, out.stderr[-2000:]
     for qpos_err, qvel_err in json.loads(out.stdout.strip().splitlines()[-1]):
-        assert qpos_err < TOL_F64 and qvel_err < TOL_F64
+        assert qpos_err < TOL_F64_QPOS and qvel_err < TOL_F64_QVEL

@@ -200,7 +200,11 @@ class Satyrr:
         self._torso_inertia0 = np.array(m.body_inertia[i.body_torso])
         self._torso_ipos0 = np.array(m.body_ipos[i.body_torso])
         self._torso_ipos0[0] = 0.0  # torso_com_x is absolute (the MJCF's is the nominal)
-        self._com_axis = "xyz".index(opts.case_com_axis)
+        self._com_axis = ("xyz".index(opts.case_com_axis) if opts.case_com_axis != "ray"
+                          else None)
+        # "ray": the case's CoM moves along the ray from the axle through the torso's CoM
+        # (its height above the axle: the torso frame's origin is the hip, h above it)
+        self._torso_com_z = float(self._torso_ipos0[2] + P.H_HIP)
         self._pair_friction0 = np.array(m.pair_friction)
         self._gear0 = np.array(m.actuator_gear[:, 0])
         self._subtreemass0 = np.array(m.body_subtreemass)
@@ -215,7 +219,7 @@ class Satyrr:
             jnp.asarray(self._torso_inertia0) * (mass / P.TORSO_MASS_NOMINAL)
         )
         ipos = jnp.asarray(mx.body_ipos).at[i.body_torso].set(jnp.asarray(self._torso_ipos0))
-        ipos = ipos.at[i.body_torso, 0].add(torso_com_x).at[i.body_torso, self._com_axis].add(com)
+        ipos = ipos.at[i.body_torso].add(self._com_shift(com, torso_com_x))
         # subtree masses of the torso and of every body above it (world included)
         sub = jnp.asarray(self._subtreemass0)
         sub = sub.at[jnp.array(i.torso_chain)].add(dm)
@@ -232,6 +236,15 @@ class Satyrr:
             "actuator_gear": gears,
             "pair_friction": fric,
         }
+
+    def _com_shift(self, com, torso_com_x):
+        """The torso CoM's move (3,) in its frame: torso_com_x forward, then the case's
+        ``com`` along ``case_com_axis`` (for "ray": ``com`` is the rise along the ray from
+        the axle through the CoM, so the CoM keeps its angle about the axle)."""
+        if self._com_axis is not None:
+            return jnp.zeros(3).at[0].add(torso_com_x).at[self._com_axis].add(com)
+        z = self._torso_com_z
+        return jnp.stack([torso_com_x * (1.0 + com / z), jnp.zeros_like(com), com])
 
     def param_fields(self, params: P.PhysicalParams) -> dict[str, jax.Array]:
         """:meth:`_param_fields` of one validated parameter set (for MuJoCo-C models)."""
@@ -263,8 +276,12 @@ class Satyrr:
         gear = model.actuator_gear[..., i.act_wheel_l, 0] / self._gear0[i.act_wheel_l]
         friction = model.pair_friction[..., 0, 0] / self._pair_friction0[0, 0]
         ipos = model.body_ipos[..., i.body_torso, :] - self._torso_ipos0
-        com = ipos[..., self._com_axis]
-        x = ipos[..., 0] - (com if self._com_axis == 0 else 0.0)
+        if self._com_axis is None:  # "ray": inverse of _com_shift
+            com = ipos[..., 2]
+            x = ipos[..., 0] / (1.0 + com / self._torso_com_z)
+        else:
+            com = ipos[..., self._com_axis]
+            x = ipos[..., 0] - (com if self._com_axis == 0 else 0.0)
         return P.ParamBatch(mass, gear, friction, com, x)
 
     # ----------------------------------------------------------------- state

@@ -22,12 +22,16 @@ class SimOptions:
     wheel_torque_limit: N m a wheel (a choice: the paper gives none).
     height_force_limit: N on the ``wip`` plant's torso slide (holds a 14 kg torso).
     leg_kp / leg_kv: the ``satyrr`` plant's knee and hip joint servos (MuJoCo position
-        actuators: torque = kp (q_target - q) - kv qdot), N m/rad and N m s/rad.
+        actuators: torque = kp (q_target - q) - kv qdot), N m/rad and N m s/rad. 1,200 /
+        21 (kv scaled with sqrt(kp) from 400 / 12, the same damping ratio) is the pair that
+        matches the paper's LQR column (experiments/results/lqr_calibration.md).
     leg_torque_limit: N m, the knee and hip servos' torque bound.
     leg_actuator_mass: kg of the legs' 2.75 kg that sits at the hip (the hip and knee
         actuators of both legs, the knee driven from there); the links share the rest.
-    case_com_axis: the torso axis along which Table II's "CoM" shifts the torso's centre
-        of mass: ``z`` (its vertical axis) or ``y`` (lateral); see
+    case_com_axis: how Table II's "CoM" shifts the torso's centre of mass: ``ray``
+        (default) rises by ``com`` along the ray from the wheel axle through the torso's
+        CoM, so the CoM keeps its angle about the axle (the torso's offset grows with its
+        height); ``z`` along the torso's vertical axis, ``y`` lateral, ``x`` forward. See
         experiments/results/lqr_calibration.md for the evidence.
     wheel_damping: viscous damping of the wheel joints in N m s/rad (0: eq. (1) has none).
     friction: nominal wheel-floor sliding friction coefficient; the case's friction scales it.
@@ -42,16 +46,17 @@ class SimOptions:
     wheel_damping: float = 0.0
     friction: float = 1.0
     plant: str = "satyrr"
-    leg_kp: float = 400.0
-    leg_kv: float = 12.0
+    leg_kp: float = 1200.0
+    leg_kv: float = 21.0
     leg_torque_limit: float = 80.0
     leg_actuator_mass: float = 2.0
-    case_com_axis: str = "z"
+    case_com_axis: str = "ray"
 
     def __post_init__(self):
         if self.plant not in PLANTS:
             raise ValueError(f"unknown plant {self.plant!r}; choose one of {', '.join(PLANTS)}")
-        if self.case_com_axis not in ("x", "y", "z"):
-            raise ValueError(f"case_com_axis must be x, y or z, got {self.case_com_axis!r}")
+        if self.case_com_axis not in ("x", "y", "z", "ray"):
+            raise ValueError(f"case_com_axis must be x, y, z or ray, got "
+                             f"{self.case_com_axis!r}")
         if not (self.leg_kp > 0 and self.leg_kv >= 0 and self.leg_torque_limit > 0):
             raise ValueError("leg_kp and leg_torque_limit must be > 0, leg_kv >= 0")

@@ -10,9 +10,11 @@ paper varies (Table II, "Model Settings (Mass, Gear ratio, Friction, CoM)") are 
 * ``gear``     a scale on the wheel actuators' gear: the wheels receive ``gear`` times the
                commanded torque.
 * ``friction`` a scale on the wheel-floor sliding friction coefficient (nominal 1.0).
-* ``com``      a shift of the torso's centre of mass in metres, along the torso's own
-               vertical axis. A forward shift of 0.12 m would need a 23 degree lean to
-               balance, which the paper's LQR pitch RMSE (about 0.04 rad) rules out
+* ``com``      a rise of the torso's centre of mass in metres, along the ray from the
+               wheel axle through it (``SimOptions.case_com_axis="ray"``: the CoM keeps
+               its angle about the axle; ``"z"`` reads it along the torso's vertical
+               axis). A forward shift of 0.12 m would need a 23 degree lean to balance,
+               which the paper's LQR pitch RMSE (about 0.04 rad) rules out
                (experiments/results/lqr_calibration.md compares the readings).
 
 A fifth physical parameter is the robot's own, not a case's:
@@ -79,7 +81,7 @@ AXES = ("mass", "gear", "friction", "com", "torso_com_x")
 # The torso's horizontal CoM offset of each plant (m, torso frame, forward positive).
 # satyrr: identified on Table II's LQR cell Task 1 case 1 (experiments/lqr_calibration.py,
 # experiments/results/lqr_calibration.md); wip: on the axle-hip line, as eq. (1) assumes.
-PLANT_TORSO_COM_X = {"satyrr": 0.0100, "wip": 0.0}
+PLANT_TORSO_COM_X = {"satyrr": 0.0115, "wip": 0.0}
 TORSO_COM_X = PLANT_TORSO_COM_X["satyrr"]
 
 # Allowed ranges. Wide enough for any sweep a researcher would run on this robot, narrow
