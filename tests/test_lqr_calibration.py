@@ -49,6 +49,8 @@ def test_misses_count_only_held_out_cells_beyond_25_percent():
     sc = L.score(_cells(factor), PAPER)
     assert sc["within"] == 24 and sc["held_out"] == 27
     assert sc["fraction"] == pytest.approx(24 / 27)
+    # the cells no design choice looked at: all but case 3's 7 held-out ones, none missed
+    assert (sc["blind_held_out"], sc["blind_within"]) == (20, 20)
     text = L.misses_text(sc)
     assert text.count("1.60 x") == 3 and "case1" not in text
 
