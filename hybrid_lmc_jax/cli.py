@@ -76,7 +76,7 @@ class TrainArgs:
                                          parse=parse_floats(None, "--gear"), metavar="G")
     friction: tuple[float, ...] | None = opt(None, "wheel-floor friction scale(s)",
                                              parse=parse_floats(None, "--friction"), metavar="MU")
-    com: tuple[float, ...] | None = opt(None, "torso CoM shift(s) in m along its vertical axis",
+    com: tuple[float, ...] | None = opt(None, "torso CoM rise(s) in m along the ray from the axle through it",
                                         parse=parse_floats(None, "--com"), metavar="M")
     torso_com_x: tuple[float, ...] | None = opt(
         None, "the torso CoM's forward offset from the axle-hip line in m (default: the "
@@ -157,7 +157,7 @@ class EvalArgs:
                                          parse=parse_floats(None, "--gear"))
     friction: tuple[float, ...] | None = opt(None, "wheel-floor friction scale", metavar="MU",
                                              parse=parse_floats(None, "--friction"))
-    com: tuple[float, ...] | None = opt(None, "torso CoM shift in m along its vertical axis",
+    com: tuple[float, ...] | None = opt(None, "torso CoM rise in m along the ray from the axle through it",
                                         metavar="M", parse=parse_floats(None, "--com"))
     torso_com_x: tuple[float, ...] | None = opt(
         None, "the torso CoM's forward offset from the axle-hip line in m (default: the "
