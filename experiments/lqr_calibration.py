@@ -77,7 +77,9 @@ VARIANTS = {
     "the plant before: CoM along the torso's vertical axis, servos kp 400 / kv 12":
         SimOptions(case_com_axis="z", leg_kp=400.0, leg_kv=12.0),
     "CoM along the ray, servos kp 400 / kv 12": SimOptions(leg_kp=400.0, leg_kv=12.0),
-    "CoM along the torso's vertical axis, servos kp 1,200 / kv 21": SimOptions(case_com_axis="z"),
+    "CoM along the torso's vertical axis, servos kp 1,200 / kv 12": SimOptions(case_com_axis="z"),
+    "CoM along the ray, servos kp 1,200 / kv 21 (the same damping ratio as 400 / 12)":
+        SimOptions(leg_kv=21.0),
     "legs' mass in their links (no actuators at the hip)": SimOptions(leg_actuator_mass=0.0),
     "Table II's CoM along the torso's lateral axis": SimOptions(case_com_axis="y"),
     "wip plant (eq. (1)'s pendulum) with a torso offset": SimOptions(plant="wip"),
@@ -400,7 +402,7 @@ def report(main: dict, variants: dict, args, wall: float) -> str:
              f"cells of {', '.join(CHOICE_CASES)} (see the variants): Table II's CoM rises "
              "along the ray from the axle through the torso's CoM (the issue asks the "
              "calibration to decide the CoM's reading), and the leg servos are kp 1,200 / "
-             "kv 21 (kv scaled by sqrt(kp) from 400 / 12, the same damping ratio).", "",
+             "kv 12 (3 x the stiffness first tried, the same damping).", "",
              "## Held-out result", "",
              f"- **{sc['within']} of {sc['held_out']} held-out cells ({sc['fraction']:.0%}) within "
              f"±25 % of the paper** (goal: >= 80 %): "

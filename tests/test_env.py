@@ -58,8 +58,11 @@ def test_every_task_and_case_reset_and_200_steps(task, csv_task):
     np.testing.assert_array_equal(metrics["reward"], rew)
     assert np.all(terms[0] <= 0) and set(np.unique(terms[1] + 2 * terms[2])) <= {0, 1, 2, 3}
     # tau_phi: the learned torque executed, the action clipped to [-1, 1] (action_scale 1)
-    np.testing.assert_allclose(metrics["tau_phi"], np.clip(a, -1.0, 1.0), rtol=1e-6)
-    np.testing.assert_array_equal(metrics["tau_phi"], prev_tau[..., 1])
+    # (atol: the action is drawn as u * 2.4 - 1.2 in float32, and XLA may compute that
+    # affine map once fused (FMA) and once not, for the step and for the record)
+    np.testing.assert_allclose(metrics["tau_phi"], np.clip(a, -1.0, 1.0), rtol=1e-6,
+                               atol=3e-7)
+    np.testing.assert_allclose(metrics["tau_phi"], prev_tau[..., 1], rtol=1e-6, atol=3e-7)
 
 
 def test_observation_entries_by_hand_over_3_scripted_steps():

@@ -56,7 +56,9 @@ def test_the_committed_hybrid_lmc_log_end_to_end(tmp_path):
     assert LD.main(["--out-dir", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "learning_dynamics.json").read_text())
     lqr = doc["lqr_rmse"]
-    assert len(lqr) == 5 and all(0.03 < v["position"] < 0.5 for v in lqr.values())
+    # the log is of the wip plant, where the LQR tracks Task 2's references (refitted on
+    # the satyrr plant's LQR column) to a few cm
+    assert len(lqr) == 5 and all(0.01 < v["position"] < 0.5 for v in lqr.values())
     assert len(set(round(v["position"], 6) for v in lqr.values())) == 5  # each seed's trials
     s = doc["series"]
     assert len(s["env_steps"]) == 20 and np.array(s["ratio"]).shape == (5, 20)

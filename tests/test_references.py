@@ -344,7 +344,7 @@ def test_nominal_is_fixed_and_moves():
         a, b = (_eval_grid(tk, _tile(tk.nominal()), TICKS).x
                 for tk in (R.make_task(name), R.make_task(name)))
         np.testing.assert_array_equal(a, b)
-        assert np.abs(a).max() > 0.1, name  # the fitted ranges move 0.051-0.248 m (Task 3)
+        assert np.abs(a).max() > 0.1, name  # the fitted ranges move 0.047-0.228 m (Task 3)
     human = R.make_task("human")
     _check_rest_after(human, _tile(human.nominal()), 8.0)
 

@@ -169,13 +169,13 @@ class Task:
     end_fraction: float = 0.8  # motion ends by this fraction of the episode
     start_time: tuple[float, float] = (0.5, 1.5)  # s, first motion (velocity, position, human)
     # Task 2 (velocity). The peak-speed range is fitted on the LQR's Task 2 velocity RMSE
-    # of the paper's Table II (experiments/lqr_calibration.py: 0.282 x the first (0.2, 1.0))
-    speed: tuple[float, float] = (0.0564, 0.282)  # |v| (m/s); sign drawn 50/50
+    # of the paper's Table II (experiments/lqr_calibration.py: 0.2594 x the first (0.2, 1.0))
+    speed: tuple[float, float] = (0.0519, 0.2594)  # |v| (m/s); sign drawn 50/50
     ramp_time: tuple[float, float] = (1.0, 2.5)  # s, each quintic ramp 0 -> v and v -> 0
     hold_time: tuple[float, float] = (0.0, 1.5)  # s at the peak speed
     # Task 3 (position). The distance range is fitted on the LQR's Task 3 velocity RMSE
-    # (experiments/lqr_calibration.py: 0.166 x the first (0.3, 1.5))
-    distance: tuple[float, float] = (0.0506, 0.248)  # |D| (m); sign drawn 50/50
+    # (experiments/lqr_calibration.py: about 0.152 x the first (0.3, 1.5))
+    distance: tuple[float, float] = (0.0466, 0.2282)  # |D| (m); sign drawn 50/50
     move_time: tuple[float, float] = (2.0, 5.0)  # s, duration T of the quintic
     # human
     n_segments: int = 8  # commands per episode, the last one a stop (0, 0)

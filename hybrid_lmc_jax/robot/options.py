@@ -22,9 +22,12 @@ class SimOptions:
     wheel_torque_limit: N m a wheel (a choice: the paper gives none).
     height_force_limit: N on the ``wip`` plant's torso slide (holds a 14 kg torso).
     leg_kp / leg_kv: the ``satyrr`` plant's knee and hip joint servos (MuJoCo position
-        actuators: torque = kp (q_target - q) - kv qdot), N m/rad and N m s/rad. 1,200 /
-        21 (kv scaled with sqrt(kp) from 400 / 12, the same damping ratio) is the pair that
-        matches the paper's LQR column (experiments/results/lqr_calibration.md).
+        actuators: torque = kp (q_target - q) - kv qdot), N m/rad and N m s/rad. kp 1,200
+        (3 x the 400 first tried) is what matches the paper's LQR column on its heavy case
+        3 (experiments/results/lqr_calibration.md); kv stays 12: at kv 21 (the same
+        damping ratio as 400 / 12) MJX and MuJoCo's C engine part by 1e-6 in float64 over
+        0.6 s at the 2 ms step (they agree to 1e-14 at kv 12), which grows to 3 % of a 10 s
+        trial's RMSE on case 3.
     leg_torque_limit: N m, the knee and hip servos' torque bound.
     leg_actuator_mass: kg of the legs' 2.75 kg that sits at the hip (the hip and knee
         actuators of both legs, the knee driven from there); the links share the rest.
@@ -47,7 +50,7 @@ class SimOptions:
     friction: float = 1.0
     plant: str = "satyrr"
     leg_kp: float = 1200.0
-    leg_kv: float = 21.0
+    leg_kv: float = 12.0
     leg_torque_limit: float = 80.0
     leg_actuator_mass: float = 2.0
     case_com_axis: str = "ray"

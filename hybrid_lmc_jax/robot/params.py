@@ -81,7 +81,7 @@ AXES = ("mass", "gear", "friction", "com", "torso_com_x")
 # The torso's horizontal CoM offset of each plant (m, torso frame, forward positive).
 # satyrr: identified on Table II's LQR cell Task 1 case 1 (experiments/lqr_calibration.py,
 # experiments/results/lqr_calibration.md); wip: on the axle-hip line, as eq. (1) assumes.
-PLANT_TORSO_COM_X = {"satyrr": 0.0115, "wip": 0.0}
+PLANT_TORSO_COM_X = {"satyrr": 0.01075, "wip": 0.0}
 TORSO_COM_X = PLANT_TORSO_COM_X["satyrr"]
 
 # Allowed ranges. Wide enough for any sweep a researcher would run on this robot, narrow
