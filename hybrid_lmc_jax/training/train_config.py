@@ -1,0 +1,77 @@
+"""The training run's configuration, :class:`TrainConfig` (the trainer's input; the
+host loop, the presets, config.json and the CLI build and read it)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+from hybrid_lmc_jax.agents import DDPGConfig, SACConfig
+from hybrid_lmc_jax.agents.fusion import SIGMA_H2
+from hybrid_lmc_jax.envs import EnvConfig
+from hybrid_lmc_jax.methods import get_method
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """A training run. RL hyperparameters follow the paper (Training Details) by default:
+    SAC with automatic temperature, gamma 0.99, polyak 0.995, learning rate 1e-3, Adam."""
+
+    method: str = "hybrid_lmc"
+    env: EnvConfig = EnvConfig()
+    num_envs: int = 16  # parallel envs
+    members: int | None = None  # ensemble size M (None: the method's default, 10 or 1)
+    total_steps: int = 100_000  # env steps, summed over envs
+    collect_steps: int = 4  # ticks per env per iteration (K)
+    grad_steps: int = 4  # gradient steps of every member per iteration (G)
+    batch_size: int = 256  # minibatch per member
+    buffer_size: int = 1_000_000
+    warmup_steps: int = 2_000  # env steps before the first update
+    sigma_h2: float = SIGMA_H2  # the LQR prior's variance, eq. (3)
+    agent_selection: str = "all"  # all | random_one (see the module docstring)
+    # which policy a fused method's members take their losses' actions from: their own
+    # pi_m ("own") or eq. (3)'s executed phi ("fused"); agents/sac.py's docstring
+    actor_loss_at: str = "own"
+    # each learner's hyperparameters, in the field named as it (agents/learners.py)
+    sac: SACConfig = SACConfig()
+    ddpg: DDPGConfig = DDPGConfig()
+    iters_per_chunk: int = 50  # iterations per jitted chunk (host work in between)
+    eval_every: int = 1  # chunks between evaluations
+    # evaluations run together: the actors of up to eval_batch evaluated chunks are kept
+    # and evaluated in one program (vmapped), before a checkpoint and at the end at the
+    # latest; each is still the actor of its own chunk. The evaluation's 1,000 sequential
+    # ticks are latency-bound on a GPU: on one H200, 10 of them for Table II's 5-run
+    # hybrid_lmc group took ~5.2 s, against ~3 s for one on the H100
+    # (experiments/results/wip_plant/gpu_h200/table2_hybrid_lmc_s11/).
+    eval_batch: int = 1
+    eval_trials: int = 8
+    checkpoint_every: int = 5  # chunks between checkpoints
+    checkpoint_buffer: bool = True  # include the replay buffer (needed for exact resume)
+    stagger: bool = True  # start each env's first episode at a random tick (module docstring)
+    seed: int = 0
+
+    def __post_init__(self):
+        m = get_method(self.method)
+        if self.agent_selection not in ("all", "random_one"):
+            raise ValueError(f"agent_selection must be 'all' or 'random_one', got "
+                             f"{self.agent_selection!r}")
+        for name in ("num_envs", "collect_steps", "grad_steps", "batch_size", "buffer_size",
+                     "iters_per_chunk", "eval_trials", "total_steps", "eval_every",
+                     "eval_batch"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.actor_loss_at not in ("own", "fused"):
+            raise ValueError(f"actor_loss_at must be 'own' or 'fused', got "
+                             f"{self.actor_loss_at!r}")
+        if self.actor_loss_at == "fused" and m.fusion != "fused":
+            raise ValueError(f"actor_loss_at='fused' is the reading of eq. (3)'s fused "
+                             f"methods (bcf, hybrid_lmc); method {m.name} has no fusion")
+        if self.members is not None and self.members < 1:
+            raise ValueError(f"members must be >= 1, got {self.members}")
+        if self.members not in (None, 1) and m.fusion != "fused":
+            raise ValueError(f"method {m.name} has a single agent; --members applies to "
+                             f"bcf and hybrid_lmc")
+        if not self.sigma_h2 > 0:
+            raise ValueError(f"sigma_h2 must be > 0, got {self.sigma_h2}")
+        if self.num_envs * self.collect_steps > self.buffer_size:
+            raise ValueError("buffer_size must hold at least one iteration's transitions "
+                             f"({self.num_envs * self.collect_steps})")
