@@ -70,9 +70,16 @@ def act(spec: PolicySpec, actor_params, obs: jax.Array, tau_lqr: jax.Array, key:
     mu_m, var_m = member_moments(_gaussian_actor(spec), actor_params, obs)
     if spec.ensemble_only:
         return ensemble_mean_action(mu_m), zeros
-    mu_h = jnp.broadcast_to(tau_lqr / spec.action_scale, (spec.act_dim,))
+    mu_h = prior_mean(spec, tau_lqr)
     a, info = hybrid_sample(key, mu_m, var_m, mu_h, spec.sigma_h2, deterministic)
     return a, info["var_pi"]
+
+
+def prior_mean(spec: PolicySpec, tau_lqr: jax.Array) -> jax.Array:
+    """mu_H = tau_LQR / action_scale, eq. (3)'s prior mean in the policies' units:
+    tau_lqr (...,) -> (..., act_dim)."""
+    mu = jnp.expand_dims(tau_lqr / spec.action_scale, -1)
+    return jnp.broadcast_to(mu, jnp.shape(tau_lqr) + (spec.act_dim,))
 
 
 def policy_apply(spec: PolicySpec):

@@ -49,7 +49,13 @@ from hybrid_lmc_jax.agents import (
 )
 from hybrid_lmc_jax.agents.ensemble import where_members
 from hybrid_lmc_jax.agents.learners import config_of, configs_of, learner_of
-from hybrid_lmc_jax.agents.policy import PolicySpec, act, fusion_signals, policy_apply
+from hybrid_lmc_jax.agents.policy import (
+    PolicySpec,
+    act,
+    fusion_signals,
+    policy_apply,
+    prior_mean,
+)
 from hybrid_lmc_jax.agents.sac import FusedPolicy, Transition
 from hybrid_lmc_jax.envs import SatyrrEnv
 from hybrid_lmc_jax.evaluation.metrics import finalize, finalize_signals
@@ -218,12 +224,6 @@ class _Tick(NamedTuple):
     fell: jax.Array  # number of falls
 
 
-def _prior_mean(spec: PolicySpec, tau_lqr):
-    """mu_H = tau_LQR / action_scale per env, (N, act_dim): eq. (3)'s prior mean."""
-    return jnp.broadcast_to((tau_lqr / spec.action_scale)[:, None],
-                            tau_lqr.shape + (spec.act_dim,))
-
-
 def collect_tick(spec: PolicySpec, env, actor_params, pool, carry, key, store_prior=False):
     """One tick of all envs; ``store_prior``: the transitions carry mu_H of s and s' (the
     ``fused`` reading of the losses)."""
@@ -232,7 +232,7 @@ def collect_tick(spec: PolicySpec, env, actor_params, pool, carry, key, store_pr
     a, var_pi = jax.vmap(act, in_axes=(None, None, 0, 0, 0))(
         spec, actor_params, st.obs, st.info["tau_lqr"], keys)
     nxt = jax.vmap(env.step)(st, a)
-    prior = ((_prior_mean(spec, st.info["tau_lqr"]), _prior_mean(spec, nxt.info["tau_lqr"]))
+    prior = ((prior_mean(spec, st.info["tau_lqr"]), prior_mean(spec, nxt.info["tau_lqr"]))
              if store_prior else (None, None))
     tr = Transition(st.obs, a, nxt.reward, nxt.obs, 1.0 - nxt.done, *prior)
     end = jnp.maximum(nxt.done, nxt.info["truncation"])  # a fall or the time limit
