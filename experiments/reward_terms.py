@@ -7,7 +7,10 @@ Eq. (6) (hybrid_lmc_jax/envs/reward.py) is the sum of three terms per 100 Hz tic
     improving 1(|err x| < |err' x|) 1(|err theta| < |err' theta|)
 
 This script rolls out the LQR alone and any exported policies (``--policy NPZ ...``) on
-one task and case, records every tick, reads the three terms from the env's metrics
+one task and case, and hand-made residuals on top of them: ``--bias B ...`` adds the
+constant tau_phi = B (action units) to the LQR and to every policy, ``--noise A ...`` adds
+to the LQR (alone and with each bias) a residual drawn uniformly from [-A, A] at every
+tick (independent of the state: it can only be rewarded through the indicators). It records every tick, reads the three terms from the env's metrics
 (``reward_tracking``, ``reward_in_band``, ``reward_improving``; a trajectory without them
 has them recomputed, ticks 1..T-1), checks their sum against the env's own reward, and
 reports per controller: the mean
@@ -17,12 +20,14 @@ under eq. (6), or whether return is earned by the indicators. Every controller i
 with the paper's K = [0.1, 0.1], also a policy trained with another ``--reward-k``.
 
     python experiments/reward_terms.py --policy runs/x/policy.npz [--task velocity]
-        [--case case1] [--trials 5] [--out-dir experiments/results]
+        [--case case1] [--trials 5] [--bias 0.7] [--noise 0.25 0.5]
+        [--out-dir experiments/results]
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
@@ -40,6 +45,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--task", default="velocity", help="task (default velocity)")
     p.add_argument("--case", default="case1", help="physical case (default case1)")
     p.add_argument("--trials", type=int, default=5, help="trials per controller (default 5)")
+    p.add_argument("--bias", nargs="*", type=float, default=[], metavar="B",
+                   help="constant residuals added to the LQR and to every policy (action units)")
+    p.add_argument("--noise", nargs="*", type=float, default=[], metavar="A",
+                   help="amplitudes of uniform per-tick residuals U(-A, A) added to the LQR, "
+                   "alone and with each --bias")
     p.add_argument("--out-dir", default=os.path.join(ROOT, "experiments", "results"),
                    help="where reward_terms.md / .json go")
     return p.parse_args(argv)
@@ -81,18 +91,44 @@ def _recomputed(traj: dict) -> dict:
     }
 
 
+@functools.cache
+def with_residual(apply):
+    """``apply`` plus a hand-made residual: params ``(inner, b, a)`` give
+    apply(inner, ...) + b + a u, u ~ U(-1, 1) drawn afresh every tick (from the tick's key
+    folded, so ``apply`` sees its own key unchanged). One function per ``apply``: every
+    (b, a) runs the same compiled rollout."""
+    import jax
+
+    def fn(params, obs, tau_lqr, key):
+        inner, b, a = params
+        u = jax.random.uniform(jax.random.fold_in(key, 7), (1,), minval=-1.0, maxval=1.0)
+        return apply(inner, obs, tau_lqr, key) + b + a * u
+
+    return fn
+
+
+def _plus(name: str, setup: tuple, b: float = 0.0, a: float = 0.0) -> tuple[str, tuple]:
+    cfg, apply, params = setup
+    label = name + (f" + b = {b:+.2f}" if b else "") + (f" + U(-{a:g}, {a:g})" if a else "")
+    return label, (cfg, with_residual(apply), (params, np.float32(b), np.float32(a)))
+
+
 def controllers(args) -> list[tuple[str, tuple]]:
     from hybrid_lmc_jax.envs.reward import REWARD_K
     from hybrid_lmc_jax.evaluation.evaluate import exported_setup, lqr_setup
     from hybrid_lmc_jax.export import load_policy, pretrained_path
 
-    out = [("LQR", lqr_setup(task=args.task, reward_k=REWARD_K))]
+    lqr = lqr_setup(task=args.task, reward_k=REWARD_K)
+    out = [("LQR", lqr)] + [_plus("LQR", lqr, b=b) for b in args.bias]
+    out += [_plus("LQR", lqr, b=b, a=a) for b in [0.0, *args.bias] for a in args.noise]
     for path in args.policy:
         real = pretrained_path() if path == "pretrained" else path
         loaded = load_policy(real)
         # scored with the paper's eq. (6) whatever --reward-k the policy was trained with
         cfg, apply, params, spec = exported_setup(loaded, task=args.task, reward_k=REWARD_K)
-        out.append((f"{spec.method.name} ({os.path.basename(real)})", (cfg, apply, params)))
+        name = f"{spec.method.name} ({os.path.basename(real)})"
+        out += [(name, (cfg, apply, params))] + [_plus(name, (cfg, apply, params), b=b)
+                                                 for b in args.bias]
     return out
 
 
@@ -121,12 +157,16 @@ def render(args, rows: dict, discussion: str = "(to be written)\n") -> str:
     import jax
     from common import git_commit
 
+    from hybrid_lmc_jax.envs import EnvConfig
+
     dev = jax.devices()[0]
     lines = ["# Where eq. (6)'s reward comes from", "",
              f"- task: {args.task}, {args.case}, {args.trials} trials",
              f"- device: {dev.platform} ({getattr(dev, 'device_kind', '?')}), commit: "
              f"{git_commit()}, date: {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC",
              "- policies: " + (", ".join(args.policy) or "none (LQR only)"),
+             f"- hand-made residuals (action units, x {EnvConfig().action_scale:g} N m): biases "
+             f"{args.bias or 'none'}, uniform noise amplitudes {args.noise or 'none'}",
              "- written by `experiments/reward_terms.py` (its docstring says how)", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, r in rows.items():
@@ -151,6 +191,9 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     if args.trials < 1:
         print("reward_terms: --trials must be >= 1", file=sys.stderr)
+        return 2
+    if any(a < 0 for a in args.noise):
+        print("reward_terms: --noise amplitudes must be >= 0", file=sys.stderr)
         return 2
     sys.path.insert(0, ROOT)
     sys.path.insert(0, os.path.join(ROOT, "experiments"))

@@ -88,3 +88,29 @@ def test_the_envs_own_terms_are_read_when_the_trajectory_has_them():
     assert np.isclose(out["in_band"], (traj["reward_in_band"] * alive).sum() / n)
     assert reward_terms.terms_of({k: traj[k] for k in ("x", "x_des", "theta", "reward")},
                                  alive)["terms_from"] == "recomputed"
+
+
+def test_with_residual_adds_the_bias_and_a_fresh_bounded_draw_every_tick():
+    import jax
+    import jax.numpy as jnp
+
+    def base(p, obs, tau_lqr, key):
+        return jnp.reshape(2.0 * p, (1,))
+
+    fn = reward_terms.with_residual(base)
+    assert reward_terms.with_residual(base) is fn  # one compiled rollout for every (b, a)
+    keys = jax.random.split(jax.random.PRNGKey(0), 256)
+    run = jax.vmap(lambda k, a: fn((jnp.float32(0.1), jnp.float32(0.3), a), None, 0.0, k),
+                   in_axes=(0, None))
+    plain = np.asarray(run(keys, jnp.float32(0.0)))[:, 0]
+    np.testing.assert_allclose(plain, 0.5, rtol=1e-6)  # 2 x 0.1 + b, no noise at a = 0
+    noisy = np.asarray(run(keys, jnp.float32(0.4)))[:, 0]
+    assert noisy.min() >= 0.1 - 1e-6 and noisy.max() <= 0.9 + 1e-6
+    assert noisy.std() > 0.15 and abs(noisy.mean() - 0.5) < 0.06  # U(-0.4, 0.4): std 0.23
+
+
+def test_negative_noise_is_one_line_and_exit_2(tmp_path, capsys):
+    rc = reward_terms.main(["--noise", "-0.5", "--out-dir", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("reward_terms:") and "--noise" in err
+    assert not list(tmp_path.iterdir())
