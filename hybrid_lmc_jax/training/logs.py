@@ -181,7 +181,9 @@ class Progress:
 
     ``update(n, **fields)`` advances by n env steps and sets the shown fields (e.g.
     ``ret=..., rmse=..., alpha=..., var_pi=..., var_h=..., devices="1xH100"``); steps/s
-    and the ETA are computed here. `disable=None` turns the bar off when `file` (default
+    and the ETA are computed here, from the first update on once there is a second (the
+    first update comes after the first chunk, which carries the compilation: counting it
+    would put the ETA of a CPU run far too high for most of the run). `disable=None` turns the bar off when `file` (default
     stdout) is not a TTY or ``CI`` is true; then a line like
     ``train: 1.02M/5M steps (20%) 512k steps/s eta 7.8s | ret=12.3 rmse=0.041`` is printed
     on the first update, at most every `interval` seconds after, and on :meth:`close`.
@@ -205,6 +207,7 @@ class Progress:
         self.fields: dict[str, Any] = {}
         self._t0 = time.monotonic()
         self._last_print: float | None = None
+        self._first: tuple[float, int] | None = None  # (time, steps) at the first update
         self._closed = False
         self._bar = None
         if not self.disable:
@@ -224,11 +227,13 @@ class Progress:
         """Advance by `n` env steps and set postfix fields."""
         self.steps += int(n)
         self.fields.update(fields)
+        now = time.monotonic()
+        if self._first is None:
+            self._first = (now, self.steps)
         if self._bar is not None:
             self._bar.set_postfix({k: _short(v) for k, v in self.fields.items()}, refresh=False)
             self._bar.update(int(n))
             return
-        now = time.monotonic()
         if self._last_print is None or now - self._last_print >= self.interval:
             self._print(now)
 
@@ -237,6 +242,8 @@ class Progress:
         now = time.monotonic() if now is None else now
         elapsed = max(now - self._t0, 1e-9)
         rate = (self.steps - self.initial) / elapsed  # steps of this process, not resumed ones
+        if self._first is not None and self.steps > self._first[1] and now > self._first[0]:
+            rate = (self.steps - self._first[1]) / (now - self._first[0])  # compile left out
         pct = 100.0 * self.steps / self.total if self.total else 100.0
         left = max(self.total - self.steps, 0)
         eta = f"eta {left / rate:.1f}s" if rate > 0 and left else f"took {elapsed:.1f}s"
