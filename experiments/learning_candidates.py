@@ -29,6 +29,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common as C  # noqa: E402
 
 from hybrid_lmc_jax.cliutil import UserError  # noqa: E402
+from hybrid_lmc_jax.envs.reward import REWARD_K  # noqa: E402
 from hybrid_lmc_jax.evaluation.plots import save_figure  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
 from hybrid_lmc_jax.training.presets import preset  # noqa: E402
@@ -42,6 +43,7 @@ class Candidate(NamedTuple):
     what: str  # the change, in words
     reading: str  # why it is within the paper: a reading of it, or a choice it leaves open
     change: object  # TrainConfig -> TrainConfig
+    inside: bool = True  # False: a change of eq. (6) itself, measured but never a default
 
 
 def _sac(**kw):
@@ -92,15 +94,31 @@ CANDIDATES: dict[str, Candidate] = {
 }
 
 
+def _reward_k(k: float):
+    return lambda c: dataclasses.replace(c, env=dataclasses.replace(c.env, reward_k=(k, k)))
+
+
+CANDIDATES.update({
+    "reward_k_1": Candidate(
+        "eq. (6)'s tracking weight K = [1, 1] instead of [0.1, 0.1] in training (the "
+        "evaluation scores every candidate with the paper's K)",
+        "eq. (6) gives K = [0.1, 0.1]; results/reward_terms.md measures that at that K the "
+        "correction earns +8 from the tracking term and a blind U(-1, 1) residual +87 from "
+        "the indicator, so this asks whether the learner takes the correction once the "
+        "tracking term outweighs chattering", _reward_k(1.0), inside=False),
+})
+
+
 def config_of(name: str, sz):
     base = C.train_config("hybrid_lmc", ("velocity",), sz)
     return CANDIDATES[name].change(base)
 
 
 def evaluate(cfg, tr, trials: int) -> dict:
-    hyb = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, [1.0] * len(tr.runs),
+    env = dataclasses.replace(tr.env_config, reward_k=REWARD_K)  # every return: eq. (6)'s K
+    hyb = C.evaluate_grid(env, tr.spec, tr.actor_params, [1.0] * len(tr.runs),
                           ("velocity",), cases=("case1",), trials=trials)
-    lqr = C.evaluate_grid(tr.env_config, None, np.zeros((1,)), [1.0], ("velocity",),
+    lqr = C.evaluate_grid(env, None, np.zeros((1,)), [1.0], ("velocity",),
                           cases=("case1",), trials=trials, lqr_only=True)
     h = hyb.rmse[:, 0, 0]  # (seeds, trials, 4)
     q = lqr.rmse[0, 0, 0].mean(axis=0)  # (4,)
@@ -121,7 +139,7 @@ def evaluate(cfg, tr, trials: int) -> dict:
         "config": {"num_envs": cfg.num_envs, "collect_steps": cfg.collect_steps,
                    "grad_steps": cfg.grad_steps, "batch_size": cfg.batch_size,
                    "total_steps": cfg.total_steps, "actor_loss_at": cfg.actor_loss_at,
-                   "normalize_obs": cfg.normalize_obs,
+                   "normalize_obs": cfg.normalize_obs, "reward_k": list(cfg.env.reward_k),
                    "sac": dataclasses.asdict(cfg.sac)},
     }
 
@@ -208,9 +226,13 @@ def _write(a, sz, results, wall, train_s, trials):
     md_path = os.path.join(a.out_dir, f"{NAME}.md")
     head = C.header("Learning candidates: Hybrid LMC on Task 2 case 1 (issue 25, item 2)",
                     sz, a.quick, wall, train_s)
-    rows = "\n".join(f"- **{n}**: {c.what}. Within the paper: {c.reading}."
+    rows = "\n".join(f"- **{n}**: {c.what}. "
+                     + ("Within the paper: " if c.inside else "OUTSIDE the paper (measured, "
+                        "never a default): ") + f"{c.reading}."
                      for n, c in CANDIDATES.items())
-    good = [n for n, r in results.items() if np.mean(r["position_ratio"]) <= TARGET
+    good = [n + ("" if CANDIDATES[n].inside else " (outside the paper)")
+            for n, r in results.items() if n in CANDIDATES
+            and np.mean(r["position_ratio"]) <= TARGET
             and r["fell"] == 0 and np.mean(r["pitch_ratio"]) <= 1.0]
     verdict = (f"Candidates at the goal (position <= {TARGET} x the LQR, pitch <= the LQR's, no "
                f"fall): {', '.join(good) if good else 'none'}.")

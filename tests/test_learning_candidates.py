@@ -22,7 +22,7 @@ def _diff(a, b, prefix=""):
     out = set()
     for f in dataclasses.fields(a):
         x, y = getattr(a, f.name), getattr(b, f.name)
-        if dataclasses.is_dataclass(x) and f.name in ("sac", "ddpg"):
+        if dataclasses.is_dataclass(x) and f.name in ("sac", "ddpg", "env"):
             out |= _diff(x, y, f"{f.name}.")
         elif x != y:
             out.add(prefix + f.name)
@@ -37,6 +37,7 @@ def _diff(a, b, prefix=""):
     ("alpha_max_0.2", {"sac.alpha_max"}),
     ("reward_scale_10", {"sac.reward_scale"}),
     ("obs_norm", {"normalize_obs"}),
+    ("reward_k_1", {"env.reward_k"}),
     ("paper_schedule", {"num_envs", "collect_steps", "grad_steps", "batch_size",
                         "iters_per_chunk"}),
 ])
@@ -90,6 +91,17 @@ def test_results_accumulate_and_a_finished_candidate_is_not_retrained(monkeypatc
     assert calls[-1] == "baseline"
     assert np.isclose(json.load(open(os.path.join(out, "learning_candidates.json")))
                       ["results"]["baseline"]["position_ratio"][0], 1.5)
+
+
+def test_a_change_of_eq6_is_marked_outside_the_paper(monkeypatch, tmp_path):
+    calls = []
+    _fake(monkeypatch, calls)
+    assert LC.config_of("reward_k_1", SZ).env.reward_k == (1.0, 1.0)
+    assert LC.main(["--quick", "--candidates", "reward_k_1", "--out-dir", str(tmp_path)]) == 0
+    md = open(os.path.join(tmp_path, "learning_candidates.md")).read()
+    assert "- **reward_k_1**: " in md and "OUTSIDE the paper (measured, never a default)" in md
+    assert "no fall): reward_k_1 (outside the paper)." in md
+    assert md.count("Within the paper: ") == sum(c.inside for c in LC.CANDIDATES.values())
 
 
 def test_an_unknown_candidate_exits_2_in_one_line(capsys, tmp_path):
