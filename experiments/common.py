@@ -38,7 +38,7 @@ from hybrid_lmc_jax.robot.params import as_batch  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
 from hybrid_lmc_jax.training.logs import read_jsonl  # noqa: E402
 from hybrid_lmc_jax.training.presets import build_config  # noqa: E402
-from hybrid_lmc_jax.training.trainer import selected_actor  # noqa: E402
+from hybrid_lmc_jax.training.selection import selected_actor  # noqa: E402
 
 TASKS = ("balance", "velocity", "position")  # Tasks 1, 2, 3
 CASE_NAMES = ("case1", "case2", "case3")
@@ -182,7 +182,7 @@ def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
     logged = read_jsonl(path) if os.path.isfile(path) else []  # every invocation's records
     wall = time.monotonic() - t0
     # "we chose the best model from each method" (the paper's Experiments): each run's
-    # actor of its best evaluation during training (trainer.keep_best)
+    # actor of its best evaluation during training (selection.keep_best)
     return Trained(runs, selected_actor(res.state), logged if reuse else res.records,
                    res.program.trainer.spec, res.program.trainer.env.config, wall,
                    res.program, training_seconds(logged))

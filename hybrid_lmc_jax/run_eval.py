@@ -341,7 +341,7 @@ def export_command(a) -> int:
     from hybrid_lmc_jax.training.checkpoint import CheckpointManager, load_checkpoint
     from hybrid_lmc_jax.training.configio import to_dict
     from hybrid_lmc_jax.training.loop import build_program, run_state
-    from hybrid_lmc_jax.training.trainer import selected_actor, selection_info
+    from hybrid_lmc_jax.training.selection import selected_actor, selection_info
 
     if a.out is None:
         raise UserError("give --out NPZ, the policy file to write")

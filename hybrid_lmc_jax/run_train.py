@@ -143,7 +143,7 @@ def finish_outputs(result, out: str, video: bool | None = None) -> list[str]:
     from hybrid_lmc_jax.training.configio import to_dict
     from hybrid_lmc_jax.training.logs import lqr_baseline, plot_learning_curve
     from hybrid_lmc_jax.training.loop import run_state
-    from hybrid_lmc_jax.training.trainer import selected_actor, selection_info
+    from hybrid_lmc_jax.training.selection import selected_actor, selection_info
 
     prog, paths = result.program, []
     tr = prog.trainer

@@ -395,7 +395,7 @@ def test_train_writes_its_outputs_and_exports_the_best_evaluation(capsys, tmp_pa
         assert (out / name).is_file(), name
     assert any((out / "checkpoints").iterdir())
     from hybrid_lmc_jax.training.logs import read_jsonl
-    from hybrid_lmc_jax.training.trainer import selection_score
+    from hybrid_lmc_jax.training.selection import selection_score
 
     recs = read_jsonl(str(out / "metrics.jsonl"))
     assert len(recs) == 2  # two chunks of 2,000 env steps, an evaluation after each

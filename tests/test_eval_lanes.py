@@ -17,7 +17,8 @@ from hybrid_lmc_jax.envs import EnvConfig
 from hybrid_lmc_jax.training import loop
 from hybrid_lmc_jax.training.eval_lanes import schedule_of
 from hybrid_lmc_jax.training.pending_evals import run_summaries
-from hybrid_lmc_jax.training.trainer import TrainConfig, raw_actor
+from hybrid_lmc_jax.training.selection import raw_actor
+from hybrid_lmc_jax.training.trainer import TrainConfig
 
 # 50-tick evaluations, 4 collection ticks a chunk: 2 evaluation ticks per collection tick
 # (one with the training envs, one alone) so that one ends within 7 chunks; 10 chunks, so

@@ -17,13 +17,8 @@ from hybrid_lmc_jax.agents.obs_norm import (
 )
 from hybrid_lmc_jax.agents.policy import act
 from hybrid_lmc_jax.envs import EnvConfig
-from hybrid_lmc_jax.training.trainer import (
-    TrainConfig,
-    make_train,
-    phys_range,
-    raw_actor,
-    selected_actor,
-)
+from hybrid_lmc_jax.training.selection import raw_actor, selected_actor
+from hybrid_lmc_jax.training.trainer import TrainConfig, make_train, phys_range
 
 CFG = SACConfig(hidden=(8, 8))
 

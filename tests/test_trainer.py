@@ -17,16 +17,13 @@ from hybrid_lmc_jax.envs import EnvConfig
 from hybrid_lmc_jax.robot import SimOptions
 from hybrid_lmc_jax.training import loop
 from hybrid_lmc_jax.training.memory import DoesNotFit
-from hybrid_lmc_jax.training.trainer import (
-    TrainConfig,
-    iteration,
+from hybrid_lmc_jax.training.selection import (
     keep_best,
-    make_train,
-    phys_range,
     selected_actor,
     selection_info,
     selection_score,
 )
+from hybrid_lmc_jax.training.trainer import TrainConfig, iteration, make_train, phys_range
 
 TINY = TrainConfig(
     method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=1.0), num_envs=4,
@@ -159,7 +156,7 @@ def test_evaluations_log_the_learning_signals(tmp_path, monkeypatch):
 def test_eval_summary_learning_signals_by_hand():
     """Two trials, three ticks, trial B falls on tick 2 (its tick 3 does not count)."""
     from hybrid_lmc_jax.evaluation.metrics import accumulate, init_errors
-    from hybrid_lmc_jax.training.trainer import eval_summary
+    from hybrid_lmc_jax.training.selection import eval_summary
 
     def tick(tau, terms):
         z = jnp.zeros(2)

@@ -23,7 +23,8 @@ from hybrid_lmc_jax.bench.time_to_target import train_curve
 from hybrid_lmc_jax.bench.timing import Budget, err, fetch, log
 from hybrid_lmc_jax.brax_compat import ensure_brax_trainers_run
 from hybrid_lmc_jax.training import loop
-from hybrid_lmc_jax.training.trainer import env_for, eval_summary
+from hybrid_lmc_jax.training.selection import eval_summary
+from hybrid_lmc_jax.training.trainer import env_for
 
 
 @contextlib.contextmanager

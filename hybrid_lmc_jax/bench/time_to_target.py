@@ -17,7 +17,7 @@ from hybrid_lmc_jax import xla_options
 from hybrid_lmc_jax.bench.plan import TARGET_RMSE_FACTOR, Plan, config_record, train_config
 from hybrid_lmc_jax.bench.timing import Budget, block_ready, compile_ahead, fetch, log
 from hybrid_lmc_jax.training import loop
-from hybrid_lmc_jax.training.trainer import eval_summary
+from hybrid_lmc_jax.training.selection import eval_summary
 
 
 def lqr_evaluation(cfg, devices: int = 1) -> dict:

@@ -3,7 +3,7 @@ actor at a chunk boundary, stepped inside the following chunks' scan as extra en
 
 At the end of every evaluated chunk the actor on raw observations (``raw_actor``) enters a
 free *slot*: the run's fixed evaluation trials (the same keys and physical draws as
-``trainer.make_evaluate``: every evaluation starts from the same states, kept in
+``selection.make_evaluate``: every evaluation starts from the same states, kept in
 ``EvalLanes.start``) with that actor. Each slot then makes ``episode_steps`` evaluation
 ticks, ``LaneSchedule.per_iter`` per iteration: the first ``shared`` of them (one per
 collection tick) in the same vmapped ``env.step`` as the training envs, their lanes

@@ -412,7 +412,7 @@ def learning_curve_figure(source, x: str = "env_steps", ys: Sequence[str] = ("ev
 
 # (title, ((record key, line style, legend label), ...), what the panel shows): the
 # learning signals of a training (issue 25), one panel each, skipped without values.
-# "eval": an evaluation's (trainer.eval_summary); "update": a chunk's update metrics,
+# "eval": an evaluation's (selection.eval_summary); "update": a chunk's update metrics,
 # drawn from the chunks that updated only (the others hold zeros); "baseline": the
 # baseline's values are drawn dashed (the LQR's eq. (6) terms on the same trials).
 SIGNAL_PANELS = (
@@ -527,7 +527,8 @@ def lqr_baseline(program) -> list[dict]:
     import jax.numpy as jnp
 
     from hybrid_lmc_jax.training.runs import run_arrays
-    from hybrid_lmc_jax.training.trainer import eval_summary, make_train
+    from hybrid_lmc_jax.training.selection import eval_summary
+    from hybrid_lmc_jax.training.trainer import make_train
 
     cfg = program.trainer.config
     lcfg = dataclasses.replace(cfg, method="lqr", members=None)

@@ -53,13 +53,14 @@ from hybrid_lmc_jax.training.pending_evals import (
 )
 from hybrid_lmc_jax.training.program import Program, build_program, memory_plan, state_spec
 from hybrid_lmc_jax.training.runs import Run, check_runs, make_runs, run_arrays
+from hybrid_lmc_jax.training.selection import raw_actor
 from hybrid_lmc_jax.training.sharding import (
     LAYOUTS,
     layout_of,
     resolve_devices,
     state_sharding,
 )
-from hybrid_lmc_jax.training.trainer import TrainConfig, TrainState, raw_actor
+from hybrid_lmc_jax.training.trainer import TrainConfig, TrainState
 
 __all__ = [
     "LAYOUTS", "Ahead", "PendingEvals", "Program", "Progress", "Run", "TensorBoardLogger",

@@ -11,7 +11,7 @@ from hybrid_lmc_jax.agents.ensemble import stack_members
 from hybrid_lmc_jax.fileio import to_jsonable
 from hybrid_lmc_jax.training.compile_ahead import Ahead
 from hybrid_lmc_jax.training.program import Program
-from hybrid_lmc_jax.training.trainer import eval_summary, selection_score
+from hybrid_lmc_jax.training.selection import eval_summary, selection_score
 
 
 def eval_records(prog: Program, ts, evaluate=None) -> list[dict]:

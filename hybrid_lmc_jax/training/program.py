@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from hybrid_lmc_jax import xla_options
 from hybrid_lmc_jax.training.memory import check_fits, tree_bytes
 from hybrid_lmc_jax.training.runs import Run, check_runs, run_arrays
+from hybrid_lmc_jax.training.selection import keep_best, keep_best_of, raw_actor
 from hybrid_lmc_jax.training.sharding import (
     layout_of,
     minibatch_sharding,
@@ -24,10 +25,7 @@ from hybrid_lmc_jax.training.sharding import (
 from hybrid_lmc_jax.training.trainer import (
     TrainConfig,
     Trainer,
-    keep_best,
-    keep_best_of,
     make_train,
-    raw_actor,
     resolved_members,
     sizes_of,
 )

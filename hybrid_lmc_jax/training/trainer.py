@@ -5,7 +5,8 @@ the method's behaviour policy, :mod:`hybrid_lmc_jax.agents.policy`), inserts the
 shared device replay buffer, and runs ``grad_steps`` gradient steps of every member (a
 ``lax.scan``; each member draws its own minibatch with its own key, vmapped). A *chunk* is
 ``iters_per_chunk`` iterations inside one ``lax.scan``, jitted once; between chunks the host
-shows progress, evaluates, logs and checkpoints (:mod:`hybrid_lmc_jax.training.loop`).
+shows progress, evaluates, logs and checkpoints (:mod:`hybrid_lmc_jax.training.loop`); the
+evaluation and the best model are :mod:`hybrid_lmc_jax.training.selection`'s.
 
 Everything a run depends on is data in :class:`TrainState` - the agents, the buffer, the
 env states, the RNG, counters, and the run's physical-parameter range ``phys_lo/phys_hi``
@@ -49,18 +50,10 @@ from hybrid_lmc_jax.agents import (
 )
 from hybrid_lmc_jax.agents.ensemble import where_members
 from hybrid_lmc_jax.agents.learners import config_of, configs_of, learner_of
-from hybrid_lmc_jax.agents.obs_norm import fold_into_actor, normalize, stats_init, stats_update
-from hybrid_lmc_jax.agents.policy import (
-    PolicySpec,
-    act,
-    fusion_signals,
-    policy_apply,
-    prior_mean,
-)
+from hybrid_lmc_jax.agents.obs_norm import normalize, stats_init, stats_update
+from hybrid_lmc_jax.agents.policy import PolicySpec, act, prior_mean
 from hybrid_lmc_jax.agents.sac import FusedPolicy, Transition
 from hybrid_lmc_jax.envs import SatyrrEnv
-from hybrid_lmc_jax.evaluation.metrics import finalize, finalize_signals
-from hybrid_lmc_jax.evaluation.rollout import make_rollout, rollout_parts
 from hybrid_lmc_jax.methods import Method, get_method
 from hybrid_lmc_jax.robot.params import bounds as param_bounds
 from hybrid_lmc_jax.robot.params import draw as draw_params
@@ -81,6 +74,7 @@ from hybrid_lmc_jax.training.eval_lanes import (
     schedule_of,
     step_with_lanes,
 )
+from hybrid_lmc_jax.training.selection import eval_rollout, eval_trials, make_evaluate, raw_actor
 from hybrid_lmc_jax.training.train_config import TrainConfig  # noqa: F401  (re-exported)
 
 
@@ -118,7 +112,7 @@ class TrainState:
     lqr_on: jax.Array  # float32: does the run's method execute tau_LQR (sac vs sac_lqr)
     mask_id: jax.Array  # int32: the run's observation mask, an index into env obs_masks
     # "we chose the best model from each method" (Experiments): the actor parameters of the
-    # run's best evaluation so far (see keep_best), its score and env steps
+    # run's best evaluation so far (see selection.keep_best), its score and env steps
     best_actor: Any
     best_score: jax.Array  # float32, inf before the first evaluation
     best_env_steps: jax.Array  # int32
@@ -243,17 +237,6 @@ def _lanes_init(cfg, env, sz, actor, lo, hi, task_id, lqr_on, mask_id, eval_key)
     start = rollout.start(actor, *eval_trials(cfg.eval_trials, lo, hi, task_id, lqr_on,
                                               mask_id, eval_key))
     return lanes_init(start, actor, sz.lanes.slots)
-
-
-def raw_actor(ts: TrainState):
-    """The current actor on raw observations, of one run or of runs batched on a leading
-    axis: what evaluation, the kept best actor and the export take (the normalisation
-    folded in, agents/obs_norm.py; without normalisation, the actor itself)."""
-    if ts.obs_stats is None:
-        return ts.agent.actor_params
-    batched = ts.obs_stats.count.ndim > 0
-    return (jax.vmap(fold_into_actor) if batched else fold_into_actor)(
-        ts.agent.actor_params, ts.obs_stats)
 
 
 # ----------------------------------------------------------------------------- collect
@@ -493,110 +476,6 @@ def finish_evaluations(sz: Sizes, spec: PolicySpec, env, ts: TrainState):
     left = ts.eval_lanes.left
     lanes = lanes_ticks(eval_rollout(env, spec), env, ts.eval_lanes, sz.lanes.per_chunk)
     return ts.replace(eval_lanes=lanes), lanes_result(lanes, left)
-
-
-# ----------------------------------------------------------------------------- evaluation
-def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec):
-    """Deterministic evaluation on ``eval_trials`` fixed trials of the run's case range
-    (the same trials at every evaluation, so curves are comparable), with the learning
-    signals (eq. (6)'s terms, tau_phi, and eqs. (3)-(5)'s w and var_Pi for fused methods;
-    :func:`eval_summary`)."""
-    run = make_rollout(env, policy_apply(spec), signals=fusion_signals(spec))
-
-    def evaluate(actor_params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key):
-        trials = eval_trials(cfg.eval_trials, phys_lo, phys_hi, task_id, lqr_on, mask_id, key)
-        return run(actor_params, *trials)[0]
-
-    return evaluate
-
-
-def eval_trials(n: int, phys_lo, phys_hi, task_id, lqr_on, mask_id, key) -> tuple:
-    """The rollout arguments after the actor of a run's ``n`` evaluation trials (keys,
-    physical draws, task, LQR and mask), fixed by the run's evaluation ``key``."""
-    k_phys, k_trials = jax.random.split(key)
-    return (jax.random.split(k_trials, n), draw_params(k_phys, phys_lo, phys_hi, n), None,
-            None, jnp.full((n,), task_id, jnp.int32), jnp.full((n,), lqr_on, jnp.float32),
-            jnp.full((n,), mask_id, jnp.int32))
-
-
-def eval_rollout(env, spec: PolicySpec):
-    """The evaluation's rollout pieces (what ``make_evaluate`` scans, the lanes step)."""
-    return rollout_parts(env, policy_apply(spec), fusion_signals(spec))
-
-
-def selection_score(eval_rmse_position, eval_fell):
-    """The score of an evaluation for keeping the best model (lower is better): the mean
-    position RMSE, plus 1,000 per fallen fraction of the trials, so an evaluation whose
-    trials fell ranks after every one without falls (Table II's position tracking is the
-    paper's headline)."""
-    return eval_rmse_position + 1e3 * eval_fell  # floats, numpy or jax arrays alike
-
-
-def keep_best(ts: TrainState, score) -> TrainState:
-    """Keep the current actor as the best one when ``score`` (this evaluation's
-    :func:`selection_score`) is lower than the best so far (one run; vmap over runs)."""
-    return keep_best_of(ts, raw_actor(ts), ts.env_steps, score)
-
-
-def keep_best_of(ts: TrainState, actor, env_steps, score) -> TrainState:
-    """:func:`keep_best` for an actor kept from an earlier chunk (ended at ``env_steps``),
-    evaluated later in a batch (``TrainConfig.eval_batch``)."""
-    better = score < ts.best_score
-    pick = functools.partial(jnp.where, better)
-    steps = jnp.asarray(env_steps).astype(ts.best_env_steps.dtype)
-    return ts.replace(best_actor=jax.tree_util.tree_map(pick, actor, ts.best_actor),
-                      best_score=jnp.where(better, score, ts.best_score),
-                      best_env_steps=jnp.where(better, steps, ts.best_env_steps))
-
-
-def evaluated(ts: TrainState) -> jax.Array:
-    """Whether each run kept a best actor, i.e. an evaluation ran (its score is finite)."""
-    return jnp.isfinite(ts.best_score)
-
-
-def selected_actor(ts: TrainState, select: str = "best"):
-    """The actor parameters to evaluate or export: "best" (the best evaluation's; the
-    final ones when no evaluation ran) or "final" (one run or batched over runs)."""
-    if select not in ("best", "final"):
-        raise ValueError(f"select must be 'best' or 'final', got {select!r}")
-    final = raw_actor(ts)
-    if select == "final":
-        return final
-    seen = evaluated(ts)
-
-    def pick(b, f):
-        return jnp.where(seen.reshape(seen.shape + (1,) * (b.ndim - seen.ndim)), b, f)
-
-    return jax.tree_util.tree_map(pick, ts.best_actor, final)
-
-
-def selection_info(ts: TrainState, select: str) -> dict:
-    """What :func:`selected_actor` picked for one run, for an export's train_config."""
-    import numpy as np
-
-    if select == "final" or not bool(evaluated(ts)):
-        return {"selected": "final", "selected_env_steps": int(np.asarray(ts.env_steps))}
-    return {"selected": "best evaluation (lowest position RMSE + 1000 x fallen fraction)",
-            "selected_env_steps": int(np.asarray(ts.best_env_steps)),
-            "selected_score": float(np.asarray(ts.best_score))}
-
-
-def eval_summary(acc, env) -> dict:
-    """One run's evaluation record: return, RMSEs, falls, and the learning signals of
-    :func:`metrics.finalize_signals` prefixed ``eval_`` (``eval_reward_tracking`` /
-    ``_in_band`` / ``_improving``: eq. (6)'s terms per episode, summing to eval_return;
-    ``eval_tau_phi_mean`` / ``_std``; fused methods only: ``eval_w``, eq. (3)'s
-    sigma_H^2 / (sigma_H^2 + var_Pi), ``eval_var_pi`` = ``eval_var_members`` +
-    ``eval_var_disagreement``, eq. (5)'s two terms; means over the ticks)."""
-    tm = finalize(acc, env.episode_steps)
-    import numpy as np
-
-    return {"eval_return": float(np.mean(tm.ret)),
-            "eval_rmse_position": float(np.mean(tm.rmse[..., 0])),
-            "eval_rmse_velocity": float(np.mean(tm.rmse[..., 1])),
-            "eval_rmse_pitch": float(np.mean(tm.rmse[..., 2])),
-            "eval_fell": float(np.mean(tm.fell)), "eval_lasted": float(np.mean(tm.lasted)),
-            **{f"eval_{k}": v for k, v in finalize_signals(acc).items()}}
 
 
 # ----------------------------------------------------------------------------- assembly
