@@ -93,7 +93,6 @@ LEARNERS: dict[str, Learner] = {
                     "deterministic",
                     methods=(("ddpg", 1, "direct", False), ("ddpg_lqr", 1, "direct", True))),
 }
-LEARNER_NAMES = tuple(LEARNERS)
 
 STUB = "sac"
 """The learner whose state a method without one (the LQR) carries, never trained: every
