@@ -8,6 +8,11 @@ import json
 import sys
 
 from hybrid_lmc_jax.cliutil import UserError, opt, parse_floats, run_cli
+from hybrid_lmc_jax.methods import FUSED_METHODS, METHOD_NAMES, METHODS, in_words
+
+# the help texts list the methods of the table (methods.py)
+_FUSED = " / ".join(FUSED_METHODS)  # "bcf / hybrid_lmc"
+_FUSED_M = "/".join(sorted({str(METHODS[n].members) for n in FUSED_METHODS}))  # "10"
 
 
 @dataclasses.dataclass
@@ -58,14 +63,14 @@ def _names(text: str) -> tuple[str, ...]:
 
 @dataclasses.dataclass
 class TrainArgs:
-    """Train a controller (any of the seven methods) on the SATYRR env.
+    """Train a controller (any of the methods, see --method) on the SATYRR env.
 
     Several cases (--case case1,case2) or a grid (--mass 4,8 --gear 1,1.3: the product of
     the lists) and several seeds (--seeds S) train batched in one program, one output
     folder per run. Writes DIR/config.json, DIR/metrics.jsonl, DIR/checkpoints/,
     DIR/policy.npz (or DIR/RUN/policy.npz) and DIR/learning_curve.png."""
 
-    method: str = opt("hybrid_lmc", "lqr, ddpg, sac, ddpg_lqr, sac_lqr, bcf or hybrid_lmc")
+    method: str = opt("hybrid_lmc", in_words(METHOD_NAMES))
     task: str = opt("velocity", "balance, velocity, position, human or file:PATH.csv")
     case: tuple[str, ...] | None = opt(None, "physical case(s) of Table II: case1, case2, "
                                        "case3 (comma-separated for several runs)",
@@ -88,10 +93,10 @@ class TrainArgs:
     envs: int | None = opt(None, "parallel envs (preset default)")
     steps: int | None = opt(None, "env steps per run (preset default)")
     seeds: int = opt(1, "seeds trained together in one program (vmapped)")
-    members: int | None = opt(None, "ensemble size M for bcf / hybrid_lmc (default 10)")
-    sigma_h2: float | None = opt(None, "eq. (3)'s LQR prior variance sigma_H^2 for bcf / "
-                                 "hybrid_lmc (default: the paper's 0.4); larger gives the "
-                                 "ensemble more say", metavar="VAR")
+    members: int | None = opt(None, f"ensemble size M for {_FUSED} (default {_FUSED_M})")
+    sigma_h2: float | None = opt(None, f"eq. (3)'s LQR prior variance sigma_H^2 for {_FUSED} "
+                                 "(default: the paper's 0.4); larger gives the ensemble more "
+                                 "say", metavar="VAR")
     batch: int | None = opt(None, "minibatch per member (preset default)")
     grad_steps: int | None = opt(None, "gradient steps per iteration (preset default)")
     buffer: int | None = opt(None, "replay buffer size (transitions)")
@@ -111,8 +116,8 @@ class TrainArgs:
                                              metavar="KX,KTHETA")
     agent_selection: str = opt("all", "all (every member updates) or random_one (Algorithm 1, "
                                "one random member per iteration)")
-    actor_loss_at: str = opt("own", "bcf / hybrid_lmc: the members' SAC losses act with their "
-                             "own samples (own) or with eq. (3)'s executed action (fused)",
+    actor_loss_at: str = opt("own", f"{_FUSED}: the members' SAC losses act with their own "
+                             "samples (own) or with eq. (3)'s executed action (fused)",
                              choices=("own", "fused"))
     normalize_obs: bool = opt(False, "the networks take running-normalised observations "
                               "(the exported actor has them folded in)")
@@ -186,7 +191,7 @@ class EvalArgs:
     episode_time: float | None = opt(None, "episode length in s (default: the policy's; 10)")
     seed: int = opt(0, "seed of the trials (the same trials for every case)")
     ensemble_only: bool = opt(False, "BCF as its authors deploy it: the ensemble's mean alone, "
-                              "no LQR prior (bcf, hybrid_lmc)")
+                              f"no LQR prior ({', '.join(FUSED_METHODS)})")
     json: bool = opt(False, "print one JSON object: method, task, params, trials, rmse, fell, "
                      "lasted")
     plot: str | None = opt(None, "draw position, velocity and pitch (and yaw) against the "
@@ -246,7 +251,7 @@ class SweepArgs:
                                               metavar="K1,K2,K3,K4")
     episode_time: float | None = opt(None, "episode length in s (default: the policy's; 10)")
     seed: int = opt(0, "seed of the trials")
-    ensemble_only: bool = opt(False, "evaluate bcf / hybrid_lmc with the ensemble's mean alone")
+    ensemble_only: bool = opt(False, f"evaluate {_FUSED} with the ensemble's mean alone")
     axes: tuple[str, ...] | None = opt(None, "the two heatmap axes, e.g. mass,gear (default: "
                                        "the first two swept)", parse=_names, metavar="X,Y")
     out: str | None = opt(None, "write the CSV here (columns policy, method, mass, gear, "

@@ -51,6 +51,14 @@ def _table() -> dict[str, Method]:
 METHODS: dict[str, Method] = _table()
 METHOD_NAMES = tuple(METHODS)
 TRAINED_METHODS = tuple(n for n, m in METHODS.items() if m.trains)  # all but the LQR
+FUSED_METHODS = tuple(n for n, m in METHODS.items() if m.fusion == "fused")  # bcf, hybrid_lmc
+
+
+def in_words(names, last: str = "or") -> str:
+    """``"a, b or c"``: names as the help texts and messages list them (``last``: the word
+    before the last name)."""
+    *head, tail = names
+    return f"{', '.join(head)} {last} {tail}" if head else tail
 
 
 def get_method(name: str) -> Method:

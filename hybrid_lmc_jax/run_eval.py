@@ -108,11 +108,13 @@ def _setups(policies, method, task, episode_time, ensemble_only, plant=None) -> 
 
     from hybrid_lmc_jax.envs import EnvConfig
     from hybrid_lmc_jax.evaluation.evaluate import exported_setup, lqr_setup
+    from hybrid_lmc_jax.methods import FUSED_METHODS
     from hybrid_lmc_jax.robot import SimOptions, nominal
 
     loaded = [_load(p) for p in policies or ()]
     if method == "lqr" and ensemble_only:
-        raise UserError("--ensemble-only applies to the ensemble methods (bcf, hybrid_lmc)")
+        raise UserError(f"--ensemble-only applies to the ensemble methods "
+                        f"({', '.join(FUSED_METHODS)})")
     ep = {} if episode_time is None else {"episode_time": float(episode_time)}
     base_ep = episode_time if episode_time is not None else (
         loaded[0].env_config.episode_time if loaded else 10.0)

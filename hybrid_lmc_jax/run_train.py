@@ -14,7 +14,7 @@ def _config(a):
     """(TrainConfig, the physical cases of a multi-case training or None) from ``hlmc
     train``'s options, through :func:`hybrid_lmc_jax.training.presets.build_config`."""
     from hybrid_lmc_jax.envs import ParamRanges, mask_indices
-    from hybrid_lmc_jax.methods import get_method
+    from hybrid_lmc_jax.methods import FUSED_METHODS, get_method
     from hybrid_lmc_jax.robot import SimOptions
     from hybrid_lmc_jax.training.presets import build_config
 
@@ -47,8 +47,8 @@ def _config(a):
                                   sigma_h2=a.sigma_h2).items()
             if v is not None}
     if a.sigma_h2 is not None and get_method(a.method).fusion != "fused":
-        raise UserError(f"--sigma-h2 is the LQR prior of the fused methods (bcf, hybrid_lmc); "
-                        f"method {a.method} has none")
+        raise UserError(f"--sigma-h2 is the LQR prior of the fused methods "
+                        f"({', '.join(FUSED_METHODS)}); method {a.method} has none")
     over.update(_learner_options(a))
     try:
         cfg = build_config(a.preset, a.method, env=env_kw, seed=a.seed,
@@ -64,7 +64,7 @@ def _config(a):
 def _learner_options(a) -> dict:
     """{"sac": {field: value}} of the SAC options given (--target-entropy, --alpha-max);
     a UserError for a method without a SAC learner."""
-    from hybrid_lmc_jax.methods import get_method
+    from hybrid_lmc_jax.methods import METHODS, get_method
 
     given = {k: v for k, v in dict(target_entropy=a.target_entropy,
                                    alpha_max=a.alpha_max).items() if v is not None}
@@ -72,8 +72,8 @@ def _learner_options(a) -> dict:
         return {}
     if get_method(a.method).learner != "sac":
         flag = "--" + next(iter(given)).replace("_", "-")
-        raise UserError(f"{flag} is an option of SAC (sac, sac_lqr, bcf, hybrid_lmc); method "
-                        f"{a.method} has none")
+        sac = ", ".join(n for n, m in METHODS.items() if m.learner == "sac")
+        raise UserError(f"{flag} is an option of SAC ({sac}); method {a.method} has none")
     return {"sac": given}
 
 

@@ -365,8 +365,8 @@ def test_a_new_learner_is_its_module_and_its_row():
     """The learner table's docstring: a row added to LEARNERS (a copy of DDPG's, named
     ``toy``, with a config of its own) gives TrainConfig and PolicySpec their field,
     config.json and the policy file its config, the builder its keyword and the method
-    table its methods, the trainer its agent and deploy.py its actor
-    (tests/toy_learner_check.py, in a fresh interpreter: the table is read at import)."""
+    table its methods, the CLI's help its names, the trainer its agent and deploy.py its
+    actor (tests/toy_learner_check.py, in a fresh interpreter: the table is read at import)."""
     import os
     import subprocess
     import sys

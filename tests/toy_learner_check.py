@@ -32,7 +32,7 @@ import hybrid_lmc_jax.agents.policy  # noqa: E402
 importlib.reload(hybrid_lmc_jax.agents.policy)
 importlib.reload(hybrid_lmc_jax.agents)
 
-from hybrid_lmc_jax import deploy  # noqa: E402
+from hybrid_lmc_jax import cli, deploy  # noqa: E402
 from hybrid_lmc_jax.agents.policy import PolicySpec  # noqa: E402
 from hybrid_lmc_jax.bench.overrides import parse_train_overrides  # noqa: E402
 from hybrid_lmc_jax.export import export_policy, load_policy  # noqa: E402
@@ -45,6 +45,9 @@ def check_methods():
     assert METHOD_NAMES == ("lqr", "ddpg", "sac", "toy", "ddpg_lqr", "sac_lqr", "toy_lqr",
                             "bcf", "hybrid_lmc"), METHOD_NAMES
     assert METHODS["toy_lqr"] == Method("toy_lqr", "toy", 1, "direct", True)
+    helptext = cli.TrainArgs.__dataclass_fields__["method"].metadata["help"]  # from the table
+    assert helptext == ("lqr, ddpg, sac, toy, ddpg_lqr, sac_lqr, toy_lqr, bcf or "
+                        "hybrid_lmc"), helptext
 
 
 def check_configs():

@@ -43,10 +43,10 @@ touches two files:
 
 That gives ``TrainConfig.td3`` and ``PolicySpec.td3`` (default ``TD3Config()``),
 config.json's ``"td3"``, a policy file's ``td3_config``, ``build_config(..., td3=...)``
-and the methods ``td3`` and ``td3_lqr`` (``hlmc train --method td3``; the CLI's help
-texts list the paper's seven by hand). A learner whose actor is of a new kind also needs
-that kind's forward pass in ``deploy.py``. ``tests/test_agents.py`` checks every row, and
-that a row added to the table reaches all of these.
+and the methods ``td3`` and ``td3_lqr`` (``hlmc train --method td3``, listed in the CLI's
+help texts). A learner whose actor is of a new kind also needs that kind's forward pass
+in ``deploy.py``. ``tests/test_agents.py`` checks every row, and that a row added to the
+table reaches all of these.
 
 The trainer's init and update, the policy's ``act``, config.json's reader
 (``training/configio.py``), the TrainConfig builder (``training/presets.build_config``:

@@ -8,7 +8,7 @@ import dataclasses
 from hybrid_lmc_jax.agents.fusion import SIGMA_H2
 from hybrid_lmc_jax.agents.learners import learner_fields
 from hybrid_lmc_jax.envs import EnvConfig
-from hybrid_lmc_jax.methods import get_method
+from hybrid_lmc_jax.methods import FUSED_METHODS, get_method, in_words
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,12 +76,13 @@ class TrainConfig:
                              f"{self.actor_loss_at!r}")
         if self.actor_loss_at == "fused" and m.fusion != "fused":
             raise ValueError(f"actor_loss_at='fused' is the reading of eq. (3)'s fused "
-                             f"methods (bcf, hybrid_lmc); method {m.name} has no fusion")
+                             f"methods ({', '.join(FUSED_METHODS)}); method {m.name} has "
+                             "no fusion")
         if self.members is not None and self.members < 1:
             raise ValueError(f"members must be >= 1, got {self.members}")
         if self.members not in (None, 1) and m.fusion != "fused":
             raise ValueError(f"method {m.name} has a single agent; --members applies to "
-                             f"bcf and hybrid_lmc")
+                             f"{in_words(FUSED_METHODS, 'and')}")
         if not self.sigma_h2 > 0:
             raise ValueError(f"sigma_h2 must be > 0, got {self.sigma_h2}")
         if self.num_envs * self.collect_steps > self.buffer_size:
