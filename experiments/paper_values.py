@@ -2,6 +2,8 @@
 the human-command test of Section IV-B). "F" = failed; a value in parentheses is the
 fraction of the episode lasted before a fall."""
 
+# Table II's columns in the paper's order, by hand (tests/test_table2.py: methods of
+# hybrid_lmc_jax.methods, in its order)
 METHOD_ORDER = ("lqr", "ddpg", "sac", "ddpg_lqr", "sac_lqr", "bcf", "hybrid_lmc")
 
 # TABLE2[task][case][metric] = [LQR, DDPG, SAC, DDPG+LQR, SAC+LQR, BCF, Hybrid LMC]

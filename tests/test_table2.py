@@ -69,6 +69,21 @@ def test_table2_bad_groups_exit_2(capsys, tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+def test_table2_columns_are_methods_of_the_table():
+    """paper_values.METHOD_ORDER, Table II's seven columns (TABLE2's lists are by
+    position), is the paper's order, kept by hand: every column is a method of the table
+    (methods.py), in the table's order. Not equality: a learner added to the table brings
+    methods that are no column of the paper's table."""
+    from paper_values import METHOD_ORDER, TABLE2
+
+    from hybrid_lmc_jax.methods import METHOD_NAMES
+
+    assert len(set(METHOD_ORDER)) == len(METHOD_ORDER) == 7
+    assert METHOD_ORDER == tuple(n for n in METHOD_NAMES if n in METHOD_ORDER)
+    assert {len(v) for task in TABLE2.values() for case in task.values()
+            for v in case.values()} == {len(METHOD_ORDER)}
+
+
 def test_table2_best_method_ranks_fallen_methods_last():
     import table2_benchmark as T2
     from paper_values import METHOD_ORDER
