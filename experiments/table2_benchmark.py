@@ -345,7 +345,7 @@ def export_best_hybrid(res, path) -> str:
     params = jax.tree_util.tree_map(lambda x: x[i], tr.actor_params)
     spec, env_cfg, params = run_spec_and_env(tr.program.trainer, run, params)
     info = {**to_dict(tr.program.trainer.config), "run": run._asdict(),
-            "selected": "best evaluation during training (trainer.keep_best)",
+            "selected": "best evaluation during training (selection.keep_best)",
             "selected_by": "longest mean fraction lasted, then lowest mean position RMSE, "
                            "over Table II's 9 cells",
             "mean_position_rmse": float(score[best])}
