@@ -11,6 +11,7 @@ from hybrid_lmc_jax.control.lqr import PAPER_K
 from hybrid_lmc_jax.robot import SimOptions
 from hybrid_lmc_jax.robot import params as P
 from hybrid_lmc_jax.robot.model import quat_to_rpy
+from hybrid_lmc_jax.robot.options import option_xml
 
 
 class TwoWheelReference:
@@ -48,8 +49,7 @@ class TwoWheelReference:
         pair = f'condim="3" friction="{mu:g} {mu:g} 0.005 0.0001 0.0001"'
         return f"""<mujoco model="two_wheel_reference">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{o.timestep:g}" integrator="{o.integrator}" iterations="{o.iterations}"
-          ls_iterations="{o.ls_iterations}"/>
+  {option_xml(o)}
   <default><geom contype="0" conaffinity="0"/></default>
   <worldbody>
     <geom name="floor" type="plane" size="0 0 0.05"/>

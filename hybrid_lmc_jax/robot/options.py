@@ -5,6 +5,11 @@ from __future__ import annotations
 import dataclasses
 
 PLANTS = ("satyrr", "wip")
+SOLVERS = ("Newton", "CG")  # MJX's (it has no PGS)
+# MJCF <flag> names that SimOptions.disable may switch off (MJX supports each)
+DISABLE_FLAGS = ("constraint", "equality", "frictionloss", "limit", "contact", "spring",
+                 "damper", "gravity", "clampctrl", "warmstart", "actuation", "refsafe",
+                 "sensor", "eulerdamp", "filterparent")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -19,6 +24,10 @@ class SimOptions:
     timestep: physics step in s (2 ms).
     iterations / ls_iterations: constraint solver and line-search iterations. Two
         frictional point contacts converge in a few Newton iterations.
+    solver: the constraint solver, ``Newton`` (MuJoCo's default) or ``CG``.
+    disable: MJCF ``<flag>`` names switched off (``DISABLE_FLAGS``), e.g. ``warmstart``;
+        none by default. experiments/physics_options.py measures what each costs and
+        changes.
     wheel_torque_limit: N m a wheel (a choice: the paper gives none).
     height_force_limit: N on the ``wip`` plant's torso slide (holds a 14 kg torso).
     leg_kp / leg_kv: the ``satyrr`` plant's knee and hip joint servos (MuJoCo position
@@ -44,6 +53,8 @@ class SimOptions:
     iterations: int = 4
     ls_iterations: int = 8
     integrator: str = "implicitfast"
+    solver: str = "Newton"
+    disable: tuple[str, ...] = ()
     wheel_torque_limit: float = 8.0
     height_force_limit: float = 600.0
     wheel_damping: float = 0.0
@@ -61,5 +72,24 @@ class SimOptions:
         if self.case_com_axis not in ("x", "y", "z", "ray"):
             raise ValueError(f"case_com_axis must be x, y, z or ray, got "
                              f"{self.case_com_axis!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        bad = [f for f in self.disable if f not in DISABLE_FLAGS]
+        if bad or not isinstance(self.disable, tuple):
+            raise ValueError(f"disable: a tuple of {', '.join(DISABLE_FLAGS)}; got "
+                             f"{self.disable!r}")
         if not (self.leg_kp > 0 and self.leg_kv >= 0 and self.leg_torque_limit > 0):
             raise ValueError("leg_kp and leg_torque_limit must be > 0, leg_kv >= 0")
+
+
+def option_xml(opts: SimOptions) -> str:
+    """The MJCF ``<option>`` element of ``opts`` (both plants and the bench's reference):
+    timestep, integrator, solver and its iterations, and a ``<flag>`` child for what
+    ``disable`` switches off."""
+    attrs = (f'timestep="{opts.timestep:g}" integrator="{opts.integrator}" '
+             f'solver="{opts.solver}" iterations="{opts.iterations}" '
+             f'ls_iterations="{opts.ls_iterations}"')
+    if not opts.disable:
+        return f"<option {attrs}/>"
+    flags = " ".join(f'{f}="disable"' for f in opts.disable)
+    return f"<option {attrs}>\n    <flag {flags}/>\n  </option>"

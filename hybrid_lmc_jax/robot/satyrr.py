@@ -47,7 +47,7 @@ import dataclasses
 import math
 
 from hybrid_lmc_jax.robot import params as P
-from hybrid_lmc_jax.robot.options import SimOptions
+from hybrid_lmc_jax.robot.options import SimOptions, option_xml
 
 BETA0 = math.acos(P.H_HIP / (2.0 * P.L_SINE))  # rad, each link's angle to the axle-hip line
 KNEE_X = P.L_SINE * math.sin(BETA0)  # m, knee forward of the axle-hip line
@@ -179,8 +179,7 @@ def satyrr_mjcf(opts: SimOptions = SimOptions()) -> str:
 
     return f"""<mujoco model="satyrr">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{opts.timestep:g}" integrator="{opts.integrator}"
-          iterations="{opts.iterations}" ls_iterations="{opts.ls_iterations}"/>
+  {option_xml(opts)}
   <default>
     <geom contype="0" conaffinity="0"/>
   </default>

@@ -37,7 +37,7 @@ LQR needs about 1 N m in total to hold a 0.05 rad lean.
 from __future__ import annotations
 
 from hybrid_lmc_jax.robot import params as P
-from hybrid_lmc_jax.robot.options import SimOptions
+from hybrid_lmc_jax.robot.options import SimOptions, option_xml
 
 # --- derived mass properties (see the module docstring) -----------------------------
 LEGS_COM_Z = P.H_HIP / 2.0
@@ -78,8 +78,7 @@ def wip_mjcf(opts: SimOptions = SimOptions()) -> str:
 
     return f"""<mujoco model="satyrr_wip">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{opts.timestep:g}" integrator="{opts.integrator}"
-          iterations="{opts.iterations}" ls_iterations="{opts.ls_iterations}"/>
+  {option_xml(opts)}
   <default>
     <geom contype="0" conaffinity="0"/>
   </default>

@@ -1,0 +1,396 @@
+"""Cheaper MJX physics that keeps the plant: candidate SimOptions, their fidelity and cost.
+
+Issue 28 (goal 2): one training tick of bench section 4 is launch-bound, and the physics
+(five MJX steps a tick, each with a Newton solve of the wheel-floor contacts) is most of
+it. This script measures, for each candidate setting of
+:class:`hybrid_lmc_jax.robot.SimOptions` (solver, iterations, line search, integrator,
+disabled features, timestep; ``CANDIDATES``):
+
+* fidelity, against today's defaults (``default``):
+  - the LQR's evaluation (``hlmc eval --method lqr``'s
+    :func:`~hybrid_lmc_jax.evaluation.evaluate.evaluate_tasks`, trial seed 0, the same
+    trials in every cell) on Tasks 1-3 x cases 1-3: position, velocity and pitch RMSE,
+    each cell's difference from the default's in %;
+  - MJX against MuJoCo's C engine in float64 (tests/test_robot.py's comparison: 0.6 s of
+    fixed open-loop controls from a 0.02 rad lean; a subprocess with x64 on): the largest
+    |qpos| difference from C with the same options (does MJX still reproduce C there?)
+    and from C with today's options (how far the setting moves the trajectory);
+* cost, of one vmapped ``SatyrrEnv.step`` (one 10 ms control tick: five 2 ms physics
+  steps, the LQR in the loop, zero action) compiled for this backend: the optimized HLO's
+  fusions, while loops, custom calls and instructions (``compile().as_text()``), the
+  compile time, and the wall time per call at each env count (median of ``reps`` calls).
+
+A setting "keeps the plant" here if every LQR cell is within 1 % of the default's and no
+trial falls that did not; the default changes only for one within 0.5 % (issue 28).
+
+    python experiments/physics_options.py                   # every candidate
+    python experiments/physics_options.py --candidates default,iterations_1
+    python experiments/physics_options.py --quick           # a smoke run: not a result
+
+Writes experiments/results/physics_options.{md,json} (``--quick``: physics_options_quick).
+Runs unchanged on a GPU (the cost columns are then that card's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import subprocess
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import common as C  # noqa: E402
+from update_profile import write_profile  # noqa: E402
+
+from hybrid_lmc_jax.robot import SimOptions  # noqa: E402
+
+# name: (SimOptions fields changed from the default, what it is)
+CANDIDATES: dict[str, tuple[dict, str]] = {
+    "default": ({}, "today: Newton, 4 iterations, 8 line-search, implicitfast, 2 ms"),
+    "iterations_2": ({"iterations": 2}, "2 Newton iterations"),
+    "iterations_1": ({"iterations": 1}, "1 Newton iteration (MJX runs no solver while-loop)"),
+    "ls_iterations_4": ({"ls_iterations": 4}, "4 line-search iterations"),
+    "ls_iterations_2": ({"ls_iterations": 2}, "2 line-search iterations"),
+    "iterations_2_ls_4": ({"iterations": 2, "ls_iterations": 4}, "2 Newton, 4 line-search"),
+    "cg": ({"solver": "CG"}, "conjugate gradient instead of Newton"),
+    "no_warmstart": ({"disable": ("warmstart",)}, "no solver warm start"),
+    "unused_off": ({"disable": ("equality", "frictionloss", "limit", "filterparent",
+                                "eulerdamp")},
+                   "features the model has none of (equality, frictionloss, limits, parent "
+                   "filter, eulerdamp)"),
+    "no_passive": ({"disable": ("spring", "damper")},
+                   "no passive forces (the model has none while wheel_damping = 0)"),
+    "euler": ({"integrator": "Euler", "disable": ("eulerdamp",)},
+              "semi-implicit Euler (the servos' kv explicit), no eulerdamp"),
+    "timestep_5ms": ({"timestep": 0.005}, "5 ms physics step: 2 a tick instead of 5"),
+}
+TASKS, CASES, METRICS = C.TASKS, C.CASE_NAMES, C.METRICS
+KEEP, CHANGE = 0.01, 0.005  # a setting keeps the plant within 1 %; the default moves at 0.5 %
+
+
+def sim_of(name: str) -> SimOptions:
+    return SimOptions(**CANDIDATES[name][0])
+
+
+# ------------------------------------------------------------------------------ fidelity
+def lqr_cells(sim: SimOptions, trials: int, n_steps: int | None) -> dict:
+    """{"task/case": {position, velocity, pitch, fell}} of the LQR on this plant."""
+    import numpy as np
+
+    from hybrid_lmc_jax.envs import EnvConfig
+    from hybrid_lmc_jax.evaluation.evaluate import evaluate_tasks, lqr_setup
+    from hybrid_lmc_jax.robot import get_case
+
+    cfg, apply, params = lqr_setup(EnvConfig(sim=sim))
+    cases = [get_case(c, sim.plant) for c in CASES]
+    res = evaluate_tasks(cfg, apply, params, TASKS, cases, trials=trials, seed=0,
+                         n_steps=n_steps)
+    out = {}
+    for t, r in res.items():
+        rmse, fell = np.asarray(r.metrics.rmse), np.asarray(r.metrics.fell)
+        for j, c in enumerate(CASES):
+            out[f"{t}/{c}"] = {m: float(np.mean(rmse[j, :, k])) for k, m in enumerate(METRICS)}
+            out[f"{t}/{c}"]["fell"] = float(np.mean(fell[j]))
+    return out
+
+
+def differences(cells: dict, base: dict) -> dict:
+    """{"task/case/metric": relative difference from ``base``} (0.01 = 1 %)."""
+    return {f"{k}/{m}": cells[k][m] / base[k][m] - 1.0 for k in base for m in METRICS}
+
+
+def verdict(row: dict) -> dict:
+    """Worst |difference|, new falls, and whether the setting keeps the plant."""
+    worst = max(abs(v) for v in row["diff"].values())
+    falls = sum(row["cells"][k]["fell"] > row["base_fell"][k] for k in row["cells"])
+    return {"max_abs_diff": worst, "new_falls": falls, "keeps": worst <= KEEP and not falls,
+            "default_ok": worst <= CHANGE and not falls}
+
+
+# ------------------------------------------------------------------------------ engine
+def _fixed_controls(robot, n_steps: int):
+    """tests/test_robot.py's open-loop controls (wheels, and legs that move the hip)."""
+    import numpy as np
+
+    m = robot.mj_model
+    t = np.arange(n_steps) * m.opt.timestep
+    c = np.zeros((n_steps, m.nu))
+    c[:, robot.idx.act_wheel_l] = 0.3 * np.sin(6 * t)
+    c[:, robot.idx.act_wheel_r] = 0.3 * np.sin(6 * t) + 0.1 * np.cos(4 * t)
+    legs = ([39.7 + 5 * np.sin(10 * t)] if robot.plant == "wip"
+            else [0.1 * np.sin(5 * t), -0.05 * np.sin(5 * t)])
+    for a, v in zip(robot.idx.act_legs, legs, strict=True):
+        c[:, a] = v
+    return c
+
+
+def _c_rollout(m, qpos0, ctrl):
+    import mujoco
+    import numpy as np
+
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos0
+    mujoco.mj_forward(m, d)
+    out = []
+    for c in ctrl:
+        d.ctrl[:] = c
+        mujoco.mj_step(m, d)
+        out.append(np.array(d.qpos))
+    return np.array(out)
+
+
+def _mjx_rollout(robot, qpos0, ctrl):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+    from mujoco import mjx
+
+    mx = mjx.put_model(robot.mj_model)
+    d = mjx.make_data(mx)
+    d = mjx.forward(mx, d.replace(qpos=jnp.asarray(qpos0, d.qpos.dtype)))
+
+    def body(dd, c):
+        dd = mjx.step(mx, dd.replace(ctrl=c.astype(dd.ctrl.dtype)))
+        return dd, dd.qpos
+
+    _, out = jax.jit(lambda dd, cs: jax.lax.scan(body, dd, cs))(d, jnp.asarray(ctrl))
+    return np.asarray(out, np.float64)
+
+
+def engine_errors(names: list[str], seconds: float) -> dict:
+    """{name: {"vs_c_same", "vs_c_default"}}: the largest |qpos| difference of MJX with the
+    candidate's options from MuJoCo's C engine with the same options and with today's
+    (run it with x64 on; a timestep other than the default's compares at common times)."""
+    import numpy as np
+
+    from hybrid_lmc_jax.robot import Satyrr
+
+    base = Satyrr(SimOptions())
+    n0 = int(round(seconds / base.mj_model.opt.timestep))
+    qpos0 = np.asarray(base.init_qpos(pitch=0.02), np.float64)
+    ref = _c_rollout(base.mj_model, qpos0, _fixed_controls(base, n0))
+    out = {}
+    for name in names:
+        robot = Satyrr(sim_of(name))
+        n = int(round(seconds / robot.mj_model.opt.timestep))
+        ctrl = _fixed_controls(robot, n)
+        mjx_q = _mjx_rollout(robot, qpos0, ctrl)
+        same = np.max(np.abs(mjx_q - _c_rollout(robot.mj_model, qpos0, ctrl)))
+        every = n0 // n if n0 % n == 0 else None  # the default's steps at this one's times
+        far = (np.max(np.abs(mjx_q - ref[every - 1::every])) if every else
+               np.max(np.abs(mjx_q[-1] - ref[-1])))
+        out[name] = {"vs_c_same": float(same), "vs_c_default": float(far)}
+    return out
+
+
+def engine_in_x64(names: list[str], seconds: float) -> dict:
+    """:func:`engine_errors` in a fresh process with float64 on (x64 is process-wide)."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--engine-only", "--candidates",
+           ",".join(names), "--engine-seconds", str(seconds)]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=3600,
+                         env={**os.environ, "JAX_ENABLE_X64": "1"})
+    if out.returncode != 0:
+        raise RuntimeError(f"engine check failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+# ------------------------------------------------------------------------------ cost
+_OP = re.compile(r"^\s*(?:ROOT )?%?[\w.\-]+ = .*?\b(fusion|while|custom-call|conditional)\(",
+                 re.M)
+_INSTR = re.compile(r"^\s*(?:ROOT )?%?[\w.\-]+ = ", re.M)
+
+
+def hlo_counts(text: str) -> dict:
+    """Fusions, while loops, custom calls, conditionals and all instructions of an
+    optimized HLO module's text (every computation, fused ones included)."""
+    ops = [m.group(1) for m in _OP.finditer(text)]
+    return {"fusions": ops.count("fusion"), "whiles": ops.count("while"),
+            "custom_calls": ops.count("custom-call"), "conditionals": ops.count("conditional"),
+            "instructions": len(_INSTR.findall(text))}
+
+
+def step_cost(sim: SimOptions, n_envs: int, reps: int) -> dict:
+    """One vmapped env.step at ``n_envs``: its HLO counts, compile s, ms per call."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv
+
+    env = SatyrrEnv(EnvConfig(sim=sim))
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), n_envs))
+    action = jnp.zeros((n_envs, env.action_size), jnp.float32)
+    t0 = time.perf_counter()
+    step = jax.jit(jax.vmap(env.step)).lower(state, action).compile()
+    compile_s = time.perf_counter() - t0
+    counts = hlo_counts(step.as_text())
+    for _ in range(2):  # past the first contact's transient, warm
+        state = jax.block_until_ready(step(state, action))
+    walls = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(step(state, action))
+        walls.append(time.perf_counter() - t0)
+    return {"envs": n_envs, "compile_s": compile_s, "ms_per_step": 1e3 * float(np.median(walls)),
+            **counts}
+
+
+# ------------------------------------------------------------------------------ run
+def measure(name: str, a, base: dict | None) -> dict:
+    """One candidate's row (``base``: the default's row, None for the default itself)."""
+    sim = sim_of(name)
+    t0 = time.monotonic()
+    cells = lqr_cells(sim, a.trials, a.steps)
+    lqr_s = time.monotonic() - t0
+    base_cells = cells if base is None else base["cells"]
+    row = {"name": name, "sim": CANDIDATES[name][0], "what": CANDIDATES[name][1],
+           "cells": cells, "lqr_s": lqr_s, "diff": differences(cells, base_cells),
+           "base_fell": {k: v["fell"] for k, v in base_cells.items()},
+           "cost": [step_cost(sim, n, a.reps) for n in a.envs]}
+    return {**row, **verdict(row)}
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:+.2f}"
+
+
+def cost_table(rows: list[dict], envs: list[int]) -> list[str]:
+    base = {c["envs"]: c["ms_per_step"] for c in rows[0]["cost"]}
+    big = envs[-1]
+    head = ("| candidate | " + " | ".join(f"ms/step {n}" for n in envs) +
+            f" | vs default at {big} | fusions | whiles | custom calls | instructions | "
+            f"compile s ({big}) |")
+    lines = [head, "|" + "---|" * (len(envs) + 7)]
+    for r in rows:
+        cost = {c["envs"]: c for c in r["cost"]}
+        c = cost[big]
+        lines.append(f"| {r['name']} | " + " | ".join(f"{cost[n]['ms_per_step']:.2f}"
+                                                      for n in envs) +
+                     f" | {c['ms_per_step'] / base[big]:.2f} x | {c['fusions']} | "
+                     f"{c['whiles']} | {c['custom_calls']} | {c['instructions']} | "
+                     f"{c['compile_s']:.1f} |")
+    return lines
+
+
+def _label(key: str) -> str:
+    """"velocity/case3/pitch" -> "T2 c3 pitch"."""
+    task, case, metric = key.split("/")
+    return f"T{TASKS.index(task) + 1} c{case[-1]} {metric[:5]}"
+
+
+def fidelity_table(rows: list[dict]) -> list[str]:
+    keys = list(rows[0]["diff"])
+    short = [_label(k) for k in keys]
+    lines = ["| candidate | worst % | new falls | keeps (1 %) | MJX-C same | MJX-C default | " +
+             " | ".join(short) + " |", "|" + "---|" * (6 + len(keys))]
+    for r in rows:
+        e = r.get("engine", {})
+
+        def g(k, e=e):
+            return "n/a" if k not in e else f"{e[k]:.1e}"
+
+        lines.append(f"| {r['name']} | {100 * r['max_abs_diff']:.2f} | {r['new_falls']} | "
+                     f"{'yes' if r['keeps'] else 'no'} | {g('vs_c_same')} | "
+                     f"{g('vs_c_default')} | " +
+                     " | ".join(_pct(r["diff"][k]) for k in keys) + " |")
+    return lines
+
+
+def report(doc: dict) -> str:
+    env, p, rows = doc["environment"], doc["params"], doc["rows"]
+    base = rows[0]["cells"]
+    lines = ["# Cheaper MJX physics that keeps the plant (SimOptions candidates)\n",
+             f"- command: `{doc['command']}`",
+             f"- device: {env['card']} ({env['platform']}), host {doc['host']}, "
+             f"{doc['cpus']} CPUs (1-min load average {doc['load_at_start']:.1f} at the "
+             f"start, {doc.get('load_now', 0):.1f} at the last row); commit {env['git_commit'][:7]}"
+             f"{' (dirty)' if env.get('git_dirty') else ''}; {env['date']}; jax "
+             f"{env['versions'].get('jax')}, mujoco-mjx {env['versions'].get('mujoco-mjx')}",
+             f"- mode: {'QUICK (a smoke run, not a result)' if p['quick'] else 'full'}; "
+             f"LQR on Tasks 1-3 x cases 1-3, {p['trials']} trials each (seed 0), "
+             f"{p['steps'] or 'whole'} ticks; cost: one vmapped env.step (a 10 ms tick) at "
+             f"{', '.join(map(str, p['envs']))} envs, median of {p['reps']} calls; engine "
+             f"check over {p['engine_seconds']:g} s in float64",
+             "- keeps the plant: every LQR cell within 1 % of the default's and no new "
+             "falls; a default changes only within 0.5 % (issue 28)", "",
+             "## Candidates", ""]
+    lines += [f"- `{r['name']}`: {r['what']} ({r['sim'] or 'SimOptions()'})" for r in rows]
+    lines += ["", "## Cost of one env.step", ""] + cost_table(rows, p["envs"])
+    lines += ["", "## Fidelity: LQR RMSE differences from the default (%), MJX vs C "
+              "(max |qpos|, float64)", ""] + fidelity_table(rows)
+    lines += ["", "Default's LQR RMSEs (position / velocity / pitch):", ""]
+    lines += [f"- {k}: " + " / ".join(f"{base[k][m]:.4f}" for m in METRICS) +
+              (f" (fell {base[k]['fell']:.0%})" if base[k]["fell"] else "") for k in base]
+    path = os.path.join(doc["out_dir"], doc["name"] + ".md")
+    lines += ["", "## Discussion", "",
+              C.keep_section(path, "Discussion", "(written after reading the numbers)\n")]
+    return "\n".join(lines)
+
+
+def _names(text: str) -> list[str]:
+    got = C.choice_list("--candidates", text, CANDIDATES)
+    return ["default"] + [n for n in got if n != "default"]  # the baseline first
+
+
+def _envs(text: str) -> list[int]:
+    return sorted({C._positive(x) for x in text.split(",") if x.strip()})
+
+
+def parse(argv):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="a small smoke run (CPU, minutes)")
+    p.add_argument("--candidates", type=_names, default=None,
+                   help="comma-separated subset of the candidates (default: all); default "
+                        "is always measured first")
+    p.add_argument("--envs", type=_envs, default=None, help="env counts (default 64,512)")
+    p.add_argument("--trials", type=C._positive, default=None, help="LQR trials a cell (5)")
+    p.add_argument("--reps", type=C._positive, default=None, help="timed calls (7)")
+    p.add_argument("--engine-seconds", type=float, default=None,
+                   help="MJX vs C rollout length (0.6 s as tests/test_robot.py)")
+    p.add_argument("--engine-only", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
+    p.add_argument("--work-dir", default=None, help="unused (gpu_session.sh passes it)")
+    a = p.parse_args(argv)
+    a.candidates = a.candidates or list(CANDIDATES)
+    a.envs = a.envs or ([8] if a.quick else [64, 512])
+    a.trials = a.trials or (1 if a.quick else 5)
+    a.reps = a.reps or (2 if a.quick else 7)
+    a.engine_seconds = a.engine_seconds or (0.05 if a.quick else 0.6)
+    a.steps = 20 if a.quick else None  # LQR ticks a trial (None: the 10 s episode)
+    return a
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    a = parse(argv)
+    if a.engine_only:  # the x64 subprocess of engine_in_x64
+        print(json.dumps(engine_errors(a.candidates, a.engine_seconds)))
+        return 0
+    from hybrid_lmc_jax.provenance import device_info, environment_record
+
+    engine = engine_in_x64(a.candidates, a.engine_seconds)
+    rows, name = [], "physics_options_quick" if a.quick else "physics_options"
+    doc = {"command": "python experiments/physics_options.py " + " ".join(argv),
+           "host": platform.node() or "unknown", "cpus": os.cpu_count(),
+           "load_at_start": os.getloadavg()[0],
+           "environment": environment_record(device_info(), None), "name": name,
+           "out_dir": a.out_dir, "rows": rows,
+           "params": {"quick": a.quick, "envs": a.envs, "trials": a.trials, "reps": a.reps,
+                      "steps": a.steps, "engine_seconds": a.engine_seconds}}
+    for n in a.candidates:  # the files are rewritten after each: a cut run keeps its rows
+        rows.append({**measure(n, a, rows[0] if rows else None), "engine": engine[n]})
+        r = rows[-1]
+        doc["load_now"] = os.getloadavg()[0]  # others share a CPU host: timings move
+        print(f"{n}: worst LQR difference {100 * r['max_abs_diff']:.2f} %, "
+              + ", ".join(f"{c['ms_per_step']:.2f} ms/step at {c['envs']}" for c in r["cost"])
+              + f", {r['cost'][-1]['fusions']} fusions", flush=True)
+        write_profile(a.out_dir, name, doc, report(doc))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

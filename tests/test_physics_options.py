@@ -1,0 +1,70 @@
+"""experiments/physics_options.py: SimOptions' solver and disable flags reach the model, the
+HLO counter, and a --quick run's table (the default's row is its own baseline)."""
+
+import json
+import os
+import sys
+
+import mujoco
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "experiments"))
+
+import physics_options as PO  # noqa: E402
+
+from hybrid_lmc_jax.robot import Satyrr, SimOptions  # noqa: E402
+
+
+def test_solver_and_disable_flags_reach_the_compiled_model():
+    m = Satyrr(SimOptions(solver="CG", disable=("warmstart", "eulerdamp"))).mj_model
+    assert m.opt.solver == mujoco.mjtSolver.mjSOL_CG
+    assert m.opt.disableflags == (mujoco.mjtDisableBit.mjDSBL_WARMSTART
+                                  | mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
+    d = Satyrr(SimOptions()).mj_model.opt  # the defaults: Newton, nothing disabled
+    assert (d.solver, d.disableflags) == (mujoco.mjtSolver.mjSOL_NEWTON, 0)
+    with pytest.raises(ValueError, match="disable"):
+        SimOptions(disable=("eulerdamping",))
+    with pytest.raises(ValueError, match="solver"):
+        SimOptions(solver="PGS")  # MJX has none
+
+
+def test_every_candidate_is_a_valid_sim_option():
+    assert list(PO.CANDIDATES)[0] == "default" and PO.sim_of("default") == SimOptions()
+    for name in PO.CANDIDATES:
+        assert isinstance(PO.sim_of(name), SimOptions)
+
+
+def test_hlo_counts_read_an_optimized_module():
+    text = """HloModule m
+%fused_a (p: f32[2]) -> f32[2] {
+  %p = f32[2] parameter(0)
+  ROOT %n = f32[2] negate(%p)
+}
+ENTRY %main (x: f32[2]) -> (f32[2], s32[]) {
+  %x = f32[2] parameter(0)
+  %f = f32[2] fusion(%x), kind=kLoop, calls=%fused_a
+  %w = (f32[2], s32[]) while(%t), condition=%c, body=%b
+  %cc = f32[2] custom-call(%f), custom_call_target="lapack"
+  ROOT %r = (f32[2], s32[]) tuple(%cc, %i)
+}"""
+    assert PO.hlo_counts(text) == {"fusions": 1, "whiles": 1, "custom_calls": 1,
+                                   "conditionals": 0, "instructions": 7}
+
+
+@pytest.mark.slow
+def test_quick_run_writes_a_row_per_candidate(tmp_path):
+    names = ["default", "iterations_1"]
+    assert PO.main(["--quick", "--candidates", ",".join(names[::-1]),
+                    "--out-dir", str(tmp_path)]) == 0
+    doc = json.load(open(tmp_path / "physics_options_quick.json"))
+    rows = {r["name"]: r for r in doc["rows"]}
+    assert [r["name"] for r in doc["rows"]] == names  # the baseline first, as asked
+    base = rows["default"]
+    assert len(base["diff"]) == 27 and all(v == 0.0 for v in base["diff"].values())
+    assert base["keeps"] and base["engine"]["vs_c_same"] < 1e-8  # float64: MJX == C
+    one = rows["iterations_1"]
+    assert one["cost"][0]["whiles"] < base["cost"][0]["whiles"]  # no solver while-loop
+    assert one["engine"]["vs_c_default"] > 1e-8  # one Newton step is another trajectory
+    md = (tmp_path / "physics_options_quick.md").read_text()
+    assert all(f"| {n} |" in md for n in names) and "QUICK" in md
