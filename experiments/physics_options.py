@@ -37,14 +37,13 @@ import argparse
 import json
 import os
 import platform
-import re
 import subprocess
 import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common as C  # noqa: E402
-from update_profile import write_profile  # noqa: E402
+from update_profile import hlo_counts, write_profile  # noqa: E402
 
 from hybrid_lmc_jax.robot import SimOptions  # noqa: E402
 
@@ -199,59 +198,59 @@ def engine_in_x64(names: list[str], seconds: float) -> dict:
 
 
 # ------------------------------------------------------------------------------ cost
-_OP = re.compile(r"^\s*(?:ROOT )?%?[\w.\-]+ = .*?\b(fusion|while|custom-call|conditional)\(",
-                 re.M)
-_INSTR = re.compile(r"^\s*(?:ROOT )?%?[\w.\-]+ = ", re.M)
-
-
-def hlo_counts(text: str) -> dict:
-    """Fusions, while loops, custom calls, conditionals and all instructions of an
-    optimized HLO module's text (every computation, fused ones included)."""
-    ops = [m.group(1) for m in _OP.finditer(text)]
-    return {"fusions": ops.count("fusion"), "whiles": ops.count("while"),
-            "custom_calls": ops.count("custom-call"), "conditionals": ops.count("conditional"),
-            "instructions": len(_INSTR.findall(text))}
-
-
-def step_cost(sim: SimOptions, n_envs: int, reps: int) -> dict:
-    """One vmapped env.step at ``n_envs``: its HLO counts, compile s, ms per call."""
+def compile_step(sim: SimOptions, n_envs: int):
+    """One vmapped env.step at ``n_envs`` compiled: ({envs, compile_s, HLO counts}, a
+    call that advances its own batch of envs one step and waits for it)."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
     from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv
 
     env = SatyrrEnv(EnvConfig(sim=sim))
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), n_envs))
+    box = {"state": jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), n_envs))}
     action = jnp.zeros((n_envs, env.action_size), jnp.float32)
     t0 = time.perf_counter()
-    step = jax.jit(jax.vmap(env.step)).lower(state, action).compile()
-    compile_s = time.perf_counter() - t0
-    counts = hlo_counts(step.as_text())
-    for _ in range(2):  # past the first contact's transient, warm
-        state = jax.block_until_ready(step(state, action))
-    walls = []
+    step = jax.jit(jax.vmap(env.step)).lower(box["state"], action).compile()
+    cost = {"envs": n_envs, "compile_s": time.perf_counter() - t0, **hlo_counts(step.as_text())}
+
+    def call():
+        box["state"] = jax.block_until_ready(step(box["state"], action))
+
+    return cost, call
+
+
+def time_round_robin(calls: dict, reps: int) -> dict:
+    """{key: median ms of ``reps`` calls}, the calls taken in turn (one of each, then the
+    next round), so that a change in the host's load hits every candidate alike; two
+    untimed calls each first (past the first contact's transient, warm)."""
+    import numpy as np
+
+    for call in calls.values():
+        call(), call()
+    walls: dict = {k: [] for k in calls}
     for _ in range(reps):
-        t0 = time.perf_counter()
-        state = jax.block_until_ready(step(state, action))
-        walls.append(time.perf_counter() - t0)
-    return {"envs": n_envs, "compile_s": compile_s, "ms_per_step": 1e3 * float(np.median(walls)),
-            **counts}
+        for k, call in calls.items():
+            t0 = time.perf_counter()
+            call()
+            walls[k].append(time.perf_counter() - t0)
+    return {k: 1e3 * float(np.median(w)) for k, w in walls.items()}
 
 
 # ------------------------------------------------------------------------------ run
-def measure(name: str, a, base: dict | None) -> dict:
-    """One candidate's row (``base``: the default's row, None for the default itself)."""
+def measure(name: str, a, base: dict | None) -> tuple[dict, dict]:
+    """One candidate's row without its timings (``base``: the default's row, None for the
+    default itself), and its compiled steps {(name, envs): call} to time."""
     sim = sim_of(name)
     t0 = time.monotonic()
     cells = lqr_cells(sim, a.trials, a.steps)
     lqr_s = time.monotonic() - t0
     base_cells = cells if base is None else base["cells"]
+    compiled = [compile_step(sim, n) for n in a.envs]
     row = {"name": name, "sim": CANDIDATES[name][0], "what": CANDIDATES[name][1],
            "cells": cells, "lqr_s": lqr_s, "diff": differences(cells, base_cells),
            "base_fell": {k: v["fell"] for k, v in base_cells.items()},
-           "cost": [step_cost(sim, n, a.reps) for n in a.envs]}
-    return {**row, **verdict(row)}
+           "cost": [c for c, _ in compiled]}
+    return {**row, **verdict(row)}, {(name, c["envs"]): f for c, f in compiled}
 
 
 def _pct(x: float) -> str:
@@ -259,7 +258,10 @@ def _pct(x: float) -> str:
 
 
 def cost_table(rows: list[dict], envs: list[int]) -> list[str]:
-    base = {c["envs"]: c["ms_per_step"] for c in rows[0]["cost"]}
+    def ms(c):
+        return c.get("ms_per_step", float("nan"))  # nan: not timed yet
+
+    base = {c["envs"]: ms(c) for c in rows[0]["cost"]}
     big = envs[-1]
     head = ("| candidate | " + " | ".join(f"ms/step {n}" for n in envs) +
             f" | vs default at {big} | fusions | whiles | custom calls | instructions | "
@@ -268,9 +270,8 @@ def cost_table(rows: list[dict], envs: list[int]) -> list[str]:
     for r in rows:
         cost = {c["envs"]: c for c in r["cost"]}
         c = cost[big]
-        lines.append(f"| {r['name']} | " + " | ".join(f"{cost[n]['ms_per_step']:.2f}"
-                                                      for n in envs) +
-                     f" | {c['ms_per_step'] / base[big]:.2f} x | {c['fusions']} | "
+        lines.append(f"| {r['name']} | " + " | ".join(f"{ms(cost[n]):.2f}" for n in envs) +
+                     f" | {ms(c) / base[big]:.2f} x | {c['fusions']} | "
                      f"{c['whiles']} | {c['custom_calls']} | {c['instructions']} | "
                      f"{c['compile_s']:.1f} |")
     return lines
@@ -307,13 +308,16 @@ def report(doc: dict) -> str:
              f"- command: `{doc['command']}`",
              f"- device: {env['card']} ({env['platform']}), host {doc['host']}, "
              f"{doc['cpus']} CPUs (1-min load average {doc['load_at_start']:.1f} at the "
-             f"start, {doc.get('load_now', 0):.1f} at the last row); commit {env['git_commit'][:7]}"
+             f"start, {doc.get('load_at_timing', float('nan')):.1f} / "
+             f"{doc.get('load_after_timing', float('nan')):.1f} before / after the "
+             f"timings); commit {env['git_commit'][:7]}"
              f"{' (dirty)' if env.get('git_dirty') else ''}; {env['date']}; jax "
              f"{env['versions'].get('jax')}, mujoco-mjx {env['versions'].get('mujoco-mjx')}",
              f"- mode: {'QUICK (a smoke run, not a result)' if p['quick'] else 'full'}; "
              f"LQR on Tasks 1-3 x cases 1-3, {p['trials']} trials each (seed 0), "
              f"{p['steps'] or 'whole'} ticks; cost: one vmapped env.step (a 10 ms tick) at "
-             f"{', '.join(map(str, p['envs']))} envs, median of {p['reps']} calls; engine "
+             f"{', '.join(map(str, p['envs']))} envs, median of {p['reps']} calls taken in "
+             f"turn with the other candidates' (round robin); engine "
              f"check over {p['engine_seconds']:g} s in float64",
              "- keeps the plant: every LQR cell within 1 % of the default's and no new "
              "falls; a default changes only within 0.5 % (issue 28)", "",
@@ -348,7 +352,8 @@ def parse(argv):
                         "is always measured first")
     p.add_argument("--envs", type=_envs, default=None, help="env counts (default 64,512)")
     p.add_argument("--trials", type=C._positive, default=None, help="LQR trials a cell (5)")
-    p.add_argument("--reps", type=C._positive, default=None, help="timed calls (7)")
+    p.add_argument("--reps", type=C._positive, default=None,
+                   help="timed calls of each program, in turn (default 15)")
     p.add_argument("--engine-seconds", type=float, default=None,
                    help="MJX vs C rollout length (0.6 s as tests/test_robot.py)")
     p.add_argument("--engine-only", action="store_true", help=argparse.SUPPRESS)
@@ -358,7 +363,7 @@ def parse(argv):
     a.candidates = a.candidates or list(CANDIDATES)
     a.envs = a.envs or ([8] if a.quick else [64, 512])
     a.trials = a.trials or (1 if a.quick else 5)
-    a.reps = a.reps or (2 if a.quick else 7)
+    a.reps = a.reps or (2 if a.quick else 15)
     a.engine_seconds = a.engine_seconds or (0.05 if a.quick else 0.6)
     a.steps = 20 if a.quick else None  # LQR ticks a trial (None: the 10 s episode)
     return a
@@ -381,14 +386,23 @@ def main(argv=None) -> int:
            "out_dir": a.out_dir, "rows": rows,
            "params": {"quick": a.quick, "envs": a.envs, "trials": a.trials, "reps": a.reps,
                       "steps": a.steps, "engine_seconds": a.engine_seconds}}
+    calls = {}
     for n in a.candidates:  # the files are rewritten after each: a cut run keeps its rows
-        rows.append({**measure(n, a, rows[0] if rows else None), "engine": engine[n]})
-        r = rows[-1]
-        doc["load_now"] = os.getloadavg()[0]  # others share a CPU host: timings move
-        print(f"{n}: worst LQR difference {100 * r['max_abs_diff']:.2f} %, "
-              + ", ".join(f"{c['ms_per_step']:.2f} ms/step at {c['envs']}" for c in r["cost"])
-              + f", {r['cost'][-1]['fusions']} fusions", flush=True)
+        row, steps = measure(n, a, rows[0] if rows else None)
+        rows.append({**row, "engine": engine[n]})
+        calls.update(steps)
+        print(f"{n}: worst LQR difference {100 * row['max_abs_diff']:.2f} %, "
+              f"{row['cost'][-1]['fusions']} fusions", flush=True)
         write_profile(a.out_dir, name, doc, report(doc))
+    doc["load_at_timing"] = os.getloadavg()[0]  # others share a CPU host: timings move
+    ms = time_round_robin(calls, a.reps)
+    for r in rows:
+        for c in r["cost"]:
+            c["ms_per_step"] = ms[(r["name"], c["envs"])]
+        print(f"{r['name']}: " + ", ".join(f"{c['ms_per_step']:.2f} ms/step at {c['envs']}"
+                                            for c in r["cost"]), flush=True)
+    doc["load_after_timing"] = os.getloadavg()[0]
+    write_profile(a.out_dir, name, doc, report(doc))
     return 0
 
 

@@ -1,5 +1,5 @@
-"""experiments/physics_options.py: SimOptions' solver and disable flags reach the model, the
-HLO counter, and a --quick run's table (the default's row is its own baseline)."""
+"""experiments/physics_options.py: SimOptions' solver and disable flags reach the model,
+and a --quick run's table (the default's row is its own baseline)."""
 
 import json
 import os
@@ -33,23 +33,6 @@ def test_every_candidate_is_a_valid_sim_option():
     assert list(PO.CANDIDATES)[0] == "default" and PO.sim_of("default") == SimOptions()
     for name in PO.CANDIDATES:
         assert isinstance(PO.sim_of(name), SimOptions)
-
-
-def test_hlo_counts_read_an_optimized_module():
-    text = """HloModule m
-%fused_a (p: f32[2]) -> f32[2] {
-  %p = f32[2] parameter(0)
-  ROOT %n = f32[2] negate(%p)
-}
-ENTRY %main (x: f32[2]) -> (f32[2], s32[]) {
-  %x = f32[2] parameter(0)
-  %f = f32[2] fusion(%x), kind=kLoop, calls=%fused_a
-  %w = (f32[2], s32[]) while(%t), condition=%c, body=%b
-  %cc = f32[2] custom-call(%f), custom_call_target="lapack"
-  ROOT %r = (f32[2], s32[]) tuple(%cc, %i)
-}"""
-    assert PO.hlo_counts(text) == {"fusions": 1, "whiles": 1, "custom_calls": 1,
-                                   "conditionals": 0, "instructions": 7}
 
 
 @pytest.mark.slow
