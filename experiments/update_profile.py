@@ -6,10 +6,15 @@ H100; the target is <= 1.5 x). This script asks why: it traces ``reps`` calls of
 updates with ``jax.profiler`` (a Perfetto JSON trace), and reports per update the wall
 time, the device's busy time (the union of its kernel intervals), the number of kernels
 launched, and the kernels that take the most time, for each M. Wall minus busy is time
-the device waited on the host or on launches.
+the device waited on the host or on launches. It also counts the compiled program's
+fusions (and while loops, custom calls, instructions) in its optimized HLO: the kernels
+per update that the backend can launch at most, on any backend (:func:`hlo_counts`).
+``--flat-updates`` profiles ``SACConfig.flat_updates`` (Adam and Polyak on one flat
+buffer per network) and writes ``update_profile_flat.*``.
 
     python experiments/update_profile.py            # M = 1, 10 at batch 256 (GPU)
     python experiments/update_profile.py --quick    # a CPU smoke run (host events only)
+    python experiments/update_profile.py --flat-updates   # the flat Adam / Polyak option
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import glob
 import gzip
 import json
 import os
+import re
 import sys
 import tempfile
 
@@ -83,14 +89,30 @@ def summarize(events: list[dict], updates: int, top: int) -> dict:
                     for n, (t, c) in rows]}
 
 
+_OP = re.compile(r"^\s*(?:ROOT )?%?[\w.\-]+ = .*?\b(fusion|while|custom-call|conditional)\(",
+                 re.M)
+_INSTR = re.compile(r"^\s*(?:ROOT )?%?[\w.\-]+ = ", re.M)
+
+
+def hlo_counts(text: str) -> dict:
+    """Fusions, while loops, custom calls, conditionals and all instructions of an
+    optimized HLO module's text (``compiled.as_text()``; every computation counted once,
+    fused ones and loop bodies included)."""
+    ops = [m.group(1) for m in _OP.finditer(text)]
+    return {"fusions": ops.count("fusion"), "whiles": ops.count("while"),
+            "custom_calls": ops.count("custom-call"), "conditionals": ops.count("conditional"),
+            "instructions": len(_INSTR.findall(text))}
+
+
 def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
-            log_dir: str, critic_dtype: str = "float32") -> dict:
+            log_dir: str, critic_dtype: str = "float32", flat_updates: bool = False) -> dict:
     import jax
 
     init, step = bench.update_program(members, batch, hidden, updates, buffer.size.item(),
-                                       critic_dtype)
+                                       critic_dtype, flat_updates)
     agent = bench.block_ready(init(jax.random.PRNGKey(members)))
     compiled, compile_s = bench.compile_ahead(step, agent, buffer, jax.random.PRNGKey(0))
+    hlo = hlo_counts(compiled.as_text())
     state = {"agent": agent}
 
     def call(i):  # each call continues from the last one's agent
@@ -99,7 +121,7 @@ def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
 
     walls, events = traced_calls(call, reps, os.path.join(log_dir, f"M{members}_B{batch}"))
     row = summarize(events, updates * reps, top=12)
-    row.update(members=members, batch=batch, compile_s=compile_s,
+    row.update(members=members, batch=batch, compile_s=compile_s, hlo=hlo,
                wall_us_per_update=1e6 * bench.median_of(walls) / updates)
     return row
 
@@ -128,12 +150,14 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
              f"{env['date']}; jax {env['versions'].get('jax')}",
              f"- {params['updates']} updates per call, {params['reps']} traced calls, "
              f"hidden {params['hidden']}, critics' matmuls in "
-             f"{params.get('critic_dtype', 'float32')}, obs 15, "
+             f"{params.get('critic_dtype', 'float32')}, "
+             f"Adam / Polyak {'flat' if params.get('flat_updates') else 'leaf by leaf'}, obs 15, "
              f"act 1, buffer {params['buffer']:,}; "
              "per update: the median call's wall time / U, and from the trace the "
              f"{rows[0]['events']}'s busy time (union of its events) and event count\n",
-             "| M | batch | wall (us) | busy (us) | wall - busy (us) | events | compile (s) |",
-             "|---|---|---|---|---|---|---|"]
+             "| M | batch | wall (us) | busy (us) | wall - busy (us) | events | compile (s) | "
+             "HLO fusions | HLO instructions |",
+             "|---|---|---|---|---|---|---|---|---|"]
     def us(x):
         return "n/a" if x is None else f"{x:.1f}"
 
@@ -141,7 +165,8 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
         w, b = r["wall_us_per_update"], r["busy_us_per_update"]
         lines.append(f"| {r['members']} | {r['batch']} | {w:.1f} | {us(b)} | "
                      f"{us(None if b is None else w - b)} | {r['kernels_per_update']:.1f} | "
-                     f"{r['compile_s']:.1f} |")
+                     f"{r['compile_s']:.1f} | {r.get('hlo', {}).get('fusions', 'n/a')} | "
+                     f"{r.get('hlo', {}).get('instructions', 'n/a')} |")
     if len(rows) >= 2:
         a, b = rows[0], rows[-1]
         ratio = (f", busy {b['busy_us_per_update'] / a['busy_us_per_update']:.2f} x"
@@ -163,6 +188,9 @@ def main(argv=None) -> int:
     p.add_argument("--batch", type=int, default=None)
     p.add_argument("--critic-dtype", default="float32", choices=("float32", "bfloat16"),
                    help="the critics' matmul dtype (bfloat16 writes update_profile_bfloat16.*)")
+    p.add_argument("--flat-updates", action="store_true",
+                   help="SACConfig.flat_updates: Adam and Polyak on one flat buffer per "
+                        "network (writes update_profile_flat.*)")
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="where the traces go (default: a temp dir)")
     a = p.parse_args(argv)
@@ -180,18 +208,20 @@ def main(argv=None) -> int:
     batch = a.batch or (32 if a.quick else 256)
     buffer = bench.block_ready(bench.random_buffer(cap, 15, 1, jax.random.PRNGKey(1)))
     log_dir = a.work_dir or tempfile.mkdtemp(prefix="update_profile_")
-    rows = [profile(m, batch, hidden, updates, buffer, reps, log_dir, a.critic_dtype)
-            for m in members]
+    rows = [profile(m, batch, hidden, updates, buffer, reps, log_dir, a.critic_dtype,
+                    a.flat_updates) for m in members]
     for r in rows:
         busy = r["busy_us_per_update"]
         print(f"M={r['members']}: {r['wall_us_per_update']:.1f} us/update wall"
               + ("" if busy is None else f", {busy:.1f} us busy on the device")
-              + f", {r['kernels_per_update']:.1f} {r['events']} events")
+              + f", {r['kernels_per_update']:.1f} {r['events']} events"
+              + f", {r['hlo']['fusions']} HLO fusions")
     env = environment_record(device_info(), None)
     params = {"updates": updates, "reps": reps, "hidden": list(hidden), "buffer": cap,
-              "critic_dtype": a.critic_dtype}
+              "critic_dtype": a.critic_dtype, "flat_updates": a.flat_updates}
     name = ("update_profile_quick" if a.quick else "update_profile") + (
-        "" if a.critic_dtype == "float32" else "_" + a.critic_dtype)
+        "" if a.critic_dtype == "float32" else "_" + a.critic_dtype) + (
+        "_flat" if a.flat_updates else "")
     write_profile(a.out_dir, name, {"environment": env, "params": params, "rows": rows},
                   report(rows, env, params))
     return 0

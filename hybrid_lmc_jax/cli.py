@@ -334,7 +334,8 @@ class BenchArgs:
     steps: int | None = opt(None, "env-step budget of the training runs of sections 3 and 4")
     train: str | None = opt(None, "TrainConfig overrides for sections 3-5, e.g. "
                             "num_envs=2048,batch_size=1024,hidden=256x256; SAC's lr, "
-                            "init_alpha, gamma, polyak, reward_scale, critic_dtype; eq. "
+                            "init_alpha, gamma, polyak, reward_scale; critic_dtype and "
+                            "flat_updates=true (section 2 too); eq. "
                             "(6)'s reward_k=KXxKTHETA; and "
                             "solver_iterations=N, which section 1's env and reference "
                             "also take", metavar="K=V,...")

@@ -191,11 +191,15 @@ def test_parse_sections_and_overrides():
 
 
 def test_train_override_critic_dtype_reaches_the_sac_config():
-    ov = bench.parse_train_overrides("critic_dtype=bfloat16,hidden=64x64")
+    ov = bench.parse_train_overrides("critic_dtype=bfloat16,hidden=64x64,flat_updates=true")
     plan = bench.make_plan(bench.options(quick=True))
     cfg = bench.train_config(dataclasses.replace(plan, train_overrides=ov), "sac")
     assert cfg.sac.critic_dtype == "bfloat16" and cfg.sac.hidden == (64, 64)
-    assert bench.train_config(plan, "sac").sac.critic_dtype == "float32"
+    assert cfg.sac.flat_updates
+    default = bench.train_config(plan, "sac").sac
+    assert default.critic_dtype == "float32" and not default.flat_updates
+    with pytest.raises(bench.BenchError, match="flat_updates must be bool"):
+        bench.parse_train_overrides("flat_updates=yes")
 
 
 def test_train_override_eval_in_chunk_reaches_the_train_config_and_its_record():

@@ -1,5 +1,6 @@
 """The learner's candidate options of issue 25 (item 2): the actor loss taken at eq. (3)'s
-executed action (``actor_loss_at="fused"``) and the temperature's bound (``alpha_max``)."""
+executed action (``actor_loss_at="fused"``) and the temperature's bound (``alpha_max``);
+issue 28's flat optimizer and Polyak buffers (``flat_updates``)."""
 
 import dataclasses
 
@@ -8,12 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hybrid_lmc_jax.agents import SACConfig, ensemble_init, sac_init, sac_update
+from hybrid_lmc_jax.agents import SACConfig, ensemble_init, masked_update, sac_init, sac_update
 from hybrid_lmc_jax.agents.ensemble import member_moments, take_member
 from hybrid_lmc_jax.agents.fusion import hybrid_sample
 from hybrid_lmc_jax.agents.networks import GaussianActor
 from hybrid_lmc_jax.agents.sac import FusedPolicy, Transition, policy_moments
 from hybrid_lmc_jax.envs import EnvConfig
+from hybrid_lmc_jax.training.checkpoint import load_checkpoint, save_checkpoint
 from hybrid_lmc_jax.training.trainer import TrainConfig, make_train, phys_range
 
 CFG = SACConfig(hidden=(8, 8))
@@ -133,3 +135,38 @@ def test_a_fused_training_chunk_stores_the_prior_of_s_and_s_next():
     np.testing.assert_allclose(nxt[:2], mu_h[2:4], rtol=1e-6)
     assert np.any(np.abs(mu_h) > 0)
     assert np.all(np.isfinite(np.asarray(metrics["actor_loss"])))
+
+
+def _three_updates(cfg):
+    """An ensemble of ``cfg`` after three masked (every member) update steps."""
+    import functools
+
+    states = ensemble_init(functools.partial(sac_init, cfg, obs_dim=OBS, act_dim=1),
+                           jax.random.PRNGKey(0), M)
+    step = jax.jit(masked_update(functools.partial(sac_update, cfg)))
+    for i in range(3):
+        keys = jax.random.split(jax.random.PRNGKey(10 + i), M)
+        batches = jax.vmap(lambda k: _batch(k, mu_h=False))(keys)
+        states, _ = step(states, batches, keys, jnp.ones((M,), bool))
+    return states
+
+
+def test_flat_updates_give_the_parameters_of_leaf_by_leaf_updates(tmp_path):
+    leaf, flat = _three_updates(CFG), _three_updates(dataclasses.replace(CFG, flat_updates=True))
+    for name in ("actor_params", "critic_params", "target_critic_params", "log_alpha"):
+        got, want = getattr(flat, name), getattr(leaf, name)
+        for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_allclose(g, w, rtol=1e-5, atol=1e-6)
+    moved = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), flat.critic_params,
+                         _ensemble().critic_params)  # the same init key: the three steps
+    assert min(jax.tree.leaves(moved)) > 1e-4  # moved every leaf
+    # the Adam state is one (M, n_params) buffer per network
+    n = sum(x.size for x in jax.tree.leaves(take_member(flat.critic_params, 0)))
+    assert flat.critic_opt_state[0].mu.shape == (M, n)
+    # a checkpoint loads into its own layout, and names the optimizer key in the other's
+    save_checkpoint(tmp_path / "leaf.npz", leaf)
+    with pytest.raises(ValueError, match="opt_state"):
+        load_checkpoint(tmp_path / "leaf.npz", flat)
+    save_checkpoint(tmp_path / "flat.npz", flat)
+    back, _ = load_checkpoint(tmp_path / "flat.npz", flat)
+    assert np.array_equal(back.critic_opt_state[0].nu, flat.critic_opt_state[0].nu)

@@ -1,4 +1,5 @@
-"""experiments/update_profile.py: the trace reduction on synthetic Perfetto traces."""
+"""experiments/update_profile.py: the trace reduction on synthetic Perfetto traces, the HLO
+counter, and a --quick run of the flat-updates option."""
 
 import gzip
 import json
@@ -75,3 +76,29 @@ def test_missing_trace_is_one_clear_error(tmp_path):
 def test_bad_members_exit_2(capsys):
     assert U.main(["--members", "0,x"]) == 2
     assert "--members" in capsys.readouterr().err
+
+
+def test_hlo_counts_read_an_optimized_module():
+    text = """HloModule m
+%fused_a (p: f32[2]) -> f32[2] {
+  %p = f32[2] parameter(0)
+  ROOT %n = f32[2] negate(%p)
+}
+ENTRY %main (x: f32[2]) -> (f32[2], s32[]) {
+  %x = f32[2] parameter(0)
+  %f = f32[2] fusion(%x), kind=kLoop, calls=%fused_a
+  %w = (f32[2], s32[]) while(%t), condition=%c, body=%b
+  %cc = f32[2] custom-call(%f), custom_call_target="lapack"
+  ROOT %r = (f32[2], s32[]) tuple(%cc, %i)
+}"""
+    assert U.hlo_counts(text) == {"fusions": 1, "whiles": 1, "custom_calls": 1,
+                                   "conditionals": 0, "instructions": 7}
+
+
+def test_quick_flat_updates_profile_writes_its_own_files(tmp_path):
+    assert U.main(["--quick", "--members", "2", "--flat-updates", "--out-dir",
+                   str(tmp_path)]) == 0
+    doc = json.load(open(tmp_path / "update_profile_quick_flat.json"))
+    assert doc["params"]["flat_updates"] is True
+    assert doc["rows"][0]["hlo"]["fusions"] > 0
+    assert "Adam / Polyak flat" in (tmp_path / "update_profile_quick_flat.md").read_text()

@@ -45,6 +45,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
+from jax.flatten_util import ravel_pytree
 
 from hybrid_lmc_jax.agents.ensemble import member_moments
 from hybrid_lmc_jax.agents.fusion import mixture_moments, product_with_prior
@@ -110,6 +111,13 @@ class SACConfig:
     the losses stay float32; the actor, which is exported, is always float32)."""
     alpha_max: float | None = None
     """Upper bound on the temperature alpha after each step (None: unbounded)."""
+    flat_updates: bool = False
+    """Adam's step and the Polyak target update on one flat buffer per network (its
+    parameters raveled, :func:`flat_gradient_step`, :func:`flat_polyak_update`) instead
+    of leaf by leaf: the same arithmetic (equal to float32 rounding), fewer, larger
+    elementwise kernels (issue 28: the ensemble's optimizer loops). The actor's and
+    critics' Adam states are then flat vectors, so a checkpoint loads only into a
+    training of the same setting (config.json records it)."""
 
     def __post_init__(self):
         compute_dtype(self.critic_dtype)  # ValueError naming the choices
@@ -226,13 +234,14 @@ def sac_init(cfg: SACConfig, key: jax.Array, obs_dim: int, act_dim: int) -> SACS
     critic_params = nets.critic.init(k_critic, obs, act)
     log_alpha = jnp.asarray(jnp.log(cfg.init_alpha), jnp.float32)
     opt = optax.adam(cfg.lr)
+    layout = (lambda p: ravel_pytree(p)[0]) if cfg.flat_updates else (lambda p: p)
     return SACState(
         actor_params=actor_params,
         critic_params=critic_params,
         target_critic_params=critic_params,
         log_alpha=log_alpha,
-        actor_opt_state=opt.init(actor_params),
-        critic_opt_state=opt.init(critic_params),
+        actor_opt_state=opt.init(layout(actor_params)),
+        critic_opt_state=opt.init(layout(critic_params)),
         alpha_opt_state=opt.init(log_alpha),
         step=jnp.zeros((), jnp.int32),
     )
@@ -243,6 +252,12 @@ def polyak_update(target, online, polyak: float):
     return jax.tree.map(lambda t, o: polyak * t + (1.0 - polyak) * o, target, online)
 
 
+def flat_polyak_update(target, online, polyak: float):
+    """:func:`polyak_update` on the raveled parameters: one elementwise op."""
+    flat_target, unravel = ravel_pytree(target)
+    return unravel(polyak * flat_target + (1.0 - polyak) * ravel_pytree(online)[0])
+
+
 def gradient_step(opt, loss_fn, params, opt_state, *args):
     """One optax step on ``loss_fn(params, *args) -> (loss, aux)``.
 
@@ -251,6 +266,16 @@ def gradient_step(opt, loss_fn, params, opt_state, *args):
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
     updates, opt_state = opt.update(grads, opt_state, params)
     return optax.apply_updates(params, updates), opt_state, loss, aux
+
+
+def flat_gradient_step(opt, loss_fn, params, opt_state, *args):
+    """:func:`gradient_step` with the gradients and parameters raveled into one vector:
+    ``opt_state`` is that of the flat parameters (``opt.init(ravel_pytree(params)[0])``),
+    and the update is applied to the flat vector before it is unraveled."""
+    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
+    flat, unravel = ravel_pytree(params)
+    updates, opt_state = opt.update(ravel_pytree(grads)[0], opt_state, flat)
+    return unravel(optax.apply_updates(flat, updates)), opt_state, loss, aux
 
 
 def sac_update(cfg: SACConfig, state: SACState, batch: Transition, key: jax.Array,
@@ -276,11 +301,13 @@ def sac_update(cfg: SACConfig, state: SACState, batch: Transition, key: jax.Arra
     opt = optax.adam(cfg.lr)
     k_critic, k_actor, k_alpha = jax.random.split(key, 3)
     alpha = jnp.exp(state.log_alpha)
+    step = flat_gradient_step if cfg.flat_updates else gradient_step
+    polyak = flat_polyak_update if cfg.flat_updates else polyak_update
 
-    critic_params, critic_opt, c_loss, q_mean = gradient_step(
+    critic_params, critic_opt, c_loss, q_mean = step(
         opt, critic_loss, state.critic_params, state.critic_opt_state,
         state.actor_params, state.target_critic_params, alpha, batch, k_critic)
-    actor_params, actor_opt, a_loss, _ = gradient_step(
+    actor_params, actor_opt, a_loss, _ = step(
         opt, actor_loss, state.actor_params, state.actor_opt_state,
         critic_params, alpha, batch, k_actor)
     log_alpha, alpha_opt, al_loss, logp = gradient_step(
@@ -292,8 +319,7 @@ def sac_update(cfg: SACConfig, state: SACState, batch: Transition, key: jax.Arra
     new_state = SACState(
         actor_params=actor_params,
         critic_params=critic_params,
-        target_critic_params=polyak_update(state.target_critic_params, critic_params,
-                                           cfg.polyak),
+        target_critic_params=polyak(state.target_critic_params, critic_params, cfg.polyak),
         log_alpha=log_alpha,
         actor_opt_state=actor_opt,
         critic_opt_state=critic_opt,

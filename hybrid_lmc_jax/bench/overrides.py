@@ -22,6 +22,8 @@ class BenchError(ValueError):
 # TrainConfig fields --train may set (scalars), plus these nested / env ones
 _EXTRA_KEYS = {"hidden": "SAC hidden widths, e.g. 256x256",
                "critic_dtype": "SAC critics' matmul dtype, float32 or bfloat16",
+               "flat_updates": "SAC's Adam and Polyak on one flat buffer per network, "
+                               "true or false (SACConfig.flat_updates)",
                "episode_time": "episode length in s (env)",
                "reward_k": "eq. (6)'s tracking weights K_x x K_theta, e.g. 5x5 (env; paper "
                            "0.1x0.1)",
@@ -128,6 +130,7 @@ def _sac_float(key: str, text: str) -> float:
 
 # how each of _EXTRA_KEYS is read: (key, text) -> value, or a one-line BenchError
 _EXTRA_PARSERS = {"hidden": _hidden, "critic_dtype": _dtype,
+                  "flat_updates": lambda k, v: _typed(k, v, bool),
                   "episode_time": lambda k, v: _typed(k, v, float), "reward_k": _reward_k,
                   "solver_iterations": _iterations, **dict.fromkeys(_SAC_FLOATS, _sac_float)}
 assert set(_EXTRA_PARSERS) == set(_EXTRA_KEYS)

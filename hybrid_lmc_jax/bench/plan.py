@@ -159,7 +159,8 @@ def train_config(plan: Plan, method: str, **extra):
     :func:`hybrid_lmc_jax.training.presets.build_config`."""
     ov = dict(plan.train_overrides)
     ov.update(extra)
-    sac = {k: ov.pop(k) for k in ("hidden", "critic_dtype", *_SAC_FLOATS) if k in ov}
+    sac = {k: ov.pop(k) for k in ("hidden", "critic_dtype", "flat_updates", *_SAC_FLOATS)
+           if k in ov}
     env: dict[str, Any] = {"task": "velocity", "params": get_case("case1"),
                            "sim": sim_options(plan)}
     ov.pop("solver_iterations", None)  # in sim
@@ -178,7 +179,8 @@ def config_record(cfg) -> dict:
             "buffer_size", "warmup_steps", "iters_per_chunk", "eval_trials", "eval_in_chunk",
             "seed")
     rec = {k: getattr(cfg, k) for k in keys}
-    rec.update(hidden=list(cfg.sac.hidden), critic_dtype=cfg.sac.critic_dtype, lr=cfg.sac.lr,
+    rec.update(hidden=list(cfg.sac.hidden), critic_dtype=cfg.sac.critic_dtype,
+               flat_updates=cfg.sac.flat_updates, lr=cfg.sac.lr,
                init_alpha=cfg.sac.init_alpha, reward_scale=cfg.sac.reward_scale,
                gamma=cfg.sac.gamma, polyak=cfg.sac.polyak, episode_time=cfg.env.episode_time,
                task=cfg.env.task, solver_iterations=cfg.env.sim.iterations,

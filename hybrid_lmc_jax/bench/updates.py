@@ -43,13 +43,19 @@ def _critic_dtype(plan: Plan) -> str:
     return str(dict(plan.train_overrides).get("critic_dtype", "float32"))
 
 
+def _flat_updates(plan: Plan) -> bool:
+    return bool(dict(plan.train_overrides).get("flat_updates", False))
+
+
 def update_program(members: int, batch: int, hidden, updates: int, buffer_size: int,
-                   critic_dtype: str = "float32"):
+                   critic_dtype: str = "float32", flat_updates: bool = False):
     """(jitted ensemble init, jitted ``trainer.update_phase`` of ``updates`` gradient steps
-    of every member at ``batch``): section 2's program, also traced by update_profile."""
+    of every member at ``batch``): section 2's program, also traced by update_profile.
+    ``flat_updates``: ``SACConfig.flat_updates`` (Adam and Polyak on flat buffers)."""
     cfg = TrainConfig(method="hybrid_lmc", members=members, batch_size=batch,
                       grad_steps=updates, buffer_size=buffer_size, num_envs=1, collect_steps=1,
-                      sac=SACConfig(hidden=tuple(hidden), critic_dtype=critic_dtype))
+                      sac=SACConfig(hidden=tuple(hidden), critic_dtype=critic_dtype,
+                                    flat_updates=flat_updates))
     sz = Sizes(members, 1, 1, 1, 15, 1)
     init = jax.jit(lambda key: ensemble_init(
         functools.partial(sac_init, cfg.sac, obs_dim=15, act_dim=1), key, members))
@@ -74,7 +80,7 @@ def section_updates(plan: Plan, budget: Budget) -> dict:
                     continue
             try:
                 init, step = update_program(m, batch, plan.hidden, U, plan.update_buffer,
-                                             _critic_dtype(plan))
+                                             _critic_dtype(plan), _flat_updates(plan))
                 agent = block_ready(init(jax.random.PRNGKey(m)))
                 compiled, c_s = compile_ahead(step, agent, buffer, jax.random.PRNGKey(0))
                 state = {"agent": agent, "i": 0}
@@ -115,7 +121,7 @@ def section_updates(plan: Plan, budget: Budget) -> dict:
             ratios[str(batch)] = {"members": [lo, hi],
                                   "cost_ratio": b["s_per_update"] / a["s_per_update"]}
     params = {"obs_dim": 15, "act_dim": 1, "hidden": list(plan.hidden),
-              "critic_dtype": _critic_dtype(plan),
+              "critic_dtype": _critic_dtype(plan), "flat_updates": _flat_updates(plan),
               "updates_per_call": U, "buffer": plan.update_buffer, "reps": plan.reps,
               "what": "trainer.update_phase: lax.scan of U gradient steps; each member its "
                       "own minibatch; SAC actor + twin critics + temperature, Adam",
