@@ -17,6 +17,11 @@
 #                   copied to $RES/NAME/ first unless one is there: a script whose results
 #                   accumulate, like learning_candidates, goes on from the committed ones)
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
+# Issue 28's physics candidates and flat optimizer buffers on the card (a few candidates a
+# call: the timings come at the end of a physics_options run, after every compile):
+#   bash experiments/gpu_session.sh exp physics_options --envs 512 --candidates \
+#     default,iterations_2,iterations_1,ls_iterations_4 ';;' exp update_profile ';;' \
+#     exp update_profile --flat-updates
 # The environment passes through, e.g. the trainer's XLA options for every stage:
 #   HLMC_XLA_OPTIONS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,\
 #   CUDNN,WHILE,CONDITIONAL" bash experiments/gpu_session.sh bench --sections 4

@@ -170,3 +170,25 @@ def test_flat_updates_give_the_parameters_of_leaf_by_leaf_updates(tmp_path):
     save_checkpoint(tmp_path / "flat.npz", flat)
     back, _ = load_checkpoint(tmp_path / "flat.npz", flat)
     assert np.array_equal(back.critic_opt_state[0].nu, flat.critic_opt_state[0].nu)
+
+
+@pytest.mark.slow
+def test_a_flat_updates_training_resumes_and_exports(tmp_path):
+    from hybrid_lmc_jax.cli import main
+    from hybrid_lmc_jax.training import loop
+
+    cfg = TrainConfig(  # test_trainer.py's TINY
+        method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=1.0), num_envs=4,
+        members=3, total_steps=4 * 2 * 3 * 4, collect_steps=2, grad_steps=2, batch_size=16,
+        buffer_size=2_000, warmup_steps=8, iters_per_chunk=3, eval_trials=2,
+        checkpoint_every=2, sac=SACConfig(hidden=(16, 16), flat_updates=True))
+    runs, out = loop.make_runs(cfg), str(tmp_path / "run")
+    loop.train_loop(cfg, runs, out, progress=False, max_chunks=2, log=lambda s: None)
+    res = loop.train_loop(cfg, runs, out, resume=True, progress=False, log=lambda s: None)
+    assert int(np.asarray(res.state.iteration)[0]) == 12
+    assert res.state.agent.critic_opt_state[0].mu.ndim == 3  # (runs, M, n): flat, resumed
+    assert main(["export", out, "--out", str(tmp_path / "p.npz"), "--select", "final"]) == 0
+    with np.load(tmp_path / "p.npz", allow_pickle=False) as z:
+        kernel = z["actor/Dense_0/kernel"]
+    want = res.state.agent.actor_params["params"]["Dense_0"]["kernel"][0]
+    np.testing.assert_array_equal(kernel, np.asarray(want))

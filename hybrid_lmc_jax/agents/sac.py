@@ -269,13 +269,16 @@ def gradient_step(opt, loss_fn, params, opt_state, *args):
 
 
 def flat_gradient_step(opt, loss_fn, params, opt_state, *args):
-    """:func:`gradient_step` with the gradients and parameters raveled into one vector:
-    ``opt_state`` is that of the flat parameters (``opt.init(ravel_pytree(params)[0])``),
-    and the update is applied to the flat vector before it is unraveled."""
+    """:func:`gradient_step` with the optimizer on the gradients raveled into one vector
+    (as ``optax.flatten`` does): ``opt_state`` is that of the flat parameters
+    (``opt.init(ravel_pytree(params)[0])``); the update is unraveled and added leaf by
+    leaf. (Adding it to the raveled parameters and unraveling the sum gave non-finite
+    parameters under XLA's CPU backend at ``--xla_backend_optimization_level=0``, the
+    tests' setting, inside a nested ``lax.scan``; finite and equal at its default level.)"""
     (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, *args)
     flat, unravel = ravel_pytree(params)
     updates, opt_state = opt.update(ravel_pytree(grads)[0], opt_state, flat)
-    return unravel(optax.apply_updates(flat, updates)), opt_state, loss, aux
+    return optax.apply_updates(params, unravel(updates)), opt_state, loss, aux
 
 
 def sac_update(cfg: SACConfig, state: SACState, batch: Transition, key: jax.Array,
