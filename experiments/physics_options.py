@@ -54,6 +54,7 @@ CANDIDATES: dict[str, tuple[dict, str]] = {
     "iterations_1": ({"iterations": 1}, "1 Newton iteration (MJX runs no solver while-loop)"),
     "ls_iterations_4": ({"ls_iterations": 4}, "4 line-search iterations"),
     "ls_iterations_2": ({"ls_iterations": 2}, "2 line-search iterations"),
+    "ls_iterations_1": ({"ls_iterations": 1}, "1 line-search iteration"),
     "iterations_2_ls_4": ({"iterations": 2, "ls_iterations": 4}, "2 Newton, 4 line-search"),
     "cg": ({"solver": "CG"}, "conjugate gradient instead of Newton"),
     "no_warmstart": ({"disable": ("warmstart",)}, "no solver warm start"),
@@ -63,6 +64,8 @@ CANDIDATES: dict[str, tuple[dict, str]] = {
                    "filter, eulerdamp)"),
     "no_passive": ({"disable": ("spring", "damper")},
                    "no passive forces (the model has none while wheel_damping = 0)"),
+    "ls_2_no_passive": ({"ls_iterations": 2, "disable": ("spring", "damper")},
+                        "2 line-search iterations and no passive forces"),
     "euler": ({"integrator": "Euler", "disable": ("eulerdamp",)},
               "semi-implicit Euler (the servos' kv explicit), no eulerdamp"),
     "timestep_5ms": ({"timestep": 0.005}, "5 ms physics step: 2 a tick instead of 5"),
@@ -257,6 +260,11 @@ def _pct(x: float) -> str:
     return f"{100 * x:+.2f}"
 
 
+def _trips(trips: list) -> str:
+    """[2, 5, None] -> "2, 5, ?" (? : a data-dependent loop, MJX's solver)."""
+    return ", ".join("?" if t is None else str(t) for t in trips)
+
+
 def cost_table(rows: list[dict], envs: list[int]) -> list[str]:
     def ms(c):
         return c.get("ms_per_step", float("nan"))  # nan: not timed yet
@@ -264,15 +272,16 @@ def cost_table(rows: list[dict], envs: list[int]) -> list[str]:
     base = {c["envs"]: ms(c) for c in rows[0]["cost"]}
     big = envs[-1]
     head = ("| candidate | " + " | ".join(f"ms/step {n}" for n in envs) +
-            f" | vs default at {big} | fusions | whiles | custom calls | instructions | "
-            f"compile s ({big}) |")
+            f" | vs default at {big} | fusions | whiles (trips) | custom calls | "
+            f"instructions | compile s ({big}) |")
     lines = [head, "|" + "---|" * (len(envs) + 7)]
     for r in rows:
         cost = {c["envs"]: c for c in r["cost"]}
         c = cost[big]
         lines.append(f"| {r['name']} | " + " | ".join(f"{ms(cost[n]):.2f}" for n in envs) +
                      f" | {ms(c) / base[big]:.2f} x | {c['fusions']} | "
-                     f"{c['whiles']} | {c['custom_calls']} | {c['instructions']} | "
+                     f"{c['whiles']} ({_trips(c.get('trips', []))}) | {c['custom_calls']} | "
+                     f"{c['instructions']} | "
                      f"{c['compile_s']:.1f} |")
     return lines
 
@@ -324,6 +333,10 @@ def report(doc: dict) -> str:
              "## Candidates", ""]
     lines += [f"- `{r['name']}`: {r['what']} ({r['sim'] or 'SimOptions()'})" for r in rows]
     lines += ["", "## Cost of one env.step", ""] + cost_table(rows, p["envs"])
+    lines += ["", "ms/step: one vmapped env.step (a 10 ms tick of every env); HLO counts of its "
+              "optimized program at the largest env count; trips: each while loop's trip "
+              "count (MJX's line-search scan, the 5 physics substeps; ? = data-dependent: "
+              "the solver's loop, at most `iterations`)."]
     lines += ["", "## Fidelity: LQR RMSE differences from the default (%), MJX vs C "
               "(max |qpos|, float64)", ""] + fidelity_table(rows)
     lines += ["", "Default's LQR RMSEs (position / velocity / pitch):", ""]

@@ -92,16 +92,24 @@ def summarize(events: list[dict], updates: int, top: int) -> dict:
 _OP = re.compile(r"^\s*(?:ROOT )?%?[\w.\-]+ = .*?\b(fusion|while|custom-call|conditional)\(",
                  re.M)
 _INSTR = re.compile(r"^\s*(?:ROOT )?%?[\w.\-]+ = ", re.M)
+_TRIPS = re.compile(r'known_trip_count":\{"n":"(\d+)"')
 
 
 def hlo_counts(text: str) -> dict:
     """Fusions, while loops, custom calls, conditionals and all instructions of an
     optimized HLO module's text (``compiled.as_text()``; every computation counted once,
-    fused ones and loop bodies included)."""
+    fused ones and loop bodies included), and each while loop's known trip count
+    (``trips``, sorted; None for a data-dependent one, e.g. MJX's solver loop)."""
     ops = [m.group(1) for m in _OP.finditer(text)]
+    trips = []
+    for line in text.splitlines():
+        if re.search(r"= .*?\bwhile\(", line):
+            t = _TRIPS.search(line)
+            trips.append(int(t.group(1)) if t else None)
     return {"fusions": ops.count("fusion"), "whiles": ops.count("while"),
             "custom_calls": ops.count("custom-call"), "conditionals": ops.count("conditional"),
-            "instructions": len(_INSTR.findall(text))}
+            "instructions": len(_INSTR.findall(text)),
+            "trips": sorted(trips, key=lambda t: (t is None, t or 0))}
 
 
 def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,

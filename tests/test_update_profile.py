@@ -87,12 +87,13 @@ def test_hlo_counts_read_an_optimized_module():
 ENTRY %main (x: f32[2]) -> (f32[2], s32[]) {
   %x = f32[2] parameter(0)
   %f = f32[2] fusion(%x), kind=kLoop, calls=%fused_a
-  %w = (f32[2], s32[]) while(%t), condition=%c, body=%b
+  %w = (f32[2], s32[]) while(%t), condition=%c, body=%b, backend_config={"known_trip_count":{"n":"8"}}
+  %v = (f32[2], s32[]) while(%t), condition=%c, body=%b
   %cc = f32[2] custom-call(%f), custom_call_target="lapack"
   ROOT %r = (f32[2], s32[]) tuple(%cc, %i)
 }"""
-    assert U.hlo_counts(text) == {"fusions": 1, "whiles": 1, "custom_calls": 1,
-                                   "conditionals": 0, "instructions": 7}
+    assert U.hlo_counts(text) == {"fusions": 1, "whiles": 2, "custom_calls": 1,
+                                   "conditionals": 0, "instructions": 8, "trips": [8, None]}
 
 
 def test_quick_flat_updates_profile_writes_its_own_files(tmp_path):
