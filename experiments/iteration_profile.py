@@ -170,10 +170,11 @@ def report(results: dict, env: dict, params: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plan_for(quick: bool, solver_iterations: int | None):
+def plan_for(quick: bool, solver_iterations: int | None, ls_iterations: int | None = None):
     """Bench's plan, with the env's constraint solver limited to ``solver_iterations``
-    (None: MuJoCo's default of SimOptions)."""
-    train = None if solver_iterations is None else f"solver_iterations={solver_iterations}"
+    and its line search to ``ls_iterations`` (None: SimOptions' default)."""
+    given = {"solver_iterations": solver_iterations, "ls_iterations": ls_iterations}
+    train = ",".join(f"{k}={v}" for k, v in given.items() if v is not None) or None
     return bench.make_plan(bench.options(quick=quick, train=train))
 
 
@@ -199,16 +200,20 @@ def main(argv=None) -> int:
     p.add_argument("--solver-iterations", type=C._positive, default=None,
                    help="MuJoCo constraint solver iterations (SimOptions.iterations; "
                         "1 runs no solver while-loop); the files get the suffix _iterN")
+    p.add_argument("--ls-iterations", type=C._positive, default=None,
+                   help="MuJoCo line-search iterations (SimOptions.ls_iterations); the "
+                        "files get the suffix _lsN")
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="where the traces go (default: a temp dir)")
     a = p.parse_args(argv)
-    plan = plan_for(a.quick, a.solver_iterations)
+    plan = plan_for(a.quick, a.solver_iterations, a.ls_iterations)
     iters, reps = (a.iters or (3 if a.quick else 50)), (2 if a.quick else 3)
     log_dir = a.work_dir or tempfile.mkdtemp(prefix="iteration_profile_")
     results, configs = {}, {}
     env = environment_record(device_info(), None)
     name = ("iteration_profile_quick" if a.quick else "iteration_profile") + (
-        f"_iter{a.solver_iterations}" if a.solver_iterations else "")
+        f"_iter{a.solver_iterations}" if a.solver_iterations else "") + (
+        f"_ls{a.ls_iterations}" if a.ls_iterations else "")
     for method in a.methods:  # the files are rewritten after each method: a call cut
         # at its time limit keeps the finished ones; a chunk = one traced call
         cfg = bench.train_config(plan, method, iters_per_chunk=iters)

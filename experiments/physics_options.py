@@ -10,7 +10,9 @@ disabled features, timestep; ``CANDIDATES``):
   - the LQR's evaluation (``hlmc eval --method lqr``'s
     :func:`~hybrid_lmc_jax.evaluation.evaluate.evaluate_tasks`, trial seed 0, the same
     trials in every cell) on Tasks 1-3 x cases 1-3: position, velocity and pitch RMSE,
-    each cell's difference from the default's in %;
+    each cell's difference from the default's in %; ``--policy random`` adds a uniform
+    random action in [-1, 1] each tick (the same draws for every candidate), a
+    training's early exploration;
   - MJX against MuJoCo's C engine in float64 (tests/test_robot.py's comparison: 0.6 s of
     fixed open-loop controls from a 0.02 rad lean; a subprocess with x64 on): the largest
     |qpos| difference from C with the same options (does MJX still reproduce C there?)
@@ -26,6 +28,7 @@ trial falls that did not; the default changes only for one within 0.5 % (issue 2
     python experiments/physics_options.py                   # every candidate
     python experiments/physics_options.py --candidates default,iterations_1
     python experiments/physics_options.py --quick           # a smoke run: not a result
+    python experiments/physics_options.py --policy random --candidates default,ls_iterations_2
 
 Writes experiments/results/physics_options.{md,json} (``--quick``: physics_options_quick).
 Runs unchanged on a GPU (the cost columns are then that card's).
@@ -79,8 +82,20 @@ def sim_of(name: str) -> SimOptions:
 
 
 # ------------------------------------------------------------------------------ fidelity
-def lqr_cells(sim: SimOptions, trials: int, n_steps: int | None) -> dict:
-    """{"task/case": {position, velocity, pitch, fell}} of the LQR on this plant."""
+def random_policy(params, obs, tau_lqr, key):
+    """A uniform action in [-1, 1] each tick, on top of the LQR (``--policy random``: the
+    residual's exploration early in a training, which visits states the LQR alone does
+    not); the same draws for every candidate (the trial keys)."""
+    import jax
+
+    del params, obs, tau_lqr
+    return jax.random.uniform(key, (1,), minval=-1.0, maxval=1.0)
+
+
+def lqr_cells(sim: SimOptions, trials: int, n_steps: int | None,
+              policy: str = "lqr") -> dict:
+    """{"task/case": {position, velocity, pitch, fell}} of the LQR on this plant (with
+    ``policy`` "random", plus :func:`random_policy`'s actions)."""
     import numpy as np
 
     from hybrid_lmc_jax.envs import EnvConfig
@@ -88,6 +103,7 @@ def lqr_cells(sim: SimOptions, trials: int, n_steps: int | None) -> dict:
     from hybrid_lmc_jax.robot import get_case
 
     cfg, apply, params = lqr_setup(EnvConfig(sim=sim))
+    apply = random_policy if policy == "random" else apply
     cases = [get_case(c, sim.plant) for c in CASES]
     res = evaluate_tasks(cfg, apply, params, TASKS, cases, trials=trials, seed=0,
                          n_steps=n_steps)
@@ -245,7 +261,7 @@ def measure(name: str, a, base: dict | None) -> tuple[dict, dict]:
     default itself), and its compiled steps {(name, envs): call} to time."""
     sim = sim_of(name)
     t0 = time.monotonic()
-    cells = lqr_cells(sim, a.trials, a.steps)
+    cells = lqr_cells(sim, a.trials, a.steps, a.policy)
     lqr_s = time.monotonic() - t0
     base_cells = cells if base is None else base["cells"]
     compiled = [compile_step(sim, n) for n in a.envs]
@@ -323,7 +339,10 @@ def report(doc: dict) -> str:
              f"{' (dirty)' if env.get('git_dirty') else ''}; {env['date']}; jax "
              f"{env['versions'].get('jax')}, mujoco-mjx {env['versions'].get('mujoco-mjx')}",
              f"- mode: {'QUICK (a smoke run, not a result)' if p['quick'] else 'full'}; "
-             f"LQR on Tasks 1-3 x cases 1-3, {p['trials']} trials each (seed 0), "
+             f"LQR on Tasks 1-3 x cases 1-3"
+             + (", plus uniform random actions in [-1, 1] a tick (--policy random)"
+                if p.get("policy") == "random" else "") +
+             f", {p['trials']} trials each (seed 0), "
              f"{p['steps'] or 'whole'} ticks; cost: one vmapped env.step (a 10 ms tick) at "
              f"{', '.join(map(str, p['envs']))} envs, median of {p['reps']} calls taken in "
              f"turn with the other candidates' (round robin); engine "
@@ -369,6 +388,10 @@ def parse(argv):
                    help="timed calls of each program, in turn (default 15)")
     p.add_argument("--engine-seconds", type=float, default=None,
                    help="MJX vs C rollout length (0.6 s as tests/test_robot.py)")
+    p.add_argument("--policy", choices=("lqr", "random"), default="lqr",
+                   help="the fidelity rollouts' actions: lqr (zero, the LQR alone, as hlmc "
+                        "eval --method lqr) or random (uniform in [-1, 1] a tick on top of "
+                        "it; writes physics_options_random.*)")
     p.add_argument("--engine-only", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="unused (gpu_session.sh passes it)")
@@ -391,13 +414,15 @@ def main(argv=None) -> int:
     from hybrid_lmc_jax.provenance import device_info, environment_record
 
     engine = engine_in_x64(a.candidates, a.engine_seconds)
-    rows, name = [], "physics_options_quick" if a.quick else "physics_options"
+    rows, name = [], ("physics_options_quick" if a.quick else "physics_options") + (
+        "_random" if a.policy == "random" else "")
     doc = {"command": "python experiments/physics_options.py " + " ".join(argv),
            "host": platform.node() or "unknown", "cpus": os.cpu_count(),
            "load_at_start": os.getloadavg()[0],
            "environment": environment_record(device_info(), None), "name": name,
            "out_dir": a.out_dir, "rows": rows,
-           "params": {"quick": a.quick, "envs": a.envs, "trials": a.trials, "reps": a.reps,
+           "params": {"quick": a.quick, "policy": a.policy, "envs": a.envs,
+                      "trials": a.trials, "reps": a.reps,
                       "steps": a.steps, "engine_seconds": a.engine_seconds}}
     calls = {}
     for n in a.candidates:  # the files are rewritten after each: a cut run keeps its rows

@@ -337,7 +337,8 @@ class BenchArgs:
                             "init_alpha, gamma, polyak, reward_scale; critic_dtype and "
                             "flat_updates=true (section 2 too); eq. "
                             "(6)'s reward_k=KXxKTHETA; and "
-                            "solver_iterations=N, which section 1's env and reference "
+                            "solver_iterations=N and ls_iterations=N, which section 1's "
+                            "env and reference "
                             "also take", metavar="K=V,...")
 
 

@@ -242,6 +242,10 @@ def test_train_override_solver_iterations_reaches_the_env():
     for bad in ("solver_iterations=0", "solver_iterations=two"):
         with pytest.raises(bench.BenchError, match="solver_iterations must be"):
             bench.parse_train_overrides(bad)
+    ls = dataclasses.replace(plan, train_overrides=bench.parse_train_overrides(
+        "ls_iterations=2,solver_iterations=3"))
+    assert (bench.sim_options(ls).ls_iterations, bench.sim_options(ls).iterations) == (2, 3)
+    assert bench.train_config(ls, "sac").env.sim.ls_iterations == 2
 
 
 def test_quick_and_full_write_to_different_folders():

@@ -1,7 +1,7 @@
 """``hlmc bench --train KEY=VALUE,...``: the override parser (every mistake a one-line
 :class:`BenchError`). Keys: TrainConfig's scalar fields, plus ``_EXTRA_KEYS`` (SAC widths,
 dtype and hyperparameters, the env's episode length and reward weights, the solver's
-iterations), which :func:`hybrid_lmc_jax.bench.plan.train_config` puts where they belong."""
+and line search's iterations), which :func:`hybrid_lmc_jax.bench.plan.train_config` puts where they belong."""
 
 from __future__ import annotations
 
@@ -28,7 +28,9 @@ _EXTRA_KEYS = {"hidden": "SAC hidden widths, e.g. 256x256",
                "reward_k": "eq. (6)'s tracking weights K_x x K_theta, e.g. 5x5 (env; paper "
                            "0.1x0.1)",
                "solver_iterations": "MuJoCo constraint solver iterations (SimOptions; "
-                                    "sections 1, 3-5)"}
+                                    "sections 1, 3-5)",
+               "ls_iterations": "MuJoCo line-search iterations (SimOptions; sections 1, "
+                                "3-5)"}
 # SACConfig's scalar hyperparameters, each with the open interval it must lie in (lo, hi)
 _SAC_FLOATS = {"lr": (0.0, math.inf), "init_alpha": (0.0, math.inf), "gamma": (0.0, 1.0),
                "polyak": (0.0, 1.0), "reward_scale": (0.0, math.inf),
@@ -132,5 +134,6 @@ def _sac_float(key: str, text: str) -> float:
 _EXTRA_PARSERS = {"hidden": _hidden, "critic_dtype": _dtype,
                   "flat_updates": lambda k, v: _typed(k, v, bool),
                   "episode_time": lambda k, v: _typed(k, v, float), "reward_k": _reward_k,
-                  "solver_iterations": _iterations, **dict.fromkeys(_SAC_FLOATS, _sac_float)}
+                  "solver_iterations": _iterations, "ls_iterations": _iterations,
+                  **dict.fromkeys(_SAC_FLOATS, _sac_float)}
 assert set(_EXTRA_PARSERS) == set(_EXTRA_KEYS)

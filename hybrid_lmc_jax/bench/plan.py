@@ -73,9 +73,11 @@ def parse_sections(text: str | tuple | list) -> tuple[int, ...]:
 
 
 def sim_options(plan: Plan):
-    """The env's SimOptions with the plan's ``solver_iterations`` (when given)."""
-    it = dict(plan.train_overrides).get("solver_iterations")
-    return SimOptions() if it is None else SimOptions(iterations=int(it))
+    """The env's SimOptions with the plan's ``solver_iterations`` and ``ls_iterations``
+    (those given)."""
+    ov = dict(plan.train_overrides)
+    given = {"iterations": ov.get("solver_iterations"), "ls_iterations": ov.get("ls_iterations")}
+    return SimOptions(**{k: int(v) for k, v in given.items() if v is not None})
 
 
 def options(quick=False, sections="1,2,3,4,5", out_dir=None, reps=3, devices=None,
@@ -164,6 +166,7 @@ def train_config(plan: Plan, method: str, **extra):
     env: dict[str, Any] = {"task": "velocity", "params": get_case("case1"),
                            "sim": sim_options(plan)}
     ov.pop("solver_iterations", None)  # in sim
+    ov.pop("ls_iterations", None)
     if "reward_k" in ov:
         env["reward_k"] = tuple(float(k) for k in ov.pop("reward_k"))
     if "episode_time" in ov:
@@ -184,6 +187,7 @@ def config_record(cfg) -> dict:
                init_alpha=cfg.sac.init_alpha, reward_scale=cfg.sac.reward_scale,
                gamma=cfg.sac.gamma, polyak=cfg.sac.polyak, episode_time=cfg.env.episode_time,
                task=cfg.env.task, solver_iterations=cfg.env.sim.iterations,
+               ls_iterations=cfg.env.sim.ls_iterations,
                reward_k=list(cfg.env.reward_k))
     return rec
 
