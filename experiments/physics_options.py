@@ -239,9 +239,10 @@ def compile_step(sim: SimOptions, n_envs: int):
 
 
 def time_round_robin(calls: dict, reps: int) -> dict:
-    """{key: median ms of ``reps`` calls}, the calls taken in turn (one of each, then the
-    next round), so that a change in the host's load hits every candidate alike; two
-    untimed calls each first (past the first contact's transient, warm)."""
+    """{key: (median, min) ms of ``reps`` calls}, the calls taken in turn (one of each,
+    then the next round), so that a change in the host's load hits every candidate alike
+    (the min: the least disturbed call); two untimed calls each first (past the first
+    contact's transient, warm)."""
     import numpy as np
 
     for call in calls.values():
@@ -252,7 +253,7 @@ def time_round_robin(calls: dict, reps: int) -> dict:
             t0 = time.perf_counter()
             call()
             walls[k].append(time.perf_counter() - t0)
-    return {k: 1e3 * float(np.median(w)) for k, w in walls.items()}
+    return {k: (1e3 * float(np.median(w)), 1e3 * float(np.min(w))) for k, w in walls.items()}
 
 
 # ------------------------------------------------------------------------------ run
@@ -272,6 +273,14 @@ def measure(name: str, a, base: dict | None) -> tuple[dict, dict]:
     return {**row, **verdict(row)}, {(name, c["envs"]): f for c, f in compiled}
 
 
+def measure_cost(name: str, a) -> tuple[dict, dict]:
+    """:func:`measure` without the fidelity (``--cost-only``)."""
+    compiled = [compile_step(sim_of(name), n) for n in a.envs]
+    row = {"name": name, "sim": CANDIDATES[name][0], "what": CANDIDATES[name][1],
+           "cost": [c for c, _ in compiled]}
+    return row, {(name, c["envs"]): f for c, f in compiled}
+
+
 def _pct(x: float) -> str:
     return f"{100 * x:+.2f}"
 
@@ -282,10 +291,13 @@ def _trips(trips: list) -> str:
 
 
 def cost_table(rows: list[dict], envs: list[int]) -> list[str]:
-    def ms(c):
-        return c.get("ms_per_step", float("nan"))  # nan: not timed yet
+    def ms(c, k="ms_per_step"):
+        return c.get(k, float("nan"))  # nan: not timed yet
 
-    base = {c["envs"]: ms(c) for c in rows[0]["cost"]}
+    def cell(c):
+        return f"{ms(c):.2f} ({ms(c, 'ms_min'):.2f})"
+
+    base = {c["envs"]: c for c in rows[0]["cost"]}
     big = envs[-1]
     head = ("| candidate | " + " | ".join(f"ms/step {n}" for n in envs) +
             f" | vs default at {big} | fusions | whiles (trips) | custom calls | "
@@ -293,9 +305,10 @@ def cost_table(rows: list[dict], envs: list[int]) -> list[str]:
     lines = [head, "|" + "---|" * (len(envs) + 7)]
     for r in rows:
         cost = {c["envs"]: c for c in r["cost"]}
-        c = cost[big]
-        lines.append(f"| {r['name']} | " + " | ".join(f"{ms(cost[n]):.2f}" for n in envs) +
-                     f" | {ms(c) / base[big]:.2f} x | {c['fusions']} | "
+        c, b = cost[big], base[big]
+        lines.append(f"| {r['name']} | " + " | ".join(cell(cost[n]) for n in envs) +
+                     f" | {ms(c) / ms(b):.2f} x ({ms(c, 'ms_min') / ms(b, 'ms_min'):.2f} x) | "
+                     f"{c['fusions']} | "
                      f"{c['whiles']} ({_trips(c.get('trips', []))}) | {c['custom_calls']} | "
                      f"{c['instructions']} | "
                      f"{c['compile_s']:.1f} |")
@@ -328,7 +341,7 @@ def fidelity_table(rows: list[dict]) -> list[str]:
 
 def report(doc: dict) -> str:
     env, p, rows = doc["environment"], doc["params"], doc["rows"]
-    base = rows[0]["cells"]
+    base = rows[0].get("cells", {})
     lines = ["# Cheaper MJX physics that keeps the plant (SimOptions candidates)\n",
              f"- command: `{doc['command']}`",
              f"- device: {env['card']} ({env['platform']}), host {doc['host']}, "
@@ -338,7 +351,8 @@ def report(doc: dict) -> str:
              f"timings); commit {env['git_commit'][:7]}"
              f"{' (dirty)' if env.get('git_dirty') else ''}; {env['date']}; jax "
              f"{env['versions'].get('jax')}, mujoco-mjx {env['versions'].get('mujoco-mjx')}",
-             f"- mode: {'QUICK (a smoke run, not a result)' if p['quick'] else 'full'}; "
+             f"- mode: {'QUICK (a smoke run, not a result)' if p['quick'] else 'full'}"
+             f"{', cost only' if p.get('cost_only') else ''}; "
              f"LQR on Tasks 1-3 x cases 1-3"
              + (", plus uniform random actions in [-1, 1] a tick (--policy random)"
                 if p.get("policy") == "random" else "") +
@@ -352,15 +366,19 @@ def report(doc: dict) -> str:
              "## Candidates", ""]
     lines += [f"- `{r['name']}`: {r['what']} ({r['sim'] or 'SimOptions()'})" for r in rows]
     lines += ["", "## Cost of one env.step", ""] + cost_table(rows, p["envs"])
-    lines += ["", "ms/step: one vmapped env.step (a 10 ms tick of every env); HLO counts of its "
+    lines += ["", "ms/step: one vmapped env.step (a 10 ms tick of every env), the median "
+              "(the least disturbed call's in parentheses); HLO counts of its "
               "optimized program at the largest env count; trips: each while loop's trip "
               "count (MJX's line-search scan, the 5 physics substeps; ? = data-dependent: "
               "the solver's loop, at most `iterations`)."]
-    lines += ["", "## Fidelity: LQR RMSE differences from the default (%), MJX vs C "
-              "(max |qpos|, float64)", ""] + fidelity_table(rows)
-    lines += ["", "Default's LQR RMSEs (position / velocity / pitch):", ""]
-    lines += [f"- {k}: " + " / ".join(f"{base[k][m]:.4f}" for m in METRICS) +
-              (f" (fell {base[k]['fell']:.0%})" if base[k]["fell"] else "") for k in base]
+    if p.get("cost_only"):
+        lines += ["", "Cost only (`--cost-only`): no fidelity measured in this run."]
+    else:
+        lines += ["", "## Fidelity: LQR RMSE differences from the default (%), MJX vs C "
+                  "(max |qpos|, float64)", ""] + fidelity_table(rows)
+        lines += ["", "Default's LQR RMSEs (position / velocity / pitch):", ""]
+        lines += [f"- {k}: " + " / ".join(f"{base[k][m]:.4f}" for m in METRICS) +
+                  (f" (fell {base[k]['fell']:.0%})" if base[k]["fell"] else "") for k in base]
     path = os.path.join(doc["out_dir"], doc["name"] + ".md")
     lines += ["", "## Discussion", "",
               C.keep_section(path, "Discussion", "(written after reading the numbers)\n")]
@@ -392,6 +410,9 @@ def parse(argv):
                    help="the fidelity rollouts' actions: lqr (zero, the LQR alone, as hlmc "
                         "eval --method lqr) or random (uniform in [-1, 1] a tick on top of "
                         "it; writes physics_options_random.*)")
+    p.add_argument("--cost-only", action="store_true",
+                   help="only the env.step cost (HLO and timings): no LQR rollouts, no "
+                        "engine check; writes physics_options_cost.*")
     p.add_argument("--engine-only", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="unused (gpu_session.sh passes it)")
@@ -413,30 +434,35 @@ def main(argv=None) -> int:
         return 0
     from hybrid_lmc_jax.provenance import device_info, environment_record
 
-    engine = engine_in_x64(a.candidates, a.engine_seconds)
+    engine = {} if a.cost_only else engine_in_x64(a.candidates, a.engine_seconds)
     rows, name = [], ("physics_options_quick" if a.quick else "physics_options") + (
-        "_random" if a.policy == "random" else "")
+        "_random" if a.policy == "random" else "") + ("_cost" if a.cost_only else "")
     doc = {"command": "python experiments/physics_options.py " + " ".join(argv),
            "host": platform.node() or "unknown", "cpus": os.cpu_count(),
            "load_at_start": os.getloadavg()[0],
            "environment": environment_record(device_info(), None), "name": name,
            "out_dir": a.out_dir, "rows": rows,
-           "params": {"quick": a.quick, "policy": a.policy, "envs": a.envs,
+           "params": {"quick": a.quick, "policy": a.policy, "cost_only": a.cost_only,
+                      "envs": a.envs,
                       "trials": a.trials, "reps": a.reps,
                       "steps": a.steps, "engine_seconds": a.engine_seconds}}
     calls = {}
     for n in a.candidates:  # the files are rewritten after each: a cut run keeps its rows
-        row, steps = measure(n, a, rows[0] if rows else None)
-        rows.append({**row, "engine": engine[n]})
+        if a.cost_only:
+            row, steps = measure_cost(n, a)
+        else:
+            row, steps = measure(n, a, rows[0] if rows else None)
+            row["engine"] = engine[n]
+        rows.append(row)
         calls.update(steps)
-        print(f"{n}: worst LQR difference {100 * row['max_abs_diff']:.2f} %, "
-              f"{row['cost'][-1]['fusions']} fusions", flush=True)
+        print(f"{n}: worst LQR difference {100 * row.get('max_abs_diff', float('nan')):.2f}"
+              f" %, {row['cost'][-1]['fusions']} fusions", flush=True)
         write_profile(a.out_dir, name, doc, report(doc))
     doc["load_at_timing"] = os.getloadavg()[0]  # others share a CPU host: timings move
     ms = time_round_robin(calls, a.reps)
     for r in rows:
         for c in r["cost"]:
-            c["ms_per_step"] = ms[(r["name"], c["envs"])]
+            c["ms_per_step"], c["ms_min"] = ms[(r["name"], c["envs"])]
         print(f"{r['name']}: " + ", ".join(f"{c['ms_per_step']:.2f} ms/step at {c['envs']}"
                                             for c in r["cost"]), flush=True)
     doc["load_after_timing"] = os.getloadavg()[0]

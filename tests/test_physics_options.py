@@ -51,3 +51,15 @@ def test_quick_run_writes_a_row_per_candidate(tmp_path):
     assert one["engine"]["vs_c_default"] > 1e-8  # one Newton step is another trajectory
     md = (tmp_path / "physics_options_quick.md").read_text()
     assert all(f"| {n} |" in md for n in names) and "QUICK" in md
+
+
+def test_cost_only_features_the_model_lacks_compile_to_the_same_program(tmp_path):
+    assert PO.main(["--quick", "--cost-only", "--candidates", "default,unused_off",
+                    "--out-dir", str(tmp_path)]) == 0
+    doc = json.load(open(tmp_path / "physics_options_quick_cost.json"))
+    base, off = (r["cost"][0] for r in doc["rows"])
+    assert "diff" not in doc["rows"][0]  # no fidelity measured
+    # MJX skips equality, frictionloss, limits, ... statically when the model has none
+    for k in ("fusions", "whiles", "custom_calls", "instructions", "trips"):
+        assert off[k] == base[k], k
+    assert base["ms_min"] <= base["ms_per_step"]
