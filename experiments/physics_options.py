@@ -434,13 +434,13 @@ def main(argv=None) -> int:
         return 0
     from hybrid_lmc_jax.provenance import device_info, environment_record
 
+    env = environment_record(device_info(), None)  # the commit as the run starts
     engine = {} if a.cost_only else engine_in_x64(a.candidates, a.engine_seconds)
     rows, name = [], ("physics_options_quick" if a.quick else "physics_options") + (
         "_random" if a.policy == "random" else "") + ("_cost" if a.cost_only else "")
     doc = {"command": "python experiments/physics_options.py " + " ".join(argv),
            "host": platform.node() or "unknown", "cpus": os.cpu_count(),
-           "load_at_start": os.getloadavg()[0],
-           "environment": environment_record(device_info(), None), "name": name,
+           "load_at_start": os.getloadavg()[0], "environment": env, "name": name,
            "out_dir": a.out_dir, "rows": rows,
            "params": {"quick": a.quick, "policy": a.policy, "cost_only": a.cost_only,
                       "envs": a.envs,
