@@ -1,7 +1,8 @@
 """``hlmc bench --train KEY=VALUE,...``: the override parser (every mistake a one-line
 :class:`BenchError`). Keys: TrainConfig's scalar fields, plus ``_EXTRA_KEYS`` (SAC widths,
-dtype and hyperparameters, the env's episode length and reward weights, the solver's
-and line search's iterations), which :func:`hybrid_lmc_jax.bench.plan.train_config` puts where they belong."""
+dtype, optimizer layout and hyperparameters, the env's episode length and reward weights,
+the solver's and line search's iterations), which
+:func:`hybrid_lmc_jax.bench.plan.train_config` puts where they belong."""
 
 from __future__ import annotations
 
