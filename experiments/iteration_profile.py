@@ -143,7 +143,7 @@ def report(results: dict, env: dict, params: dict) -> str:
              f"{env['date']}; jax {env['versions'].get('jax')}",
              f"- {params['iters']} iterations per call, {params['reps']} traced calls; "
              f"MuJoCo solver iterations {params.get('solver_iterations')}, line search "
-             f"{params.get('ls_iterations')}",
+             f"{params.get('ls_iterations')}; plant {params.get('plant', 'not recorded')}",
              "- per iteration (K env ticks of every env, then G gradient steps): the median "
              "call's wall time / U, and from the trace the device's busy time and kernel "
              "count; + = the row's wall time minus the row above's\n"]
@@ -223,7 +223,7 @@ def main(argv=None) -> int:
             print(f"{method}: {r['piece']}: {r['wall_us_per_iter']:,.1f} us/iteration, "
                   f"compile {r['compile_s']:.1f} s", flush=True)
         params = {"iters": iters, "reps": reps, "configs": configs,
-                  "solver_iterations": cfg.env.sim.iterations,
+                  "plant": cfg.env.sim.plant, "solver_iterations": cfg.env.sim.iterations,
                   "ls_iterations": cfg.env.sim.ls_iterations}
         write_profile(a.out_dir, name, {"environment": env, "params": params,
                                         "results": results}, report(results, env, params))

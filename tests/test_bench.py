@@ -143,7 +143,8 @@ def test_quick_bench_writes_json_and_md_and_keeps_changes(tmp_path):
     _check_time_to_target(doc["sections"]["time_to_target"])
     _check_peer(doc["sections"]["peer"])
     _check_memory(doc["sections"]["memory"])
-    assert len(doc["targets"]) == 4
+    assert [t["id"] for t in doc["targets"]] == [
+        "28.1", "28.2", "28.3", "28.4", "28.5a", "28.5b", "28.5c", "25.5", "perf"]
     assert all(t["pass"] in (True, False, None) and t["note"] for t in doc["targets"])
 
     md = (out / "bench.md").read_text()
@@ -178,7 +179,8 @@ def test_quick_bench_writes_json_and_md_and_keeps_changes(tmp_path):
 def test_parse_sections_and_overrides():
     assert bench.parse_sections("3,1,3") == (1, 3)
     assert bench.parse_sections("physics, 5") == (1, 5)
-    for bad in ("7", "", "1,x"):
+    assert bench.parse_sections("newcomer") == (7,)
+    for bad in ("9", "", "1,x"):
         with pytest.raises(bench.BenchError):
             bench.parse_sections(bad)
     ov = dict(bench.parse_train_overrides("num_envs=32,hidden=64x64,episode_time=2,"
@@ -287,19 +289,25 @@ def _synthetic(ratio16k=0.7, m10=1.6, ttt=45.0, peer=2.5):
     }
 
 
+def _by_id(targets):
+    return {t["id"]: t for t in targets}
+
+
 def test_targets_pass_miss_and_not_measured():
-    t = bench.evaluate_targets(_synthetic())
-    assert [x["pass"] for x in t] == [True, False, True, True]
-    assert "+8%" in t[0]["note"]  # 0.7 / 0.65 - 1
-    t = bench.evaluate_targets(_synthetic(ratio16k=0.6, m10=1.2, ttt=75.0, peer=1.5))
-    assert [x["pass"] for x in t] == [False, True, False, False]
-    assert "over by 15.0 s" in t[2]["note"]
+    ids = ("perf", "28.1", "25.5", "28.4")  # the section rows _synthetic fills
+    t = _by_id(bench.evaluate_targets(_synthetic()))
+    assert [t[i]["pass"] for i in ids] == [True, False, True, True]
+    assert "+8%" in t["perf"]["note"]  # 0.7 / 0.65 - 1
+    t = _by_id(bench.evaluate_targets(_synthetic(ratio16k=0.6, m10=1.2, ttt=75.0,
+                                                 peer=1.5)))
+    assert [t[i]["pass"] for i in ids] == [False, True, False, False]
+    assert "over by 15.0 s" in t["25.5"]["note"]
     none = bench.evaluate_targets({})
-    assert [x["pass"] for x in none] == [None, None, None, None]
-    missed = bench.evaluate_targets({"time_to_target": {"summary": {
+    assert all(x["pass"] is None for x in none) and len(none) == 9
+    missed = _by_id(bench.evaluate_targets({"time_to_target": {"summary": {
         "seconds_to_target": None, "stopped": "steps budget", "env_steps_run": 160,
-        "best_rmse_position": 0.2, "target_rmse_position": 0.1}}})
-    assert missed[2]["pass"] is False and "not reached" in missed[2]["note"]
+        "best_rmse_position": 0.2, "target_rmse_position": 0.1}}}))
+    assert missed["25.5"]["pass"] is False and "not reached" in missed["25.5"]["note"]
 
 
 def test_markdown_renders_errors_and_non_finite_numbers():
@@ -401,7 +409,8 @@ def test_peer_ratio_needs_a_trained_evaluation_on_both_sides():
     t = bench.evaluate_targets({"peer": {"summary": {
         "ratio_brax_over_ours": None, "no_ratio_because": "brax has no evaluation after "
         "training (stopped at its first)"}}})
-    assert t[3]["pass"] is None and "brax has no evaluation after training" in t[3]["note"]
+    peer = _by_id(t)["28.4"]
+    assert peer["pass"] is None and "brax has no evaluation after training" in peer["note"]
 
 
 def test_carried_sections_keep_the_sections_not_run_and_never_mix_modes():
@@ -424,7 +433,7 @@ def test_bench_figure_draws_every_section_or_says_why(tmp_path, capsys):
     doc["sections"]["memory"]["status"] = "error"
     fig = BP.bench_figure(doc)
     axes = fig.axes
-    assert [a.get_title() for a in axes[:5]] == [t for _, t, _ in BP.PANELS]
+    assert [a.get_title() for a in axes[:len(BP.PANELS)]] == [t for _, t, _ in BP.PANELS]
     assert len(axes[0].lines) == 2  # the env and the reference
     assert [t.get_text() for t in axes[3].texts] == ["not run"]
     assert [t.get_text() for t in axes[4].texts] == ["status error"]

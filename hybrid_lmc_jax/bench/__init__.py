@@ -1,7 +1,8 @@
 """``hlmc bench``: what this machine's first device does with the project's programs.
 
-Five sections, each timed on whatever device JAX finds (warm-up and compilation apart,
-``--reps`` repetitions, the median, the device synchronized before every clock read):
+Five sections by default and two on request (6 and 7), each timed on whatever device JAX
+finds (warm-up and compilation apart, ``--reps`` repetitions, the median, the device
+synchronized before every clock read; section 7 by the wall clock of a child process):
 
 1. ``physics``  physics steps/s and env steps/s of the SATYRR env with the LQR in the loop
    (zero policy action, ``lqr_in_loop=True``), a jitted ``lax.scan`` of T control ticks
@@ -26,6 +27,13 @@ Five sections, each timed on whatever device JAX finds (warm-up and compilation 
 5. ``memory``  peak device memory (``peak_bytes_in_use``) of short training runs over a
    small (envs, buffer) grid, each in a fresh process (the peak counter never resets); on
    a CPU, the planned bytes of the training state instead, labelled so.
+6. ``scaling``  the same work on 1, 2, 4, ... devices (``--devices N``; on request).
+7. ``newcomer``  ``make train`` as a newcomer runs it, on this machine's CPU (on request;
+   10-30 minutes on 2 cores): the Makefile's training in a child process with
+   ``JAX_PLATFORMS=cpu``, its wall clock from start to exit (compilation included), the
+   ETA of every progress line against the time the bar then took, the policy against
+   the LQR on the same evaluation trials, the CPUs and the load average
+   (:mod:`~hybrid_lmc_jax.bench.newcomer`). ``--budget`` stops it with SIGINT.
 
 Results go to ``DIR/bench.json`` and ``DIR/bench.md`` (atomic writes, rewritten after
 every section, so a run cut short keeps what it finished), and ``DIR/bench.png``, one
@@ -40,9 +48,10 @@ call; M = 1, 2, 5, 10 at batch 256 and 4,096 (256x256, 200 updates per call, a b
 100,000 random transitions); sections 3 and 4 train the ``fast`` preset (``--train``
 overrides it) for at most 5 M / 2 M env steps (``--steps``) or 300 / 150 s; memory grid
 (envs, buffer) = (1,024, 1 M), (4,096, 1 M), (16,384, 1 M), (1,024, 100 k), (1,024, 4 M).
-Default section budgets: 480, 180, 420, 540, 300 s (``--budget`` sets all). On a machine
-whose commands are limited to 10 minutes, run one section per command; the others are
-kept.
+Section 7 takes neither ``--train`` nor ``--steps``: it runs ``make train``'s command.
+Default section budgets: 480, 180, 420, 540, 300, 420, 1,800 s (``--budget`` sets all).
+On a machine whose commands are limited to 10 minutes, run one section per command; the
+others are kept.
 
 A section's time budget is checked between measurements (a jitted call cannot be
 interrupted, nor can brax's ``train``): a measurement whose estimated time exceeds what is
@@ -61,7 +70,8 @@ JSON layout (``schema`` = ``hlmc-bench/1``)::
        "error", "traceback"?, "seconds", "budget_s", "measured_at", "card", "commit",
        "trainer_xla_options", "quick", "carried_over", "params": {...}, "rows": [...],
        "summary": {...}}},
-     "targets": [{"name", "goal", "value", "pass": true|false|null, "note"}]}
+     "targets": [{"id", "name", "goal", "value", "figure", "pass": true|false|null,
+       "note", "source", "card"}]}
 
     physics rows:  model (env|reference), envs, ticks_per_call, physics_steps_per_call,
                    compile_s, first_call_s, times_s, median_s, physics_steps_per_s,
@@ -84,6 +94,19 @@ JSON layout (``schema`` = ``hlmc-bench/1``)::
                    planned {replay buffer, agents, env states, other state},
                    compiled_chunk {argument/output/temp/alias _size_in_bytes} (measured)
 
+    newcomer rows: kind progress (line, t_s, steps, total, rate, eta_s, actual_left_s,
+                   eta_error = eta / actual - 1) | kind eval (run, env_steps, wall_s,
+                   eval_rmse_position, eval_fell, eval_return); summary: wall_s,
+                   returncode, stopped (null | budget), first_progress_s, bar_end_s,
+                   after_bar_s, eta_first_error, eta_worst_error, policy_rmse_position
+                   (policy.npz's, the best evaluation), policy_final_rmse_position,
+                   lqr_rmse_position (same trials), cpus_usable, load_avg_start/end
+
+The targets (:mod:`~hybrid_lmc_jax.bench.targets`): issue 28's goals 1-5 (goal 5 in three
+rows), issue 25's time to target and the earlier env >= 65 % of the reference; goals 2
+and 3 read ``experiments/results/**/iteration_profile.json`` and
+``table2_benchmark.json`` (with the card, commit and date of each file in the row).
+
 Non-finite numbers are written as null.
 
 Layout of this package: :mod:`~hybrid_lmc_jax.bench.plan` (sections, options, sizes, the
@@ -92,14 +115,16 @@ TrainConfig of sections 3-6), :mod:`~hybrid_lmc_jax.bench.overrides` (``--train`
 (:mod:`~hybrid_lmc_jax.bench.physics` with :mod:`~hybrid_lmc_jax.bench.reference`,
 :mod:`~hybrid_lmc_jax.bench.updates`, :mod:`~hybrid_lmc_jax.bench.time_to_target`,
 :mod:`~hybrid_lmc_jax.bench.peer`, :mod:`~hybrid_lmc_jax.bench.memory`,
-:mod:`~hybrid_lmc_jax.bench.scaling`), the report (:mod:`~hybrid_lmc_jax.bench.report`:
-targets and markdown; :mod:`~hybrid_lmc_jax.bench.plots`: the figure) and the run
+:mod:`~hybrid_lmc_jax.bench.scaling`, :mod:`~hybrid_lmc_jax.bench.newcomer`), the report
+(:mod:`~hybrid_lmc_jax.bench.targets`: the targets; :mod:`~hybrid_lmc_jax.bench.report`:
+markdown; :mod:`~hybrid_lmc_jax.bench.plots`: the figure) and the run
 (:mod:`~hybrid_lmc_jax.bench.run`). The environment record is
 :func:`hybrid_lmc_jax.provenance.environment_record`. This module keeps the names the CLI,
 the experiment scripts and the tests use.
 """
 
 from hybrid_lmc_jax.bench.memory import section_memory
+from hybrid_lmc_jax.bench.newcomer import eta_errors, parse_progress_line, section_newcomer
 from hybrid_lmc_jax.bench.overrides import BenchError, parse_train_overrides
 from hybrid_lmc_jax.bench.peer import (
     brax_actor_as_ours,
@@ -138,6 +163,7 @@ from hybrid_lmc_jax.bench.report import (
 )
 from hybrid_lmc_jax.bench.run import carried_sections, run_bench
 from hybrid_lmc_jax.bench.scaling import section_scaling
+from hybrid_lmc_jax.bench.targets import result_files
 from hybrid_lmc_jax.bench.time_to_target import (
     Curve,
     lqr_evaluation,
@@ -160,10 +186,11 @@ __all__ = [
     "SECTIONS", "SECTIONS_BY_NAME", "TARGET_RMSE_FACTOR", "BenchError", "BenchOptions",
     "Budget", "Curve", "Plan", "TwoWheelReference", "block_ready", "brax_actor_as_ours",
     "carried_sections", "check_brax_conversion", "common_return", "compile_ahead",
-    "config_record", "evaluate_targets", "first_reach", "lqr_evaluation", "lqr_evaluations",
-    "make_plan", "median_of", "no_ratio_reason", "options", "parse_sections",
-    "parse_train_overrides", "random_buffer", "read_changes", "render_md", "run_bench",
-    "run_brax_sac", "section_memory", "section_peer", "section_physics", "section_scaling",
-    "section_time_to_target", "section_updates", "sim_options", "threaded", "timed",
-    "train_config", "train_curve", "trained", "update_program",
+    "config_record", "eta_errors", "evaluate_targets", "first_reach", "lqr_evaluation",
+    "lqr_evaluations", "make_plan", "median_of", "no_ratio_reason", "options",
+    "parse_progress_line", "parse_sections", "parse_train_overrides", "random_buffer",
+    "read_changes", "render_md", "result_files", "run_bench", "run_brax_sac",
+    "section_memory", "section_newcomer", "section_peer", "section_physics",
+    "section_scaling", "section_time_to_target", "section_updates", "sim_options",
+    "threaded", "timed", "train_config", "train_curve", "trained", "update_program",
 ]

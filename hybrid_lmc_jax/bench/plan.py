@@ -21,6 +21,7 @@ SECTIONS: dict[int, tuple[str, str]] = {
     4: ("peer", "Peer: brax SAC vs our SAC"),
     5: ("memory", "Peak device memory of training"),
     6: ("scaling", "Scaling over devices (--devices N)"),
+    7: ("newcomer", "CPU newcomer: `make train` on this machine's CPU"),
 }
 DEFAULT_OUT = os.path.join("experiments", "results")
 DEFAULT_OUT_QUICK = os.path.join("experiments", "results", "quick")
@@ -49,7 +50,7 @@ class BenchOptions:
 
 
 def parse_sections(text: str | tuple | list) -> tuple[int, ...]:
-    """'1,3,5' -> (1, 3, 5); numbers 1-5 or section names; rejects anything else."""
+    """'1,3,5' -> (1, 3, 5); numbers 1-7 or section names; rejects anything else."""
     parts = text if isinstance(text, list | tuple) else str(text).replace(" ", "").split(",")
     out = []
     for p in parts:
@@ -63,12 +64,12 @@ def parse_sections(text: str | tuple | list) -> tuple[int, ...]:
             except ValueError:
                 n = -1
         if n not in SECTIONS:
-            raise BenchError(f"--sections: unknown section {p!r}; choose from 1-5 "
+            raise BenchError(f"--sections: unknown section {p!r}; choose from 1-{max(SECTIONS)} "
                              f"({', '.join(f'{k} {v[0]}' for k, v in SECTIONS.items())})")
         if n not in out:
             out.append(n)
     if not out:
-        raise BenchError("--sections needs at least one section (1-5)")
+        raise BenchError(f"--sections needs at least one section (1-{max(SECTIONS)})")
     return tuple(sorted(out))
 
 
@@ -144,7 +145,7 @@ def make_plan(o: BenchOptions) -> Plan:
                     tuple(train.items()), steps, 60.0, steps, 60.0, 3,
                     ((8, 1_000), (16, 1_000), (8, 4_000)), 2, tuple(budgets.items()))
     else:
-        budgets = {1: 480.0, 2: 180.0, 3: 420.0, 4: 540.0, 5: 300.0, 6: 420.0}
+        budgets = {1: 480.0, 2: 180.0, 3: 420.0, 4: 540.0, 5: 300.0, 6: 420.0, 7: 1800.0}
         plan = Plan(False, o.reps, (1_024, 4_096, 16_384, 65_536), 200, (1, 2, 5, 10),
                     (256, 4_096), (256, 256), 200, 100_000, o.train,
                     o.steps or 5_000_000, 300.0, o.steps or 2_000_000, 150.0, 16,

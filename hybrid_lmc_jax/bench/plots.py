@@ -1,12 +1,14 @@
 """``bench.png``: the figures of ``hlmc bench`` (written beside bench.md / bench.json): the
 report's figure half (:mod:`hybrid_lmc_jax.bench.report` writes the markdown).
 
-Five panels, one per section, each drawn from bench.json alone: (1) physics steps/s of
-the env and the bare reference against the number of envs; (2) an update's cost
-relative to M = 1 against M, per batch, with the 1.5 x target; (3) time to target: the
-position RMSE of ``hybrid_lmc`` against wall-clock, with the LQR's and the target's; (4)
-the peer: the evaluation return of ours and brax's SAC against wall-clock, with the
-common return; (5) peak device memory of each measured point beside its planned state.
+Six panels, one per section but scaling, each drawn from bench.json alone: (1) physics
+steps/s of the env and the bare reference against the number of envs; (2) an update's
+cost relative to M = 1 against M, per batch, with the 1.3 x target; (3) time to target:
+the position RMSE of ``hybrid_lmc`` against wall-clock, with the LQR's and the target's;
+(4) the peer: the evaluation return of ours and brax's SAC against wall-clock, with the
+common return; (5) peak device memory of each measured point beside its planned state;
+(7) the CPU newcomer: the ETA each progress line printed and the time the bar then took,
+against the seconds since ``make train``'s training started, with the 20 % band.
 A section that did not run (or failed) gets a panel that says so.
 
     python -m hybrid_lmc_jax.bench.plots experiments/results/bench.json   # -> bench.png
@@ -59,7 +61,7 @@ def updates_panel(ax, sec: dict) -> None:
         if one:
             ax.plot([r["members"] for r in pts], [r["s_per_update"] / one for r in pts], "o-",
                     label=f"batch {batch:,}")
-    ax.axhline(1.5, color="k", ls=":", lw=1, label="target at batch 256 (1.5 x)")
+    ax.axhline(1.3, color="k", ls=":", lw=1, label="target at batch 256 (1.3 x)")
     ax.set_xlabel("ensemble members M")
     ax.set_ylabel("cost per update / M = 1")
     ax.legend(fontsize=8)
@@ -113,16 +115,39 @@ def memory_panel(ax, sec: dict) -> None:
     ax.legend(fontsize=8)
 
 
+def newcomer_panel(ax, sec: dict) -> None:
+    rows = [r for r in sec["rows"] if r.get("kind") == "progress"
+            and r.get("actual_left_s") is not None]
+    if not rows:
+        ax.text(0.5, 0.5, "no ETA line with an end", ha="center", va="center",
+                transform=ax.transAxes)
+        return
+    t = [r["t_s"] for r in rows]
+    actual = [r["actual_left_s"] for r in rows]
+    ax.fill_between(t, [0.8 * a for a in actual], [1.2 * a for a in actual], color="C0",
+                    alpha=0.15, label="actual +- 20 %")
+    ax.plot(t, actual, "-", color="C0", label="time the bar then took")
+    ax.plot(t, [r["eta_s"] for r in rows], "o--", color="C1", label="ETA printed")
+    wall = (sec.get("summary") or {}).get("wall_s")
+    title = f"wall {wall:.0f} s" if wall else ""
+    ax.axvline(600, color="0.6", lw=1, label="600 s" + (f" ({title})" if title else ""))
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("s since the training started")
+    ax.set_ylabel("s left")
+    ax.legend(fontsize=8)
+
+
 PANELS = (("physics", "1. physics throughput", physics_panel),
           ("updates", "2. ensemble update cost", updates_panel),
           ("time_to_target", "3. time to target", time_to_target_panel),
           ("peer", "4. ours vs brax's SAC", peer_panel),
-          ("memory", "5. device memory of a training", memory_panel))
+          ("memory", "5. device memory of a training", memory_panel),
+          ("newcomer", "7. make train on the CPU: ETA", newcomer_panel))
 
 
 def bench_figure(doc: dict):
     """The figure of a bench.json document (a dict)."""
-    fig, axes = _figure(2, 3, (15, 8.5))
+    fig, axes = _figure(2, 4, (20, 8.5))
     sections = doc.get("sections") or {}
     for ax, (name, title, draw) in zip(list(axes.flat)[:len(PANELS)], PANELS, strict=True):
         sec = sections.get(name)
@@ -134,8 +159,9 @@ def bench_figure(doc: dict):
             _missing(ax, sec)
     env = doc.get("environment") or {}
     cards = sorted({s.get("card") for s in sections.values() if s.get("card")})
-    axes.flat[-1].axis("off")
-    axes.flat[-1].text(0, 0.9, "\n".join([
+    for ax in list(axes.flat)[len(PANELS):]:
+        ax.axis("off")
+    axes.flat[len(PANELS)].text(0, 0.9, "\n".join([
         "hlmc bench" + (" (--quick: the numbers mean nothing)" if doc.get("quick") else ""),
         f"cards: {', '.join(cards) or env.get('card')}",
         f"latest commit: {str(env.get('git_commit'))[:10]}",

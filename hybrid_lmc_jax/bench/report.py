@@ -1,6 +1,7 @@
-"""The bench's report: the performance targets (:func:`evaluate_targets`), ``bench.md``
-(:func:`render_md`, one table a section, the ``## Changes`` section kept verbatim) and the
-end-of-run summary lines; ``bench.png`` is :mod:`hybrid_lmc_jax.bench.plots`."""
+"""The bench's report: ``bench.md`` (:func:`render_md`: the targets table of
+:mod:`hybrid_lmc_jax.bench.targets`, one table a section, the ``## Changes`` section kept
+verbatim) and the end-of-run summary lines; ``bench.png`` is
+:mod:`hybrid_lmc_jax.bench.plots`."""
 
 from __future__ import annotations
 
@@ -8,84 +9,17 @@ import math
 import re
 
 from hybrid_lmc_jax.bench.plan import SECTIONS
+from hybrid_lmc_jax.bench.targets import evaluate_targets, result_word
 from hybrid_lmc_jax.bench.timing import err
 from hybrid_lmc_jax.training.memory import format_bytes
+
+__all__ = ["CHANGES_DEFAULT", "CHANGES_HEADING", "evaluate_targets", "read_changes",
+           "render_md", "summary_lines"]
 
 CHANGES_HEADING = "## Changes"
 CHANGES_DEFAULT = (
     "Record optimizations here: what changed, the numbers before and after, the card and "
     "the commit. `hlmc bench` keeps this section verbatim when it rewrites this file.\n")
-
-
-def _row(section: dict | None, **match) -> dict | None:
-    if not section:
-        return None
-    for r in section.get("rows", []):
-        if all(r.get(k) == v for k, v in match.items()) and r.get("status", "ok") == "ok":
-            return r
-    return None
-
-
-def evaluate_targets(sections: dict) -> list[dict]:
-    """The performance issue's four targets with PASS (True) / MISS (False) / None
-    (not measured) and a note saying by how much."""
-    out = []
-    phys = sections.get("physics") or {}
-    ratio = (phys.get("summary") or {}).get("env_over_reference", {}).get("16384")
-    t = {"name": "env >= 65% of the bare reference at 16,384 envs", "goal": 0.65,
-         "value": ratio, "pass": None}
-    if ratio is None:
-        t["note"] = "not measured at 16,384 envs"
-    else:
-        t["pass"] = ratio >= 0.65
-        t["note"] = f"env/reference {ratio:.2f} ({ratio / 0.65 - 1:+.0%} vs the goal)"
-    out.append(t)
-
-    upd = sections.get("updates") or {}
-    a, b = _row(upd, members=1, batch=256), _row(upd, members=10, batch=256)
-    t = {"name": "M=10 <= 1.5x M=1 per update at batch 256", "goal": 1.5, "value": None,
-         "pass": None}
-    if a and b:
-        r = b["s_per_update"] / a["s_per_update"]
-        t.update(value=r, note=f"cost ratio {r:.2f} ({1.5 / r - 1:+.0%} headroom vs the goal)")
-        t["pass"] = r <= 1.5
-    else:
-        t["note"] = "not measured (needs M=1 and M=10 at batch 256)"
-    out.append(t)
-
-    ttt = (sections.get("time_to_target") or {}).get("summary")
-    t = {"name": "time to target <= 60 s including compilation", "goal": 60.0,
-         "value": None, "pass": None}
-    if ttt:
-        s = ttt.get("seconds_to_target")
-        if s is not None:
-            t.update(value=s, note=f"{s:.1f} s ({'under' if s <= 60 else 'over'} by "
-                                   f"{abs(60.0 - s):.1f} s)")
-            t["pass"] = s <= 60.0
-        else:
-            t["pass"] = False
-            t.update(note=(
-                f"not reached ({ttt.get('stopped')}: {ttt.get('env_steps_run', 0):,} env "
-                f"steps, best rmse_x {_fmt(ttt.get('best_rmse_position'), 4)} vs target "
-                f"{_fmt(ttt.get('target_rmse_position'), 4)})"))
-    else:
-        t["note"] = "not measured"
-    out.append(t)
-
-    peer = (sections.get("peer") or {}).get("summary")
-    t = {"name": "ours >= 2x faster than brax SAC to the same return", "goal": 2.0,
-         "value": None, "pass": None}
-    if peer:
-        r = peer.get("ratio_brax_over_ours")
-        if r is not None:
-            t.update(value=r, note=f"brax/ours {r:.2f}x ({r / 2.0 - 1:+.0%} vs the goal)")
-            t["pass"] = r >= 2.0
-        else:
-            t["note"] = f"not measured: {peer.get('no_ratio_because') or 'no common return'}"
-    else:
-        t["note"] = "not measured"
-    out.append(t)
-    return out
 
 
 def _fmt(x, digits=3) -> str:
@@ -280,8 +214,62 @@ def _md_scaling(s: dict) -> str:
                          "status"], body)
 
 
+def _pct(x) -> str:
+    return "n/a" if x is None else f"{x:+.0%}"
+
+
+def _md_newcomer(s: dict) -> str:
+    su, p = s.get("summary", {}), s.get("params", {})
+    m = p.get("machine") or {}
+    la0, la1 = su.get("load_avg_start"), su.get("load_avg_end")
+    kv = [("command", f"`{' '.join(p.get('command') or [])}` (the Makefile: "
+                      f"`{p.get('makefile')}`), JAX_PLATFORMS={p.get('jax_platforms')}"
+                      + (f", XLA_FLAGS=`{p['xla_flags']}`" if p.get("xla_flags") else "")
+                      + (f", HLMC_XLA_OPTIONS=`{p['trainer_xla_options']}`"
+                         if p.get("trainer_xla_options") else "")
+                      + ("; no compilation cache (JAX_COMPILATION_CACHE_DIR dropped)"
+                         if p.get("compilation_cache_dropped") else "")),
+          ("machine", f"{m.get('cpu_model')}; {m.get('cpus_usable')} usable of "
+                      f"{m.get('cpu_count')} CPUs"),
+          ("load average 1/5/15 min, start -> end",
+           f"{', '.join(map(str, la0 or []))} -> {', '.join(map(str, la1 or []))}"),
+          ("wall clock, start to exit (compilation included)", _fmt(su.get("wall_s"))),
+          ("first progress line (compilation + first chunk) at s",
+           _fmt(su.get("first_progress_s"))),
+          ("bar ended at s", _fmt(su.get("bar_end_s"))),
+          ("after the bar (export, curve, clip) s", _fmt(su.get("after_bar_s"))),
+          ("env steps", f"{_fmt(su.get('env_steps_done'))} of {_fmt(su.get('total_steps'))}"),
+          ("stopped", f"stopped: {su['stopped']}" if su.get("stopped") else
+           f"no (exit code {su.get('returncode')})"),
+          ("ETA error, first line", _pct(su.get("eta_first_error"))),
+          ("ETA error, worst line after the first",
+           f"{_pct(su.get('eta_worst_error'))} at {_fmt(su.get('eta_worst_at_s'))} s "
+           f"({_fmt(su.get('eta_worst_abs_s'))} s off; {su.get('eta_lines')} ETA lines)"),
+          ("policy.npz (best evaluation): rmse_x, fell",
+           f"{_fmt(su.get('policy_rmse_position'), 4)}, {_fmt(su.get('policy_fell'), 2)} "
+           f"(at {_fmt(su.get('policy_env_steps'))} env steps)"),
+          ("final evaluation: rmse_x, fell",
+           f"{_fmt(su.get('policy_final_rmse_position'), 4)}, "
+           f"{_fmt(su.get('policy_final_fell'), 2)}"),
+          ("LQR on the same trials: rmse_x, fell",
+           f"{_fmt(su.get('lqr_rmse_position'), 4)}, {_fmt(su.get('lqr_fell'), 2)}"
+           + (f" ({su['lqr_error']})" if su.get("lqr_error") else ""))]
+    txt = _table(["", ""], [[a, b] for a, b in kv])
+    prog = [r for r in s.get("rows", []) if r.get("kind") == "progress"]
+    if prog:
+        body = [[str(r.get("line")), _fmt(r.get("t_s")), _fmt(r.get("steps")),
+                 _fmt(r.get("rate")), _fmt(r.get("eta_s")), _fmt(r.get("actual_left_s")),
+                 _pct(r.get("eta_error"))] for r in _thin(prog)]
+        txt += ("\n\nThe progress lines (every one, or an even subsample): the ETA printed "
+                "against the time the bar then took to its end.\n\n"
+                + _table(["line", "at s", "env steps", "steps/s", "ETA s", "actual s",
+                          "error"], body))
+    return txt
+
+
 _MD = {"physics": _md_physics, "updates": _md_updates, "time_to_target": _md_ttt,
-       "peer": _md_peer, "memory": _md_memory, "scaling": _md_scaling}
+       "peer": _md_peer, "memory": _md_memory, "scaling": _md_scaling,
+       "newcomer": _md_newcomer}
 
 
 def _cards_line(doc: dict) -> list[str]:
@@ -317,9 +305,13 @@ def render_md(doc: dict, changes: str) -> str:
              *_cards_line(doc),
              "", "Written by `hlmc bench` (`hybrid_lmc_jax/bench/`; its docstrings say how "
              "every number is measured).", "", "## Targets", ""]
-    trows = [[t["name"], "PASS" if t["pass"] else "MISS" if t["pass"] is False else "n/a",
-              t.get("note", "")] for t in doc.get("targets", [])]
-    lines += [_table(["target", "result", "by how much"], trows), ""]
+    trows = [[t.get("id", ""), t["name"], result_word(t), t.get("figure", "n/a"),
+              t.get("note", ""), t.get("source", "")] for t in doc.get("targets", [])]
+    lines += ["Goals: issue 28's five (speed; goal 5 in three rows), issue 25's item 5 and "
+              "the earlier env-throughput target. Each figure is from the section or the "
+              "file named as its source, with that card, commit and date.", "",
+              _table(["goal", "target", "result", "figure", "by how much", "source"], trows),
+              ""]
     for n, (name, title) in SECTIONS.items():
         s = (doc.get("sections") or {}).get(name)
         lines += [f"## {n}. {title}", ""]
@@ -380,6 +372,12 @@ def summary_lines(doc: dict) -> list[str]:
                    f"{_fmt(g(name, 'seconds_to_target'))}")
         elif name == "peer":
             key = f"brax/ours {_fmt(g(name, 'ratio_brax_over_ours'))}"
+        elif name == "newcomer":
+            key = (f"{_fmt(g(name, 'wall_s'))} s on {g(name, 'cpus_usable')} CPU(s)"
+                   + (f", stopped: {g(name, 'stopped')}" if g(name, "stopped") else "")
+                   + f"; policy rmse_x {_fmt(g(name, 'policy_rmse_position'), 4)} vs LQR "
+                   f"{_fmt(g(name, 'lqr_rmse_position'), 4)}; worst ETA error "
+                   f"{_pct(g(name, 'eta_worst_error'))}")
         elif name == "scaling":
             key = f"efficiency on {g(name, 'devices')} devices: " + ", ".join(
                 f"{k} {_fmt(v, 3)}" for k, v in (g(name, "efficiency_at_max") or {}).items())
@@ -391,5 +389,5 @@ def summary_lines(doc: dict) -> list[str]:
         lines.append(f"{n} {name:<15} {st:<24} {key}")
     for t in doc.get("targets", []):
         res = "PASS" if t["pass"] else "MISS" if t["pass"] is False else "n/a "
-        lines.append(f"target {res}  {t['name']}: {t.get('note', '')}")
+        lines.append(f"target {res}  {t.get('id', '')} {t['name']}: {t.get('note', '')}")
     return lines

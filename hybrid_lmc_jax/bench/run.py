@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from hybrid_lmc_jax.bench.memory import device_info_subprocess, section_memory
+from hybrid_lmc_jax.bench.newcomer import section_newcomer
 from hybrid_lmc_jax.bench.peer import section_peer
 from hybrid_lmc_jax.bench.physics import section_physics
 from hybrid_lmc_jax.bench.plan import (
@@ -25,6 +26,7 @@ from hybrid_lmc_jax.bench.plan import (
 )
 from hybrid_lmc_jax.bench.report import evaluate_targets, read_changes, render_md, summary_lines
 from hybrid_lmc_jax.bench.scaling import section_scaling
+from hybrid_lmc_jax.bench.targets import result_files
 from hybrid_lmc_jax.bench.time_to_target import section_time_to_target
 from hybrid_lmc_jax.bench.timing import Budget, err, log
 from hybrid_lmc_jax.bench.updates import section_updates
@@ -34,7 +36,7 @@ from hybrid_lmc_jax.provenance import device_info, environment_record, now_iso
 _RUNNERS: dict[str, Callable[[Plan, Budget], dict]] = {
     "physics": section_physics, "updates": section_updates,
     "time_to_target": section_time_to_target, "peer": section_peer, "memory": section_memory,
-    "scaling": section_scaling}
+    "scaling": section_scaling, "newcomer": section_newcomer}
 
 
 def _load_previous(path: str) -> dict:
@@ -59,7 +61,7 @@ def carried_sections(prev: dict, quick: bool, run_now) -> dict:
 
 def _write(doc: dict, out: str, changes: str) -> None:
     os.makedirs(out, exist_ok=True)
-    doc["targets"] = evaluate_targets(doc["sections"])
+    doc["targets"] = evaluate_targets(doc["sections"], result_files())
     clean = clean_json(doc)
     atomic_write_text(os.path.join(out, "bench.json"),
                       json.dumps(clean, indent=1, allow_nan=False) + "\n")
