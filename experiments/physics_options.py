@@ -49,6 +49,7 @@ import common as C  # noqa: E402
 from update_profile import hlo_counts, write_profile  # noqa: E402
 
 from hybrid_lmc_jax.robot import SimOptions  # noqa: E402
+from hybrid_lmc_jax.robot.engine_check import c_rollout, fixed_controls, mjx_rollout  # noqa: E402
 
 # name: (SimOptions fields changed from the default, what it is)
 CANDIDATES: dict[str, tuple[dict, str]] = {
@@ -130,55 +131,6 @@ def verdict(row: dict) -> dict:
 
 
 # ------------------------------------------------------------------------------ engine
-def _fixed_controls(robot, n_steps: int):
-    """tests/test_robot.py's open-loop controls (wheels, and legs that move the hip)."""
-    import numpy as np
-
-    m = robot.mj_model
-    t = np.arange(n_steps) * m.opt.timestep
-    c = np.zeros((n_steps, m.nu))
-    c[:, robot.idx.act_wheel_l] = 0.3 * np.sin(6 * t)
-    c[:, robot.idx.act_wheel_r] = 0.3 * np.sin(6 * t) + 0.1 * np.cos(4 * t)
-    legs = ([39.7 + 5 * np.sin(10 * t)] if robot.plant == "wip"
-            else [0.1 * np.sin(5 * t), -0.05 * np.sin(5 * t)])
-    for a, v in zip(robot.idx.act_legs, legs, strict=True):
-        c[:, a] = v
-    return c
-
-
-def _c_rollout(m, qpos0, ctrl):
-    import mujoco
-    import numpy as np
-
-    d = mujoco.MjData(m)
-    d.qpos[:] = qpos0
-    mujoco.mj_forward(m, d)
-    out = []
-    for c in ctrl:
-        d.ctrl[:] = c
-        mujoco.mj_step(m, d)
-        out.append(np.array(d.qpos))
-    return np.array(out)
-
-
-def _mjx_rollout(robot, qpos0, ctrl):
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-    from mujoco import mjx
-
-    mx = mjx.put_model(robot.mj_model)
-    d = mjx.make_data(mx)
-    d = mjx.forward(mx, d.replace(qpos=jnp.asarray(qpos0, d.qpos.dtype)))
-
-    def body(dd, c):
-        dd = mjx.step(mx, dd.replace(ctrl=c.astype(dd.ctrl.dtype)))
-        return dd, dd.qpos
-
-    _, out = jax.jit(lambda dd, cs: jax.lax.scan(body, dd, cs))(d, jnp.asarray(ctrl))
-    return np.asarray(out, np.float64)
-
-
 def engine_errors(names: list[str], seconds: float) -> dict:
     """{name: {"vs_c_same", "vs_c_default"}}: the largest |qpos| difference of MJX with the
     candidate's options from MuJoCo's C engine with the same options and with today's
@@ -190,14 +142,15 @@ def engine_errors(names: list[str], seconds: float) -> dict:
     base = Satyrr(SimOptions())
     n0 = int(round(seconds / base.mj_model.opt.timestep))
     qpos0 = np.asarray(base.init_qpos(pitch=0.02), np.float64)
-    ref = _c_rollout(base.mj_model, qpos0, _fixed_controls(base, n0))
+    nq = base.mj_model.nq
+    ref = c_rollout(base.mj_model, qpos0, fixed_controls(base, n0))[:, :nq]
     out = {}
     for name in names:
         robot = Satyrr(sim_of(name))
         n = int(round(seconds / robot.mj_model.opt.timestep))
-        ctrl = _fixed_controls(robot, n)
-        mjx_q = _mjx_rollout(robot, qpos0, ctrl)
-        same = np.max(np.abs(mjx_q - _c_rollout(robot.mj_model, qpos0, ctrl)))
+        ctrl = fixed_controls(robot, n)
+        mjx_q = mjx_rollout(robot.mj_model, qpos0, ctrl)[:, :nq]
+        same = np.max(np.abs(mjx_q - c_rollout(robot.mj_model, qpos0, ctrl)[:, :nq]))
         every = n0 // n if n0 % n == 0 else None  # the default's steps at this one's times
         far = (np.max(np.abs(mjx_q - ref[every - 1::every])) if every else
                np.max(np.abs(mjx_q[-1] - ref[-1])))

@@ -19,6 +19,7 @@ from hybrid_lmc_jax.envs.dynamics import control_step
 from hybrid_lmc_jax.robot import PLANTS, PhysicalParams, default_robot, get_case, mjx, stack_params
 from hybrid_lmc_jax.robot import params as P
 from hybrid_lmc_jax.robot import satyrr as S
+from hybrid_lmc_jax.robot.engine_check import c_rollout, fixed_controls, mjx_rollout
 from hybrid_lmc_jax.robot.model import leg_targets, measure_arrays, quat_to_rpy
 
 ROBOTS = {p: default_robot(p) for p in PLANTS}
@@ -203,50 +204,13 @@ def test_leg_targets_put_the_hip_at_height_with_the_torso_on_the_line(dh):
     assert meas.height == pytest.approx(dh, abs=1e-9)
 
 
-def _mujoco_rollout(m, qpos0, ctrl):
-    d = mujoco.MjData(m)
-    d.qpos[:] = qpos0
-    mujoco.mj_forward(m, d)
-    out = []
-    for c in ctrl:
-        d.ctrl[:] = c
-        mujoco.mj_step(m, d)
-        out.append(np.concatenate([d.qpos, d.qvel]))
-    return np.array(out)
-
-
-def _fixed_controls(robot):
-    m = robot.mj_model
-    t = np.arange(300) * m.opt.timestep  # 0.6 s: open loop, the robot leans to ~0.8 rad
-    left, right = 0.3 * np.sin(6 * t), 0.3 * np.sin(6 * t) + 0.1 * np.cos(4 * t)
-    if robot.plant == "wip":  # the slide's force, about the torso's weight
-        legs = [39.7 + 5 * np.sin(10 * t)]
-    else:  # knee / hip targets that move the hip
-        legs = [0.1 * np.sin(5 * t), -0.05 * np.sin(5 * t)]
-    c = np.zeros((len(t), m.nu))
-    c[:, robot.idx.act_wheel_l], c[:, robot.idx.act_wheel_r] = left, right
-    for a, v in zip(robot.idx.act_legs, legs, strict=True):
-        c[:, a] = v
-    return c
-
-
 def mjx_vs_mujoco_error(plant: str = "satyrr"):
     """Max |qpos, qvel| difference between MJX and mj_step over 0.6 s of fixed controls."""
     robot = ROBOTS[plant]
     m = robot.mj_model
-    ctrl = _fixed_controls(robot)
+    ctrl = fixed_controls(robot)
     qpos0 = np.asarray(robot.init_qpos(pitch=0.02), dtype=np.float64)
-    ref = _mujoco_rollout(m, qpos0, ctrl)
-    mx = mjx.put_model(m)
-    d = mjx.make_data(mx)
-    d = mjx.forward(mx, d.replace(qpos=jnp.asarray(qpos0, d.qpos.dtype)))
-
-    def body(dd, c):
-        dd = mjx.step(mx, dd.replace(ctrl=c.astype(dd.ctrl.dtype)))
-        return dd, jnp.concatenate([dd.qpos, dd.qvel])
-
-    _, out = jax.jit(lambda dd, cs: jax.lax.scan(body, dd, cs))(d, jnp.asarray(ctrl))
-    err = np.abs(np.asarray(out, np.float64) - ref)
+    err = np.abs(mjx_rollout(m, qpos0, ctrl) - c_rollout(m, qpos0, ctrl))
     nq = m.nq
     return float(err[:, :nq].max()), float(err[:, nq:].max())
 
