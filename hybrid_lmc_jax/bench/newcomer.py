@@ -109,7 +109,8 @@ def eta_errors(stamped: list[tuple[float, str]]) -> dict:
             continue
         actual = None if end is None else end - t
         err = (p["eta_s"] / actual - 1.0) if actual is not None and actual > 0 else None
-        rows.append({"line": i + 1, "t_s": t, "steps": p["steps"], "total": p["total"],
+        rows.append({"line": i + 1, "t_s": t, "steps": int(p["steps"]),
+                     "total": int(p["total"]),
                      "rate": p["rate"], "eta_s": p["eta_s"], "actual_left_s": actual,
                      "eta_error": err})
     first = rows[0]["eta_error"] if rows else None

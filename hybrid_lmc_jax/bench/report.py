@@ -214,6 +214,11 @@ def _md_scaling(s: dict) -> str:
                          "status"], body)
 
 
+def _secs(x) -> str:
+    """Seconds: whole ones from 100 s on (1,368, not 1.37e+03)."""
+    return "n/a" if x is None else f"{x:,.0f}" if abs(x) >= 100 else _fmt(x)
+
+
 def _pct(x) -> str:
     return "n/a" if x is None else f"{x:+.0%}"
 
@@ -233,18 +238,18 @@ def _md_newcomer(s: dict) -> str:
                       f"{m.get('cpu_count')} CPUs"),
           ("load average 1/5/15 min, start -> end",
            f"{', '.join(map(str, la0 or []))} -> {', '.join(map(str, la1 or []))}"),
-          ("wall clock, start to exit (compilation included)", _fmt(su.get("wall_s"))),
+          ("wall clock, start to exit (compilation included)", _secs(su.get("wall_s"))),
           ("first progress line (compilation + first chunk) at s",
-           _fmt(su.get("first_progress_s"))),
-          ("bar ended at s", _fmt(su.get("bar_end_s"))),
-          ("after the bar (export, curve, clip) s", _fmt(su.get("after_bar_s"))),
+           _secs(su.get("first_progress_s"))),
+          ("bar ended at s", _secs(su.get("bar_end_s"))),
+          ("after the bar (export, curve, clip) s", _secs(su.get("after_bar_s"))),
           ("env steps", f"{_fmt(su.get('env_steps_done'))} of {_fmt(su.get('total_steps'))}"),
           ("stopped", f"stopped: {su['stopped']}" if su.get("stopped") else
            f"no (exit code {su.get('returncode')})"),
           ("ETA error, first line", _pct(su.get("eta_first_error"))),
           ("ETA error, worst line after the first",
-           f"{_pct(su.get('eta_worst_error'))} at {_fmt(su.get('eta_worst_at_s'))} s "
-           f"({_fmt(su.get('eta_worst_abs_s'))} s off; {su.get('eta_lines')} ETA lines)"),
+           f"{_pct(su.get('eta_worst_error'))} at {_secs(su.get('eta_worst_at_s'))} s "
+           f"({_secs(su.get('eta_worst_abs_s'))} s off; {su.get('eta_lines')} ETA lines)"),
           ("policy.npz (best evaluation): rmse_x, fell",
            f"{_fmt(su.get('policy_rmse_position'), 4)}, {_fmt(su.get('policy_fell'), 2)} "
            f"(at {_fmt(su.get('policy_env_steps'))} env steps)"),
@@ -257,8 +262,9 @@ def _md_newcomer(s: dict) -> str:
     txt = _table(["", ""], [[a, b] for a, b in kv])
     prog = [r for r in s.get("rows", []) if r.get("kind") == "progress"]
     if prog:
-        body = [[str(r.get("line")), _fmt(r.get("t_s")), _fmt(r.get("steps")),
-                 _fmt(r.get("rate")), _fmt(r.get("eta_s")), _fmt(r.get("actual_left_s")),
+        body = [[str(r.get("line")), _secs(r.get("t_s")),
+                 _fmt(None if r.get("steps") is None else int(r["steps"])),
+                 _fmt(r.get("rate")), _secs(r.get("eta_s")), _secs(r.get("actual_left_s")),
                  _pct(r.get("eta_error"))] for r in _thin(prog)]
         txt += ("\n\nThe progress lines (every one, or an even subsample): the ETA printed "
                 "against the time the bar then took to its end.\n\n"
@@ -373,7 +379,7 @@ def summary_lines(doc: dict) -> list[str]:
         elif name == "peer":
             key = f"brax/ours {_fmt(g(name, 'ratio_brax_over_ours'))}"
         elif name == "newcomer":
-            key = (f"{_fmt(g(name, 'wall_s'))} s on {g(name, 'cpus_usable')} CPU(s)"
+            key = (f"{_secs(g(name, 'wall_s'))} s on {g(name, 'cpus_usable')} CPU(s)"
                    + (f", stopped: {g(name, 'stopped')}" if g(name, "stopped") else "")
                    + f"; policy rmse_x {_fmt(g(name, 'policy_rmse_position'), 4)} vs LQR "
                    f"{_fmt(g(name, 'lqr_rmse_position'), 4)}; worst ETA error "

@@ -270,8 +270,9 @@ def newcomer_targets(sections: dict) -> list[dict]:
         beat.update(value=r, figure=f"{pol:.4f} vs {lqr:.4f} m")
         beat["pass"] = pol < lqr and not fell
         fin = su.get("policy_final_rmse_position")
-        beat["note"] = (f"policy.npz (best evaluation, {_fmt(su.get('policy_env_steps'))} env "
-                        f"steps) {r:.2f}x the LQR's position RMSE"
+        beat["note"] = (f"policy.npz (the best evaluation, selected on these same trials, at "
+                        f"{_fmt(su.get('policy_env_steps'))} env steps) {r:.2f}x the LQR's "
+                        f"position RMSE"
                         + (f", fell {fell:.2f}" if fell else "")
                         + (f"; the final evaluation {fin:.4f} m ({fin / lqr:.2f}x)"
                            if fin is not None else ""))
