@@ -164,10 +164,7 @@ def peer_target(sections: dict) -> dict:
     if r is None:
         t["note"] = f"not measured: {peer.get('no_ratio_because') or 'no common return'}"
         return t
-    t.update(value=r, figure=f"{r:.2f}x")
-    t["pass"] = r >= PEER_GOAL
-    t["note"] = f"brax/ours {r:.2f}x ({r / PEER_GOAL - 1:+.0%} vs the goal)"
-    return t
+    return _at_least(t, r, PEER_GOAL, f"{r:.2f}x", "brax/ours")
 
 
 def env_target(sections: dict) -> dict:
@@ -179,9 +176,13 @@ def env_target(sections: dict) -> dict:
     if ratio is None:
         t["note"] = "not measured at 16,384 envs"
         return t
-    t.update(value=ratio, figure=f"{ratio:.2f}")
-    t["pass"] = ratio >= ENV_GOAL
-    t["note"] = f"env/reference {ratio:.2f} ({ratio / ENV_GOAL - 1:+.0%} vs the goal)"
+    return _at_least(t, ratio, ENV_GOAL, f"{ratio:.2f}", "env/reference")
+
+
+def _at_least(t: dict, value: float, goal: float, figure: str, what: str) -> dict:
+    """Row ``t`` of a goal ``value >= goal``: its figure, PASS / MISS and by how much."""
+    t.update(value=value, figure=figure, **{"pass": value >= goal})
+    t["note"] = f"{what} {figure} ({value / goal - 1:+.0%} vs the goal)"
     return t
 
 
