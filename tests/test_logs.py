@@ -91,7 +91,7 @@ def test_progress_of_a_resumed_run_counts_only_its_own_steps_in_the_rate(monkeyp
     t0 = p._t0
     p.update(100)
     line = p.summary(now=t0 + 10.0)  # 100 steps in 10 s, not 700
-    assert line.startswith("train: 700/1k steps (70%) 10 steps/s eta 30.0s"), line
+    assert line.startswith("train: 700/1k steps (70%) 10 steps/s eta ?"), line
 
 
 def test_progress_rate_and_eta_leave_out_the_time_before_the_first_update(monkeypatch):
@@ -102,7 +102,7 @@ def test_progress_rate_and_eta_leave_out_the_time_before_the_first_update(monkey
     monkeypatch.setattr(logs_mod.time, "monotonic", lambda: next(clock))
     p = Progress(1_000, desc="train", interval=3600.0, file=io.StringIO())
     p.update(100)  # at 160: one chunk of 100 steps, with the compilation in it
-    assert p.summary(now=160.0).startswith("train: 100/1k steps (10%) 1.67 steps/s eta 540.0s")
+    assert p.summary(now=160.0).startswith("train: 100/1k steps (10%) 1.67 steps/s eta ?")
     p.update(100)  # at 170: the second chunk took 10 s
     line = p.summary(now=170.0)
     assert line.startswith("train: 200/1k steps (20%) 10 steps/s eta 80.0s"), line

@@ -34,6 +34,18 @@ def test_progress_lines_are_parsed_and_others_are_not():
                   "wrote runs/default/learning_curve.png", "", "hybrid_lmc: 16k steps"):
         assert N.parse_progress_line(other) is None
     assert N.si_number("2.5G") == 2.5e9 and N.si_number("7") == 7.0
+    q = N.parse_progress_line("hybrid_lmc: 4k/100k steps (4%) 43.1 steps/s eta ? | ret=1")
+    assert q["eta_s"] is None and q["took_s"] is None and q["steps"] == 4_000.0
+
+
+def test_a_first_line_without_an_eta_leaves_the_first_error_empty_and_counts_the_rest():
+    e = N.eta_errors([(100.0, "hybrid_lmc: 4k/100k steps (4%) 40 steps/s eta ? | ret=1"),
+                      (150.0, _line("8k", "100k", 80, eta=1150.0)),
+                      (400.0, _line("28k", "100k", 80, eta=900.0)),
+                      (1100.0, _line("100k", "100k", 80, took=1099.0))])
+    assert e["lines"] == 4 and [r["line"] for r in e["rows"]] == [2, 3]
+    assert e["first_error"] is None
+    assert e["worst_error"] == pytest.approx(900.0 / 700.0 - 1)  # lines 2 and 3 both count
 
 
 def _line(steps, total, rate, eta=None, took=None):

@@ -63,7 +63,7 @@ GRACE_S = (120.0, 30.0)  # after SIGINT, then after SIGTERM, before the next sig
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?[kMG]?"
 PROGRESS_LINE = re.compile(
     rf"^(?P<desc>[\w.\-]+): (?P<steps>{_NUM})/(?P<total>{_NUM}) steps \((?P<pct>\d+)%\) "
-    rf"(?P<rate>{_NUM}) steps/s (?:eta (?P<eta>{_NUM})s|took (?P<took>{_NUM})s)")
+    rf"(?P<rate>{_NUM}) steps/s (?:eta (?:(?P<eta>{_NUM})s|\?)|took (?P<took>{_NUM})s)")
 _SCALE = {"k": 1e3, "M": 1e6, "G": 1e9}
 
 
@@ -78,7 +78,8 @@ def si_number(text: str) -> float:
 
 def parse_progress_line(line: str) -> dict | None:
     """The numbers of one non-TTY progress line, or None for any other line: ``steps``,
-    ``total``, ``pct``, ``rate`` (steps/s), ``eta_s`` (None on the final line) and
+    ``total``, ``pct``, ``rate`` (steps/s), ``eta_s`` (None on the final line and on a
+    line that says ``eta ?``: the first, whose rate still holds the compilation) and
     ``took_s`` (the final line's, else None)."""
     m = PROGRESS_LINE.match(line.strip())
     if not m:
@@ -113,8 +114,8 @@ def eta_errors(stamped: list[tuple[float, str]]) -> dict:
                      "total": int(p["total"]),
                      "rate": p["rate"], "eta_s": p["eta_s"], "actual_left_s": actual,
                      "eta_error": err})
-    first = rows[0]["eta_error"] if rows else None
-    later = [r for r in rows[1:] if r["eta_error"] is not None]
+    first = rows[0]["eta_error"] if rows and rows[0]["line"] == 1 else None
+    later = [r for r in rows if r["line"] > 1 and r["eta_error"] is not None]
     worst = max(later, key=lambda r: abs(r["eta_error"]), default=None)
     return {"rows": rows, "bar_end_s": end, "lines": len(parsed),
             "first_error": first, "worst_error": None if worst is None else worst["eta_error"],

@@ -285,10 +285,11 @@ def newcomer_targets(sections: dict) -> list[dict]:
     else:
         eta.update(value=abs(worst), figure=f"{worst:+.0%}")
         eta["pass"] = abs(worst) <= ETA_GOAL
-        eta["note"] = (f"worst over {su.get('eta_lines', 0) - 1} lines after the first "
+        later = su.get("eta_lines", 0) - (first is not None)  # the first may print 'eta ?'
+        eta["note"] = (f"worst over {later} lines after the first "
                        f"{worst:+.0%} (at {_fmt(su.get('eta_worst_at_s'))} s, "
                        f"{_fmt(su.get('eta_worst_abs_s'))} s off); the first line "
-                       + (f"{first:+.0%}" if first is not None else "n/a"))
+                       + (f"{first:+.0%}" if first is not None else "without an ETA"))
     return [wall, beat, eta]
 
 

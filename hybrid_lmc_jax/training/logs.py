@@ -183,7 +183,8 @@ class Progress:
     ``ret=..., rmse=..., alpha=..., var_pi=..., var_h=..., devices="1xH100"``); steps/s
     and the ETA are computed here, from the first update on once there is a second (the
     first update comes after the first chunk, which carries the compilation: counting it
-    would put the ETA of a CPU run far too high for most of the run). `disable=None` turns the bar off when `file` (default
+    would put the ETA of a CPU run far too high for most of the run; until the second,
+    the line says ``eta ?``). `disable=None` turns the bar off when `file` (default
     stdout) is not a TTY or ``CI`` is true; then a line like
     ``train: 1.02M/5M steps (20%) 512k steps/s eta 7.8s | ret=12.3 rmse=0.041`` is printed
     on the first update, at most every `interval` seconds after, and on :meth:`close`.
@@ -242,11 +243,16 @@ class Progress:
         now = time.monotonic() if now is None else now
         elapsed = max(now - self._t0, 1e-9)
         rate = (self.steps - self.initial) / elapsed  # steps of this process, not resumed ones
-        if self._first is not None and self.steps > self._first[1] and now > self._first[0]:
+        settled = (self._first is not None and self.steps > self._first[1]
+                   and now > self._first[0])
+        if settled:
             rate = (self.steps - self._first[1]) / (now - self._first[0])  # compile left out
         pct = 100.0 * self.steps / self.total if self.total else 100.0
         left = max(self.total - self.steps, 0)
-        eta = f"eta {left / rate:.1f}s" if rate > 0 and left else f"took {elapsed:.1f}s"
+        if not left or rate <= 0:
+            eta = f"took {elapsed:.1f}s"
+        else:  # before a second update the rate holds the compilation: no ETA from it
+            eta = f"eta {left / rate:.1f}s" if settled else "eta ?"
         head = (
             f"{self.desc}: {_si(self.steps)}/{_si(self.total)} steps ({pct:.0f}%) "
             f"{_si(rate)} steps/s {eta}"
