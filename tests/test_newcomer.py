@@ -6,6 +6,7 @@ real section (10-30 minutes of training) never runs here."""
 import json
 import os
 import re
+import signal
 import sys
 import textwrap
 
@@ -81,6 +82,27 @@ def test_eta_errors_against_the_time_the_bar_then_took():
     assert cut["bar_end_s"] is None and cut["worst_error"] is None
     assert all(r["eta_error"] is None for r in cut["rows"])
     assert N.eta_errors([])["rows"] == []
+
+
+def test_a_spent_budget_stops_the_child_with_sigint_even_where_sigint_is_ignored():
+    """As in a pytest-xdist worker or a background job of a script: the parent ignores
+    SIGINT, and the child must still get its KeyboardInterrupt."""
+    code = textwrap.dedent("""
+        import sys, time
+        print("t: 1k/10k steps (10%) 5 steps/s eta 1800.0s", flush=True)
+        try:
+            time.sleep(60)
+        except KeyboardInterrupt:
+            print("interrupted cleanly", flush=True)
+            sys.exit(130)
+    """)
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        res = N.run_child([sys.executable, "-c", code], Budget(3.0))
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert res["stopped"] == "budget" and res["returncode"] == 130
+    assert res["wall_s"] < 30.0 and "interrupted cleanly" in [t for _, t in res["lines"]]
 
 
 def test_a_spent_budget_stops_the_child_with_sigint():

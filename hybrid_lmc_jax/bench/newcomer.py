@@ -155,6 +155,14 @@ def train_command(out_dir: str, quick: bool) -> list[str]:
     return [sys.executable, "-m", "hybrid_lmc_jax.cli", "train", *args, "--out", out_dir]
 
 
+def _sigint_default() -> None:
+    """In the child before exec: SIGINT back to its default disposition. A process whose
+    SIGINT is ignored (a pytest-xdist worker, a job started with ``&`` by a
+    non-interactive shell) passes that on through exec, and Python then installs no
+    KeyboardInterrupt handler: the training would not see the budget's SIGINT."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def run_child(cmd: list[str], budget: Budget, env: dict | None = None,
               grace: tuple[float, float] = GRACE_S) -> dict:
     """Run ``cmd`` with stdout and stderr on one pipe, each line stamped with the seconds
@@ -163,7 +171,7 @@ def run_child(cmd: list[str], budget: Budget, env: dict | None = None,
     "stopped": None | "budget"}``."""
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            bufsize=1, env=env)
+                            bufsize=1, env=env, preexec_fn=_sigint_default)
     lines: queue.Queue = queue.Queue()
 
     def read():
