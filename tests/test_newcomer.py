@@ -84,39 +84,28 @@ def test_eta_errors_against_the_time_the_bar_then_took():
     assert N.eta_errors([])["rows"] == []
 
 
-def test_a_spent_budget_stops_the_child_with_sigint_even_where_sigint_is_ignored():
-    """As in a pytest-xdist worker or a background job of a script: the parent ignores
-    SIGINT, and the child must still get its KeyboardInterrupt."""
-    code = textwrap.dedent("""
-        import sys, time
-        print("t: 1k/10k steps (10%) 5 steps/s eta 1800.0s", flush=True)
-        try:
-            time.sleep(60)
-        except KeyboardInterrupt:
-            print("interrupted cleanly", flush=True)
-            sys.exit(130)
-    """)
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+_SLEEPER = textwrap.dedent("""
+    import sys, time
+    print("t: 1k/10k steps (10%) 5 steps/s eta 1800.0s", flush=True)
     try:
-        res = N.run_child([sys.executable, "-c", code], Budget(3.0))
+        time.sleep(60)
+    except KeyboardInterrupt:
+        print("interrupted cleanly", flush=True)
+        sys.exit(130)
+""")
+
+
+@pytest.mark.parametrize("parent_sigint", [signal.default_int_handler, signal.SIG_IGN])
+def test_a_spent_budget_stops_the_child_with_sigint(parent_sigint):
+    """Also where the parent ignores SIGINT (a pytest-xdist worker, a background job of a
+    script): the child must still get its KeyboardInterrupt."""
+    old = signal.signal(signal.SIGINT, parent_sigint)
+    try:
+        res = N.run_child([sys.executable, "-c", _SLEEPER], Budget(3.0))
     finally:
         signal.signal(signal.SIGINT, old)
     assert res["stopped"] == "budget" and res["returncode"] == 130
-    assert res["wall_s"] < 30.0 and "interrupted cleanly" in [t for _, t in res["lines"]]
-
-
-def test_a_spent_budget_stops_the_child_with_sigint():
-    code = textwrap.dedent("""
-        import sys, time
-        print("t: 1k/10k steps (10%) 5 steps/s eta 1800.0s", flush=True)
-        try:
-            time.sleep(60)
-        except KeyboardInterrupt:
-            print("interrupted cleanly", flush=True)
-            sys.exit(130)
-    """)
-    res = N.run_child([sys.executable, "-c", code], Budget(3.0))
-    assert res["stopped"] == "budget" and res["returncode"] == 130
+    assert res["wall_s"] < 30.0
     assert [s for _, s in res["lines"]][-1] == "interrupted cleanly"
     assert res["wall_s"] < 30
     done = N.run_child([sys.executable, "-c", "print('x')"], Budget(60.0))
