@@ -226,6 +226,9 @@ def test_fusion_signals_of_a_fused_policy_and_none_without_fusion():
     assert float(got["w"]) == pytest.approx(0.4 / (0.4 + var_pi), rel=1e-5)
     assert float(got["var_members"] + got["var_disagreement"]) == pytest.approx(var_pi,
                                                                                 rel=1e-5)
+    w = 0.4 / (0.4 + var_pi)  # eq. (3)'s mean in its two parts, mu_H = 0.7 / scale 1
+    assert float(got["mu_pi_share"]) == pytest.approx(w * mu.mean(), rel=1e-5)
+    assert float(got["mu_h_share"]) == pytest.approx((1 - w) * 0.7, rel=1e-5)
     for name in ("sac", "sac_lqr", "ddpg", "ddpg_lqr", "lqr"):
         spec = PolicySpec(get_method(name), sac)
         assert fusion_signals(spec)(agent.actor_params, obs, jnp.float32(0.7)) == {}

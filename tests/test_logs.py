@@ -191,7 +191,8 @@ def signal_records(fused=True, learning_from=10_000, hot=False):
                  "eval_reward_improving": 11.0}
             if fused:
                 r.update(eval_w=0.3 + seed * 0.1, eval_var_pi=0.9, eval_var_members=0.8,
-                         eval_var_disagreement=0.1)
+                         eval_var_disagreement=0.1, eval_mu_pi_share=0.2,
+                         eval_mu_h_share=-0.05)
             recs.append(r)
     return recs
 
@@ -206,16 +207,19 @@ def test_learning_signals_panels_and_the_skipped_ones():
     base = [{"eval_reward_in_band": 95.0, "eval_reward_tracking": -0.5}]
     fig = learning_signals_figure(signal_records(), baseline=base)
     titles = _titles(fig)
-    assert len(titles) == 8 and titles[0].startswith("eq. (3)") and titles[1].startswith(
-        "eq. (5)")
-    axes = {t.split(":")[0] if t.startswith("eq. (3)") else t: ax
-            for t, ax in zip(titles, fig.axes, strict=False)}
+    assert len(titles) == 9 and titles[0].startswith("eq. (3): w") and titles[1].startswith(
+        "eq. (5)") and titles[2].startswith("eq. (3): \u03bc_\u03c6")
+    axes = dict(zip(titles, fig.axes, strict=False))
+    axes["eq. (3)"] = axes[titles[0]]
     w = axes["eq. (3)"].get_lines()
     assert len(w) == 1 and np.allclose(w[0].get_ydata(), 0.35)  # the mean over 2 seeds
     (alpha,) = [ax for t, ax in axes.items() if t.startswith("temperature")]
     assert np.all(alpha.get_lines()[0].get_xdata() >= 10_000)  # not the warm-up's zeros
     assert alpha.get_yscale() == "linear"  # a calm temperature
     assert axes["eq. (3)"].get_ylim() == (0.0, 1.0)
+    shares = axes[titles[2]].get_lines()  # mu_phi's two parts: solid ensemble, dashed LQR
+    assert [ln.get_linestyle() for ln in shares] == ["-", "--"]
+    assert np.allclose(shares[0].get_ydata(), 0.2) and np.allclose(shares[1].get_ydata(), -0.05)
     hot = learning_signals_figure(signal_records(hot=True))
     assert [ax.get_yscale() for ax in hot.axes if ax.get_title().startswith("temp")] == ["log"]
     in_band = axes["eq. (6) in-band indicator / episode"]

@@ -107,9 +107,10 @@ def _check_best_model(res):
 
 
 SIGNALS = ("eval_w", "eval_var_pi", "eval_var_members", "eval_var_disagreement",
-           "eval_tau_phi_mean", "eval_tau_phi_std", "eval_reward_tracking",
+           "eval_mu_pi_share", "eval_mu_h_share", "eval_tau_phi_mean", "eval_tau_phi_std", "eval_reward_tracking",
            "eval_reward_in_band", "eval_reward_improving")
-FUSION_ONLY = ("eval_w", "eval_var_pi", "eval_var_members", "eval_var_disagreement")
+FUSION_ONLY = ("eval_w", "eval_var_pi", "eval_var_members", "eval_var_disagreement",
+               "eval_mu_pi_share", "eval_mu_h_share")
 
 
 def test_evaluations_log_the_learning_signals(tmp_path, monkeypatch):
@@ -150,7 +151,7 @@ def test_evaluations_log_the_learning_signals(tmp_path, monkeypatch):
                         ys=("eval_return", "eval_rmse_position"), baseline=base)
     assert os.path.getsize(out / "learning_signals.png") > 1000
     titles = [ax.get_title() for ax in learning_signals_figure(recs, baseline=base).axes]
-    assert sum(t.startswith(("eq. (3)", "eq. (5)", "eq. (6)")) for t in titles) == 5
+    assert sum(t.startswith(("eq. (3)", "eq. (5)", "eq. (6)")) for t in titles) == 6
 
 
 def test_eval_summary_learning_signals_by_hand():

@@ -92,26 +92,32 @@ def policy_apply(spec: PolicySpec):
     return apply
 
 
-FUSION_SIGNALS = ("w", "var_pi", "var_members", "var_disagreement")
+FUSION_SIGNALS = ("w", "var_pi", "var_members", "var_disagreement", "mu_pi_share",
+                  "mu_h_share")
 """What :func:`fusion_signals` reports per tick: eq. (3)'s w, eq. (5)'s var_Pi and its
-two terms."""
+two terms, and eq. (3)'s mean mu_phi = w mu_Pi + (1 - w) mu_H split into its two parts
+(pre-tanh policy units): the ensemble's proposal w mu_Pi and the LQR prior's echo
+(1 - w) mu_H. The executed residual is tanh(mu_phi): its mean alone does not say whether
+the members or the prior moved it."""
 
 
 def fusion_signals(spec: PolicySpec):
     """``(params, obs, tau_lqr) -> {name: scalar}`` for one observation: eq. (3)'s ensemble
     weight w = sigma_H^2 / (sigma_H^2 + var_Pi), var_Pi (eq. (5)) and its two terms, the
-    members' mean variance and their disagreement (:func:`fusion.mixture_parts`), averaged
-    over action dimensions. Methods that do not execute eq. (3) (no fusion, or BCF's
+    members' mean variance and their disagreement (:func:`fusion.mixture_parts`), and
+    mu_phi's two parts w mu_Pi and (1 - w) mu_H (:data:`FUSION_SIGNALS`), averaged over
+    action dimensions. Methods that do not execute eq. (3) (no fusion, or BCF's
     ``ensemble_only``) have none of them: the dict is empty."""
     if spec.method.fusion != "fused" or spec.ensemble_only:
         return lambda params, obs, tau_lqr: {}
     actor = _gaussian_actor(spec)
 
     def signals(params, obs, tau_lqr):
-        del tau_lqr  # w does not depend on mu_H
-        _, var_members, disagreement = mixture_parts(*member_moments(actor, params, obs))
+        mu_pi, var_members, disagreement = mixture_parts(*member_moments(actor, params, obs))
         var_pi = jnp.maximum(var_members + disagreement, VAR_EPS)  # as mixture_moments
-        parts = (ensemble_weight(var_pi, spec.sigma_h2), var_pi, var_members, disagreement)
+        w = ensemble_weight(var_pi, spec.sigma_h2)
+        parts = (w, var_pi, var_members, disagreement, w * mu_pi,
+                 (1.0 - w) * prior_mean(spec, tau_lqr))
         return {k: jnp.mean(v) for k, v in zip(FUSION_SIGNALS, parts, strict=True)}
 
     return signals

@@ -65,7 +65,9 @@ def eval_summary(acc, env) -> dict:
     ``_in_band`` / ``_improving``: eq. (6)'s terms per episode, summing to eval_return;
     ``eval_tau_phi_mean`` / ``_std``; fused methods only: ``eval_w``, eq. (3)'s
     sigma_H^2 / (sigma_H^2 + var_Pi), ``eval_var_pi`` = ``eval_var_members`` +
-    ``eval_var_disagreement``, eq. (5)'s two terms; means over the ticks)."""
+    ``eval_var_disagreement``, eq. (5)'s two terms, ``eval_mu_pi_share`` /
+    ``eval_mu_h_share``, eq. (3)'s mean split into w mu_Pi and (1 - w) mu_H; means over
+    the ticks)."""
     tm = finalize(acc, env.episode_steps)
     return {"eval_return": float(np.mean(tm.ret)),
             "eval_rmse_position": float(np.mean(tm.rmse[..., 0])),
