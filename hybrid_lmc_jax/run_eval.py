@@ -140,6 +140,12 @@ def _setups(policies, method, task, episode_time, ensemble_only, plant=None) -> 
     return out
 
 
+def policy_setup(path: str) -> _Setup:
+    """What ``hlmc eval --policy PATH`` evaluates with no other option: the policy on its
+    own plant, task, episode and case (``.cfg``, ``.apply``, ``.params``, ``.stored``)."""
+    return _setups((path,), None, None, None, False)[0]
+
+
 # ----------------------------------------------------------------------------- eval
 
 

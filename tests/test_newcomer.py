@@ -146,6 +146,39 @@ def test_final_and_best_evaluations(tmp_path):
     assert N.evaluations(str(tmp_path / "missing.jsonl")) == []
 
 
+def test_heldout_scores_are_hlmc_evals_fresh_trials_of_the_policy_and_the_lqr(monkeypatch):
+    """policy.npz and the LQR on the same fresh trials (hlmc eval's seed, not the
+    training's evaluation keys), on the policy's own stored case: the wiring, with the
+    rollouts replaced (no compilation here)."""
+    from hybrid_lmc_jax.evaluation import evaluate as E
+    from hybrid_lmc_jax.run_eval import policy_setup
+
+    path = os.path.join(ROOT, "hybrid_lmc_jax", "assets", "pretrained_hybrid_lmc.npz")
+    calls = []
+
+    class Res:
+        def __init__(self, x):
+            self.x = x
+
+        def summary(self, c):
+            assert c == 0
+            return {"rmse": {"position": self.x}, "fell": 1 if self.x > 0.2 else 0}
+
+    def fake(cfg, apply, params, cases, trials, seed):
+        calls.append((cfg, apply, params, cases, trials, seed))
+        return Res(0.1 if len(calls) == 1 else 0.3)
+
+    monkeypatch.setattr(E, "evaluate_policy", fake)
+    got = N.heldout_scores(path, trials=4, seed=11)
+    assert got == {"trials": 4, "seed": 11, "policy_rmse_position": 0.1, "policy_fell": 0.0,
+                   "lqr_rmse_position": 0.3, "lqr_fell": 0.25}
+    s = policy_setup(path)
+    (pc, pa, _, pcases, pt, ps), (lc, la, lp, lcases, lt, ls) = calls
+    assert pa is s.apply and pc == s.cfg and pcases == lcases == [s.stored]
+    assert (pt, ps, lt, ls) == (4, 11, 4, 11)  # the same trials for both
+    assert (lc, la, lp) == E.lqr_setup(s.cfg) and lc.lqr_in_loop and lc.task == s.cfg.task
+
+
 def test_machine_record():
     m = N.machine_record()
     assert m["cpus_usable"] >= 1 and m["cpu_count"] >= m["cpus_usable"]
@@ -165,7 +198,9 @@ def _newcomer(**kw):
           "after_bar_s": 20.0, "cpus_usable": 2, "load_avg_start": [0.3, 0.2, 0.1],
           "load_avg_end": [2.0, 1.5, 1.0], "policy_rmse_position": 0.09, "policy_fell": 0.0,
           "policy_env_steps": 96_000, "policy_final_rmse_position": 0.1,
-          "lqr_rmse_position": 0.11, "eta_lines": 12, "eta_first_error": 1.8,
+          "lqr_rmse_position": 0.11, "heldout_trials": 20, "heldout_seed": 7,
+          "heldout_policy_rmse_position": 0.095, "heldout_policy_fell": 0.0,
+          "heldout_lqr_rmse_position": 0.1, "heldout_lqr_fell": 0.0, "eta_lines": 12, "eta_first_error": 1.8,
           "eta_worst_error": -0.15, "eta_worst_at_s": 480.0, "eta_worst_abs_s": -6.0}
     su.update(kw)
     return {"newcomer": {"summary": su, "card": "cpu", "commit": "abc1234",
@@ -196,13 +231,23 @@ def test_newcomer_targets_pass_miss_and_not_measured():
     assert [t[i]["pass"] for i in ("28.5a", "28.5b", "28.5c")] == [True, True, True]
     assert t["28.5a"]["card"] == "cpu, 2 CPU(s), load 0.3 -> 2"
     assert "bench section 7 newcomer (cpu, commit abc1234, 2026-12-20)" == t["28.5a"]["source"]
-    assert t["28.5b"]["figure"] == "0.0900 vs 0.1100 m" and "-15%" in t["28.5c"]["figure"]
+    # scored on the fresh trials; the training's own (selection) figures only noted
+    assert t["28.5b"]["figure"] == "0.0950 vs 0.1000 m" and "-15%" in t["28.5c"]["figure"]
+    assert "20 fresh trials (hlmc eval --seed 7) 0.95x" in t["28.5b"]["note"]
+    assert "selected on them, at 96,000 env steps) 0.82x, the final 0.91x" in t["28.5b"]["note"]
     assert "+180%" in t["28.5c"]["note"]  # the first line's error is told apart
-    t = _rows(_newcomer(wall_s=1277.0, policy_rmse_position=0.135, eta_worst_error=0.3))
+    t = _rows(_newcomer(wall_s=1277.0, heldout_policy_rmse_position=0.135,
+                        eta_worst_error=0.3))
     assert [t[i]["pass"] for i in ("28.5a", "28.5b", "28.5c")] == [False, False, False]
     assert "over by 677 s" in t["28.5a"]["note"]
-    fell = _rows(_newcomer(policy_fell=0.25))["28.5b"]
+    fell = _rows(_newcomer(heldout_policy_fell=0.25))["28.5b"]
     assert fell["pass"] is False and "fell 0.25" in fell["note"]
+    # the best of the training's evaluations beating the LQR on the trials it was selected
+    # on is not a pass: without the fresh trials the row is not measured
+    biased = _rows(_newcomer(heldout_policy_rmse_position=None,
+                             heldout_error="ValueError: y"))["28.5b"]
+    assert biased["pass"] is None and "not measured on fresh trials (ValueError: y)" in \
+        biased["note"] and "0.82x" in biased["note"]
     stopped = _rows(_newcomer(stopped="budget", wall_s=300.0, eta_worst_error=None))
     assert [stopped[i]["pass"] for i in ("28.5a", "28.5b", "28.5c")] == [None, None, None]
     assert "stopped by the budget" in stopped["28.5a"]["note"]
@@ -211,7 +256,8 @@ def test_newcomer_targets_pass_miss_and_not_measured():
     many = _rows(_newcomer(cpus_usable=16))
     assert many["28.5a"]["pass"] is None and "not a 2-core measurement" in many["28.5a"]["note"]
     assert many["28.5b"]["pass"] is True  # the policy and the ETA do not need 2 cores
-    no_lqr = _rows(_newcomer(lqr_rmse_position=None, lqr_error="ValueError: x"))["28.5b"]
+    no_lqr = _rows(_newcomer(heldout_lqr_rmse_position=None,
+                             heldout_error="ValueError: x"))["28.5b"]
     assert no_lqr["pass"] is None and "ValueError: x" in no_lqr["note"]
     quick = _newcomer()
     quick["newcomer"]["quick"] = True
@@ -338,6 +384,8 @@ def test_markdown_and_figure_show_the_newcomer_section(tmp_path):
     md = bench.render_md(doc, "## Changes\n")
     assert "## 7. CPU newcomer" in md and "| line | at s | env steps |" in md
     assert "| 28.5a | newcomer: make train on a 2-core CPU <= 10 min" in md
+    assert "| fresh trials (20, hlmc eval --seed 7): policy.npz rmse_x, fell; the LQR's | " \
+        "0.095, 0; LQR 0.1, 0 |" in md
     assert "| goal | target | result | figure | by how much | source |" in md
     assert "| 28.2 | iteration:" in md and "not measured" in md
     fig = BP.bench_figure(doc)

@@ -19,7 +19,10 @@ afterwards. Measured:
   ``metrics.jsonl`` (the best is what ``policy.npz`` holds: the lowest position RMSE +
   1,000 x fallen fraction) and the LQR on the training's own evaluation trials
   (:func:`hybrid_lmc_jax.training.logs.lqr_baseline`, the dashed line of
-  ``learning_curve.png``), evaluated in the bench's process after the child exits;
+  ``learning_curve.png``), evaluated in the bench's process after the child exits; and,
+  the figure goal 5 is scored on, ``policy.npz`` and the LQR on 20 fresh trials of the
+  policy's own task and case (``hlmc eval``'s trials of seed 7: :func:`heldout_scores`),
+  since the best evaluation was selected on the training's trials;
 - the machine: CPU model, the CPUs this process may use, the 1/5/15-minute load average
   at the start and at the end (a loaded machine is slower: the figure is goal 5's only
   on an otherwise idle 2-core machine).
@@ -58,6 +61,7 @@ from hybrid_lmc_jax.bench.timing import Budget, log
 MAKE_TRAIN_ARGS = ("--method", "hybrid_lmc", "--task", "velocity", "--video")
 QUICK_STEPS = 8_000  # --quick: two chunks of the CPU preset, no clip
 ETA_GOAL = 0.20  # issue 28 goal 5: the ETA right within 20 %
+HELDOUT_TRIALS, HELDOUT_SEED = 20, 7  # policy.npz against the LQR on fresh trials
 GRACE_S = (120.0, 30.0)  # after SIGINT, then after SIGTERM, before the next signal
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?[kMG]?"
@@ -263,6 +267,26 @@ def lqr_on_training_trials(out_dir: str) -> dict:
     return lqr_baseline(prog)[0]
 
 
+def heldout_scores(policy_path: str, trials: int = HELDOUT_TRIALS,
+                   seed: int = HELDOUT_SEED) -> dict:
+    """``policy.npz`` and the LQR on ``trials`` fresh trials of the policy's own task and
+    case, the trials of ``hlmc eval --policy P --trials N --seed S`` (not the training's
+    evaluation trials, on which ``policy.npz`` was selected): ``{"trials", "seed",
+    "policy_rmse_position", "policy_fell", "lqr_rmse_position", "lqr_fell"}`` (fell: the
+    fraction of trials)."""
+    from hybrid_lmc_jax.evaluation.evaluate import evaluate_policy, lqr_setup
+    from hybrid_lmc_jax.run_eval import policy_setup
+
+    s = policy_setup(policy_path)
+    out = {"trials": trials, "seed": seed}
+    lqr = lqr_setup(s.cfg)
+    for name, (cfg, apply, params) in (("policy", (s.cfg, s.apply, s.params)), ("lqr", lqr)):
+        su = evaluate_policy(cfg, apply, params, [s.stored], trials, seed).summary(0)
+        out[f"{name}_rmse_position"] = su["rmse"]["position"]
+        out[f"{name}_fell"] = su["fell"] / trials
+    return out
+
+
 def _tail(lines: list[tuple[float, str]], n: int = 12) -> str:
     return " / ".join(s for _, s in lines[-n:] if s.strip())[-1500:]
 
@@ -286,12 +310,16 @@ def section_newcomer(plan: Plan, budget: Budget) -> dict:
             raise RuntimeError(f"hlmc train exited {res['returncode']}: {_tail(res['lines'])}")
         evals = evaluations(os.path.join(out, "metrics.jsonl"))
         final, best = final_and_best(evals)
-        lqr, lqr_error = None, None
+        lqr, lqr_error, held, held_error = None, None, {}, None
         if res["stopped"] is None:
             try:
                 lqr = lqr_on_training_trials(out)
             except Exception as e:  # noqa: BLE001 - recorded; the timings still count
                 lqr_error = f"{type(e).__name__}: {e}"[:300]
+            try:
+                held = heldout_scores(os.path.join(out, "policy.npz"))
+            except Exception as e:  # noqa: BLE001 - recorded; the timings still count
+                held_error = f"{type(e).__name__}: {e}"[:300]
         files = sorted(os.listdir(out)) if os.path.isdir(out) else []
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -315,6 +343,7 @@ def section_newcomer(plan: Plan, budget: Budget) -> dict:
         "policy_env_steps": best and best["env_steps"],
         "lqr_rmse_position": lqr and lqr["eval_rmse_position"],
         "lqr_fell": lqr and lqr["eval_fell"], "lqr_error": lqr_error,
+        **{f"heldout_{k}": v for k, v in held.items()}, "heldout_error": held_error,
         "cpus_usable": machine["cpus_usable"], "load_avg_start": machine["load_avg"],
         "load_avg_end": load_end, "outputs": files}
     rows = ([{"kind": "progress", **r} for r in eta["rows"]]

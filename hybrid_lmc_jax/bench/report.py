@@ -258,7 +258,14 @@ def _md_newcomer(s: dict) -> str:
            f"{_fmt(su.get('policy_final_fell'), 2)}"),
           ("LQR on the same trials: rmse_x, fell",
            f"{_fmt(su.get('lqr_rmse_position'), 4)}, {_fmt(su.get('lqr_fell'), 2)}"
-           + (f" ({su['lqr_error']})" if su.get("lqr_error") else ""))]
+           + (f" ({su['lqr_error']})" if su.get("lqr_error") else "")),
+          (f"fresh trials ({_fmt(su.get('heldout_trials'))}, hlmc eval --seed "
+           f"{_fmt(su.get('heldout_seed'))}): policy.npz rmse_x, fell; the LQR's",
+           f"{_fmt(su.get('heldout_policy_rmse_position'), 4)}, "
+           f"{_fmt(su.get('heldout_policy_fell'), 2)}; LQR "
+           f"{_fmt(su.get('heldout_lqr_rmse_position'), 4)}, "
+           f"{_fmt(su.get('heldout_lqr_fell'), 2)}"
+           + (f" ({su['heldout_error']})" if su.get("heldout_error") else ""))]
     txt = _table(["", ""], [[a, b] for a, b in kv])
     prog = [r for r in s.get("rows", []) if r.get("kind") == "progress"]
     if prog:

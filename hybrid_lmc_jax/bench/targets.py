@@ -216,19 +216,46 @@ def _newcomer_machine(su: dict) -> str:
     return f"{cpus} CPU(s){load}"
 
 
+def _beat_row(beat: dict, su: dict, stopped) -> None:
+    """28.5b from the held-out figure (policy.npz and the LQR on fresh trials,
+    ``newcomer.heldout_scores``); the training's own evaluations are only noted: its best,
+    which policy.npz holds, was selected on those trials."""
+    pol, lqr = su.get("policy_rmse_position"), su.get("lqr_rmse_position")
+    fin = su.get("policy_final_rmse_position")
+    own = ""
+    if pol is not None and lqr:
+        own = (f"on the training's own trials: the best evaluation (selected on them, "
+               f"at {_fmt(su.get('policy_env_steps'))} env steps) {pol / lqr:.2f}x"
+               + (f", the final {fin / lqr:.2f}x" if fin is not None else ""))
+    hp, hl = su.get("heldout_policy_rmse_position"), su.get("heldout_lqr_rmse_position")
+    if stopped:
+        beat["note"] = "not measured: stopped by the budget (no final policy)"
+    elif hp is None or hl is None:
+        why = su.get("heldout_error") or "no held-out evaluation in this run"
+        beat["note"] = f"not measured on fresh trials ({why})" + (f"; {own}" if own else "")
+    else:
+        r, fell = hp / hl, su.get("heldout_policy_fell")
+        beat.update(value=r, figure=f"{hp:.4f} vs {hl:.4f} m")
+        beat["pass"] = hp < hl and not fell
+        beat["note"] = (f"policy.npz on {su.get('heldout_trials')} fresh trials (hlmc eval "
+                        f"--seed {su.get('heldout_seed')}) {r:.2f}x the LQR's on the same "
+                        f"trials" + (f", fell {fell:.2f}" if fell else "")
+                        + (f"; {own}" if own else ""))
+
+
 def newcomer_targets(sections: dict) -> list[dict]:
     """Goal 5 in three rows: ``make train`` on a 2-core CPU ends in <= 10 minutes
-    (compilation included), its policy beats the LQR on the same trials (position RMSE, no
-    trial falling), and its progress bar's ETA is right within 20 % (the worst line after
-    the first)."""
+    (compilation included), its policy beats the LQR on fresh trials (position RMSE, no
+    trial falling; :func:`_beat_row`), and its progress bar's ETA is right within 20 % (the
+    worst line after the first)."""
     sec = sections.get("newcomer") or {}
     su = sec.get("summary") or {}
     src, _ = _section_source(sections, "newcomer", 7)
     card = f"cpu, {_newcomer_machine(su)}" if su else None
     wall = _target("28.5a", f"newcomer: make train on a {NEWCOMER_CPUS}-core CPU <= 10 min, "
                    "compilation included", NEWCOMER_WALL_GOAL_S, src, card)
-    beat = _target("28.5b", "newcomer: make train's policy beats the LQR (position RMSE, "
-                   "same trials, no fall)", 1.0, src, card)
+    beat = _target("28.5b", "newcomer: make train's policy beats the LQR (position RMSE on "
+                   "fresh trials, no fall)", 1.0, src, card)
     eta = _target("28.5c", f"newcomer: progress ETA right within {ETA_GOAL:.0%}", ETA_GOAL,
                   src, card)
     if not su:
@@ -259,24 +286,7 @@ def newcomer_targets(sections: dict) -> list[dict]:
                             f"({'under' if wall['pass'] else 'over'} by "
                             f"{abs(NEWCOMER_WALL_GOAL_S - s):.0f} s); first progress line at "
                             f"{_fmt(first)} s, {_fmt(su.get('after_bar_s'))} s after the bar")
-    pol, fell, lqr = (su.get("policy_rmse_position"), su.get("policy_fell"),
-                      su.get("lqr_rmse_position"))
-    if stopped:
-        beat["note"] = "not measured: stopped by the budget (no final policy)"
-    elif pol is None or lqr is None:
-        beat["note"] = ("not measured: " + ("no evaluation in metrics.jsonl" if pol is None
-                        else f"no LQR figure ({su.get('lqr_error') or 'not evaluated'})"))
-    else:
-        r = pol / lqr
-        beat.update(value=r, figure=f"{pol:.4f} vs {lqr:.4f} m")
-        beat["pass"] = pol < lqr and not fell
-        fin = su.get("policy_final_rmse_position")
-        beat["note"] = (f"policy.npz (the best evaluation, selected on these same trials, at "
-                        f"{_fmt(su.get('policy_env_steps'))} env steps) {r:.2f}x the LQR's "
-                        f"position RMSE"
-                        + (f", fell {fell:.2f}" if fell else "")
-                        + (f"; the final evaluation {fin:.4f} m ({fin / lqr:.2f}x)"
-                           if fin is not None else ""))
+    _beat_row(beat, su, stopped)
     worst, first = su.get("eta_worst_error"), su.get("eta_first_error")
     if stopped:
         eta["note"] = "not measured: stopped by the budget (the bar never ended)"
