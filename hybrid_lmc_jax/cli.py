@@ -121,6 +121,11 @@ class TrainArgs:
                              choices=("own", "fused"))
     normalize_obs: bool = opt(False, "the networks take running-normalised observations "
                               "(the exported actor has them folded in)")
+    hidden: tuple[float, ...] | None = opt(None, "hidden layer widths of the learner's actor "
+                                           "and critic networks, e.g. 64,64 (default: the "
+                                           "preset's, 256,256)",
+                                           parse=parse_floats(None, "--hidden"),
+                                           metavar="H1,H2")
     target_entropy: float | None = opt(None, "SAC's target entropy (default: -action dims = -1)",
                                        metavar="H")
     alpha_max: float | None = opt(None, "upper bound on SAC's temperature alpha (default: none)",

@@ -62,19 +62,28 @@ def _config(a):
 
 
 def _learner_options(a) -> dict:
-    """{"sac": {field: value}} of the SAC options given (--target-entropy, --alpha-max);
-    a UserError for a method without a SAC learner."""
+    """{learner: {field: value}} of the learner options given (--hidden for any learner;
+    --target-entropy, --alpha-max for SAC); a UserError for a method without that learner."""
     from hybrid_lmc_jax.methods import METHODS, get_method
 
+    learner = get_method(a.method).learner
+    out = {}
+    if a.hidden is not None:
+        if learner is None:
+            raise UserError(f"--hidden: method {a.method} has no networks")
+        if any(h != int(h) or h < 1 for h in a.hidden):
+            raise UserError(f"--hidden must be positive whole widths, got "
+                            f"{','.join(f'{h:g}' for h in a.hidden)}")
+        out[learner] = {"hidden": tuple(int(h) for h in a.hidden)}
     given = {k: v for k, v in dict(target_entropy=a.target_entropy,
                                    alpha_max=a.alpha_max).items() if v is not None}
-    if not given:
-        return {}
-    if get_method(a.method).learner != "sac":
+    if given and learner != "sac":
         flag = "--" + next(iter(given)).replace("_", "-")
         sac = ", ".join(n for n, m in METHODS.items() if m.learner == "sac")
         raise UserError(f"{flag} is an option of SAC ({sac}); method {a.method} has none")
-    return {"sac": given}
+    if given:
+        out.setdefault("sac", {}).update(given)
+    return out
 
 
 def training_config(out: str, what: str):

@@ -167,6 +167,9 @@ BAD = [  # (arguments, a fragment of the one-line message); {d} is the inputs fo
     (["train", "--method", "ddpg", "--alpha-max", "0.2", "--out", "{d}/am"],
      "--alpha-max is an option of SAC"),
     (["train", "--alpha-max", "0", "--out", "{d}/am"], "alpha_max must be > 0"),
+    (["train", "--method", "lqr", "--hidden", "64,64", "--out", "{d}/hd"],
+     "--hidden: method lqr has no networks"),
+    (["train", "--hidden", "64,0", "--out", "{d}/hd"], "--hidden must be positive whole"),
     (["train", "--method", "sac_lqr", "--actor-loss-at", "fused", "--out", "{d}/al"],
      "method sac_lqr has no fusion"),
 ]
@@ -200,6 +203,13 @@ def test_learner_options_reach_the_train_config_and_survive_config_json(tmp_path
     back = loop.load_config(str(tmp_path))[0]
     assert (back.actor_loss_at, back.normalize_obs, back.sac.target_entropy,
             back.sac.alpha_max) == ("fused", True, -3.0, 0.2)
+    # --hidden: the method's own learner, SAC's or DDPG's, and nothing else changed
+    small = run_train._config(TrainArgs(hidden=(64.0, 32.0), target_entropy=-2.0))[0]
+    assert small.sac.hidden == (64, 32) and small.sac.target_entropy == -2.0
+    ddpg = run_train._config(TrainArgs(method="ddpg_lqr", hidden=(48.0,)))[0]
+    assert ddpg.ddpg.hidden == (48,) and ddpg.sac.hidden == default.sac.hidden
+    loop.save_config(str(tmp_path / "s"), small, loop.make_runs(small, 1))
+    assert loop.load_config(str(tmp_path / "s"))[0].sac.hidden == (64, 32)
 
 
 def test_eval_in_chunk_reaches_the_train_config_and_survives_config_json(tmp_path):
