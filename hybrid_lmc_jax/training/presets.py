@@ -18,9 +18,9 @@
   on the H100); on one H200 a batch of 10 for Table II's 5-run hybrid_lmc group took
   ~5.2 s (gpu_h200/table2_hybrid_lmc_s11/; the full table not rerun). The
   ratio of gradient steps to collected transitions (replay ratio) is what governs sample
-  efficiency here. The CPU numbers keep
-  a 100,000-step run on a 2-core machine within minutes to half an hour (the CPU Table IV
-  run: one 10-member Hybrid LMC training plus its evaluations took 1,505 s in all).
+  efficiency here. The CPU numbers (8 envs, networks of :data:`CPU_HIDDEN`) keep a
+  100,000-step run on a 2-core machine within about ten minutes (with 256 x 256 networks
+  ``make train`` took 1,157 s, bench section 7 at 138ebf8).
 """
 
 from __future__ import annotations
@@ -38,6 +38,23 @@ from hybrid_lmc_jax.training.trainer import TrainConfig
 
 PRESETS = ("fast", "paper")
 _ENV_TUPLES = ("tasks", "obs_masks", "lqr_gains", "reward_k")  # EnvConfig's tuple fields
+
+
+CPU_HIDDEN = (64, 64)
+"""The networks' hidden widths of the ``fast`` preset on a CPU (issue 28 goal 5: ``make
+train`` in ten minutes on two cores). Measured on the 2-core CPU, Task 2 case 1, the
+satyrr plant: 256 x 256 took ~42 s a 4,000-step chunk with its evaluation (bench section
+7 at 138ebf8), 64 x 64 ~23 s with a test run beside it
+(experiments/results/cpu_reduced/mu_phi_split/); the best and final evaluations of the
+two were alike (0.96 x / 1.44 x and 0.99 x / 1.32 x the LQR's position RMSE)."""
+
+
+def _widths(hidden: tuple[int, ...]) -> dict:
+    """Every learner's config (the TrainConfig fields named as learners) with these hidden
+    widths, the rest its default."""
+    return {name: dataclasses.replace(learner.config(), hidden=hidden)
+            for name, learner in LEARNERS.items()
+            if "hidden" in {f.name for f in dataclasses.fields(learner.config)}}
 
 
 def on_accelerator() -> bool:
@@ -63,7 +80,8 @@ def preset(name: str, **overrides) -> TrainConfig:
         else:
             base = TrainConfig(num_envs=8, collect_steps=4, grad_steps=8, batch_size=128,
                                buffer_size=200_000, warmup_steps=2_000, total_steps=100_000,
-                               iters_per_chunk=125, eval_every=1, checkpoint_every=5)
+                               iters_per_chunk=125, eval_every=1, checkpoint_every=5,
+                               **_widths(CPU_HIDDEN))
     else:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     return dataclasses.replace(base, **overrides)
