@@ -278,6 +278,14 @@ def git_commit() -> str:
     return commit[:7] + ("+dirty" if dirty else "") if commit != "unknown" else commit
 
 
+def provenance() -> dict:
+    """Where and when a result was measured: ``{"card", "platform", "commit", "date"}``
+    (for results files that accumulate over invocations, one record per entry)."""
+    return {"card": jax.devices()[0].device_kind, "platform": jax.default_backend(),
+            "commit": git_commit(),
+            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")}
+
+
 def size_mode(sz: Size, quick: bool) -> str:
     """The results header's mode line: quick, full size, or reduced (and by how much)."""
     full = size(False)

@@ -135,7 +135,7 @@ def evaluate(cfg, tr, trials: int) -> dict:
         "fell": float(hyb.fell.sum()), "lqr_fell": float(lqr.fell.sum()),
         "return": hyb.ret[:, 0, 0].mean(axis=1).tolist(), "lqr_return": float(lqr.ret.mean()),
         "eval_w_last": [float(v) for v in w.values()],
-        "train_s": tr.train_s,
+        "train_s": tr.train_s, "measured": C.provenance(),
         "config": {"num_envs": cfg.num_envs, "collect_steps": cfg.collect_steps,
                    "grad_steps": cfg.grad_steps, "batch_size": cfg.batch_size,
                    "total_steps": cfg.total_steps, "actor_loss_at": cfg.actor_loss_at,
@@ -151,7 +151,8 @@ def _pm(v) -> str:
 
 def table(results: dict) -> str:
     lines = ["| candidate | position / LQR | pitch / LQR | falls | return (LQR) | w at the "
-             "last evaluation | training s |", "|---|---|---|---|---|---|---|"]
+             "last evaluation | training s | card, commit, date |",
+             "|---|---|---|---|---|---|---|---|"]
     for name in CANDIDATES:
         if name not in results:
             continue
@@ -160,8 +161,13 @@ def table(results: dict) -> str:
         lines.append(f"| {name} | {_pm(r['position_ratio'])} | {_pm(r['pitch_ratio'])} | "
                      f"{r['fell']:.0f} | {np.mean(r['return']):.0f} ({r['lqr_return']:.0f}) | "
                      f"{w} | "
-                     f"{r['train_s']:.0f} |")
+                     f"{r['train_s']:.0f} | {_measured(r)} |")
     return "\n".join(lines)
+
+
+def _measured(r: dict) -> str:
+    m = r.get("measured")
+    return f"{m['card']}, {m['commit']}, {m['date']}" if m else "not recorded"
 
 
 def plot(results: dict, path: str) -> str:

@@ -420,7 +420,8 @@ def main(argv=None) -> int:
     C.write(a.out_dir, "table2_benchmark.json", json.dumps(
         {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
          "train_s": train_s, "groups_here": list(groups), "plant": C.EnvConfig().plant,
-         "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick},
+         "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick,
+         "measured": C.provenance()},
         indent=1) + "\n")
     print(f"wrote {md_path} ({wall:.0f} s)")
     return 0

@@ -68,7 +68,9 @@ def _fake(monkeypatch, calls):
                 "position": [0.1, 0.1], "pitch": [0.02, 0.02], "lqr_position": 0.2,
                 "lqr_pitch": 0.02, "fell": 0.0, "lqr_fell": 0.0, "return": [900.0, 910.0],
                 "lqr_return": 880.0, "eval_w_last": [0.4, 0.4], "train_s": 12.0,
-                "config": {}}
+                "config": {}, **({"measured": {"card": "H100", "commit": "abc1234",
+                                              "date": "2026-12-17 21:00 UTC"}}
+                                 if k == 1 else {})}
 
     monkeypatch.setattr(C, "train_group", train_group)
     monkeypatch.setattr(LC, "evaluate", evaluate)
@@ -85,6 +87,10 @@ def test_results_accumulate_and_a_finished_candidate_is_not_retrained(monkeypatc
     assert set(doc) == {"baseline", "fused_loss"}
     md = open(os.path.join(out, "learning_candidates.md")).read()
     assert "| baseline | 0.500 ± 0.000 |" in md and "| fused_loss | 1.000 ± 0.000 |" in md
+    # each candidate says where and when it was measured (the file accumulates)
+    assert "| 12 | H100, abc1234, 2026-12-17 21:00 UTC |" in md and "| 12 | not recorded |" in md
+    rec = C.provenance()
+    assert set(rec) == {"card", "platform", "commit", "date"} and rec["platform"] == "cpu"
     assert "at the goal (position <= 0.6 x the LQR, pitch <= the LQR's, no fall): baseline." in md
     assert os.path.isfile(os.path.join(out, "learning_candidates.png"))
     assert LC.main(["--quick", "--candidates", "baseline", "--rerun", "--out-dir", out]) == 0
