@@ -107,7 +107,6 @@ def test_a_spent_budget_stops_the_child_with_sigint(parent_sigint):
     assert res["stopped"] == "budget" and res["returncode"] == 130
     assert res["wall_s"] < 30.0
     assert [s for _, s in res["lines"]][-1] == "interrupted cleanly"
-    assert res["wall_s"] < 30
     done = N.run_child([sys.executable, "-c", "print('x')"], Budget(60.0))
     assert done["stopped"] is None and done["returncode"] == 0
     assert [s for _, s in done["lines"]] == ["x"]

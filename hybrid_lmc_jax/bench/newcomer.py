@@ -159,12 +159,14 @@ def train_command(out_dir: str, quick: bool) -> list[str]:
     return [sys.executable, "-m", "hybrid_lmc_jax.cli", "train", *args, "--out", out_dir]
 
 
-def _sigint_default() -> None:
-    """In the child before exec: SIGINT back to its default disposition. A process whose
-    SIGINT is ignored (a pytest-xdist worker, a job started with ``&`` by a
-    non-interactive shell) passes that on through exec, and Python then installs no
-    KeyboardInterrupt handler: the training would not see the budget's SIGINT."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+# Run first in the child (``python -c``): SIGINT back to its default disposition, then
+# exec the command. A process whose SIGINT is ignored (a pytest-xdist worker, a job
+# started with ``&`` by a non-interactive shell) passes that on through exec, and Python
+# then installs no KeyboardInterrupt handler: the training would not see the budget's
+# SIGINT. (A ``preexec_fn`` would do it too, but runs Python between fork and exec of a
+# multithreaded JAX process, which Python warns may deadlock.)
+_SIGINT_DEFAULT_EXEC = ("import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+                        "os.execv(sys.argv[1], sys.argv[1:])")
 
 
 def run_child(cmd: list[str], budget: Budget, env: dict | None = None,
@@ -174,8 +176,10 @@ def run_child(cmd: list[str], budget: Budget, env: dict | None = None,
     after ``grace``). Returns ``{"lines": [(t, text)], "returncode", "wall_s",
     "stopped": None | "budget"}``."""
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            bufsize=1, env=env, preexec_fn=_sigint_default)
+    argv = [sys.executable, "-c", _SIGINT_DEFAULT_EXEC, shutil.which(cmd[0]) or cmd[0],
+            *cmd[1:]]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            bufsize=1, env=env)
     lines: queue.Queue = queue.Queue()
 
     def read():
