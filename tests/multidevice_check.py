@@ -11,11 +11,16 @@ import numpy as np
 
 from hybrid_lmc_jax.agents import SACConfig
 from hybrid_lmc_jax.envs import EnvConfig
+from hybrid_lmc_jax.robot import SimOptions
 from hybrid_lmc_jax.training import loop
 from hybrid_lmc_jax.training.trainer import TrainConfig
 
+# the wip plant (the robot as its own reduced-order model): what is checked here is the
+# layout on the devices, not the plant, and its programs trace and compile in about 3/4
+# of the satyrr plant's time (six trainings' programs are most of this check)
+WIP = SimOptions(plant="wip")
 CFG = TrainConfig(
-    method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=1.0), num_envs=4,
+    method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=1.0, sim=WIP), num_envs=4,
     members=2, total_steps=4 * 2 * 2 * 3, collect_steps=2, grad_steps=2, batch_size=16,
     buffer_size=2_000, warmup_steps=8, iters_per_chunk=2, eval_trials=2,
     checkpoint_every=100, sac=SACConfig(hidden=(16, 16)))
@@ -79,7 +84,7 @@ def sweep_check():
     from hybrid_lmc_jax.evaluation.rollout import lqr_policy
     from hybrid_lmc_jax.evaluation.sweep import grid, run_sweep
 
-    cfg = EnvConfig(task="velocity", episode_time=1.0)
+    cfg = EnvConfig(task="velocity", episode_time=1.0, sim=WIP)
     points = grid((4.05, 8.0, 12.0), (1.0, 1.3), (1.0,), (0.0,), (0.01,))
     one = run_sweep(cfg, lqr_policy, None, points, trials=3, devices=1)
     four = run_sweep(cfg, lqr_policy, None, points, trials=3, devices=4)
