@@ -11,8 +11,15 @@ import os
 import tempfile
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Two more that only change how XLA compiles, not what the program computes: one LLVM
+# module (no split into parallel codegen parts, which on 2 busy cores only adds work) and
+# the plain scheduler (the concurrency-optimized one costs compile time for thunk
+# concurrency that these millisecond programs do not need): ~13 % less CPU time to
+# compile the trainer's evaluate and chunk here.
 _FAST_COMPILE = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false",
-                 "--xla_llvm_disable_expensive_passes=true")
+                 "--xla_llvm_disable_expensive_passes=true",
+                 "--xla_cpu_parallel_codegen_split_count=1",
+                 "--xla_cpu_enable_concurrency_optimized_scheduler=false")
 _flags = os.environ.get("XLA_FLAGS", "")
 for _f in _FAST_COMPILE:
     if _f.split("=")[0] not in _flags:
