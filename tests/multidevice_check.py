@@ -80,7 +80,8 @@ def lanes_check(ev1):
 
 
 def sweep_check():
-    """A sweep on 4 devices equals the 1-device sweep (6 points x 2 trials: padded to 12)."""
+    """A sweep on 4 devices equals the 1-device sweep (6 points x 3 trials = 18 robots,
+    padded to 20)."""
     from hybrid_lmc_jax.evaluation.rollout import lqr_policy
     from hybrid_lmc_jax.evaluation.sweep import grid, run_sweep
 
