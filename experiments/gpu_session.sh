@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# One lent-GPU call: install the carried wheels (make wheelhouse), then run one or more
-# stages, separated by ';;' as one argument. Each stage writes to /tmp/res/<stage>/ and
-# its log there; after every stage everything is packed into $OUT/results.tgz (the
-# device returns at most 8 files), so a call stopped at its limit still brings back
-# the finished stages. A packer in the background also packs every 60 s (training logs
+# One run on an offline GPU host: install the carried wheels (make wheelhouse), then run
+# one or more stages, separated by ';;' as one argument. Each stage writes to
+# /tmp/res/<stage>/ and its log there; after every stage everything is packed into
+# $OUT/results.tgz (one archive instead of many files), so a run stopped early still
+# keeps the finished stages. A packer in the background also packs every 60 s (training logs
 # of /tmp/work included), and every stage is stopped (SIGINT, then a kill 30 s later) at
-# DEADLINE seconds after the start (default 560: under a 600 s call limit), so the last
+# DEADLINE seconds after the start (default 560: under ten minutes), so the last
 # pack always happens.
 #   bench   ARGS -> hlmc bench ARGS (--budget: the seconds left less 30, unless given;
 #                   the committed experiments/results/bench.json and .md are copied to

@@ -16,7 +16,7 @@
   evaluations of 10 chunks run together (``eval_batch``): one evaluation is 1,000
   sequential ticks of a few envs, latency-bound (~3 s against ~1 s of training a chunk
   on the H100); on one H200 a batch of 10 for Table II's 5-run hybrid_lmc group took
-  ~5.2 s (gpu_h200/table2_hybrid_lmc_s11/; the full table not rerun). The
+  ~5.2 s (gpu_h200/table2_hybrid_lmc_57645cd/; the full table not rerun). The
   ratio of gradient steps to collected transitions (replay ratio) is what governs sample
   efficiency here. The CPU numbers (8 envs, networks of :data:`CPU_HIDDEN`) keep a
   100,000-step run on a 2-core machine within about ten minutes (with 256 x 256 networks

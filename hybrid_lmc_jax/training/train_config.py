@@ -44,7 +44,7 @@ class TrainConfig:
     # latest; each is still the actor of its own chunk. The evaluation's 1,000 sequential
     # ticks are latency-bound on a GPU: on one H200, 10 of them for Table II's 5-run
     # hybrid_lmc group took ~5.2 s, against ~3 s for one on the H100
-    # (experiments/results/wip_plant/gpu_h200/table2_hybrid_lmc_s11/).
+    # (experiments/results/wip_plant/gpu_h200/table2_hybrid_lmc_57645cd/).
     eval_batch: int = 1
     # the evaluation stepped inside the training (training/eval_lanes.py): each evaluated
     # chunk's actor is evaluated by extra env lanes of the following chunks, one
