@@ -287,7 +287,7 @@ def curves_figure(records, task_names=("velocity", "balance"), baseline=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hybrid_lmc_jax.training.logs import draw_baseline
+    from hybrid_lmc_jax.training.curves import draw_baseline
 
     fig, axes = plt.subplots(1, len(task_names), figsize=(6 * len(task_names), 4))
     for ax, task, tag in zip(np.atleast_1d(axes), task_names, "ab", strict=False):

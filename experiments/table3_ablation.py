@@ -98,7 +98,7 @@ def figure(records, baseline=None):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hybrid_lmc_jax.training.logs import draw_baseline
+    from hybrid_lmc_jax.training.curves import draw_baseline
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     seeds = set()

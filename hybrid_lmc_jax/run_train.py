@@ -150,7 +150,8 @@ def finish_outputs(result, out: str, video: bool | None = None) -> list[str]:
 
     from hybrid_lmc_jax.export import export_policy
     from hybrid_lmc_jax.training.configio import to_dict
-    from hybrid_lmc_jax.training.logs import lqr_baseline, plot_learning_curve
+    from hybrid_lmc_jax.training.curves import plot_learning_curve
+    from hybrid_lmc_jax.training.logs import lqr_baseline
     from hybrid_lmc_jax.training.loop import run_state
     from hybrid_lmc_jax.training.selection import selected_actor, selection_info
 

@@ -202,7 +202,7 @@ def _titles(fig):
 
 
 def test_learning_signals_panels_and_the_skipped_ones():
-    from hybrid_lmc_jax.training.logs import learning_signals_figure
+    from hybrid_lmc_jax.training.curves import learning_signals_figure
 
     base = [{"eval_reward_in_band": 95.0, "eval_reward_tracking": -0.5}]
     fig = learning_signals_figure(signal_records(), baseline=base)

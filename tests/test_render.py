@@ -13,7 +13,7 @@ from PIL import Image
 from hybrid_lmc_jax import run_eval
 from hybrid_lmc_jax.cli import main
 from hybrid_lmc_jax.evaluation import render
-from hybrid_lmc_jax.training.logs import learning_curve_figure, plot_learning_curve
+from hybrid_lmc_jax.training.curves import learning_curve_figure, plot_learning_curve
 
 HAS_AV = importlib.util.find_spec("av") is not None
 

@@ -118,12 +118,8 @@ def test_evaluations_log_the_learning_signals(tmp_path, monkeypatch):
     carries eq. (3)'s w, var_Pi's two terms, alpha, the members' entropy, tau_phi's mean
     and spread and eq. (6)'s terms (summing to the return); learning_signals.png is
     drawn beside the learning curve; the LQR (no fusion) has no w nor var_Pi."""
-    from hybrid_lmc_jax.training.logs import (
-        learning_signals_figure,
-        lqr_baseline,
-        plot_learning_curve,
-        read_jsonl,
-    )
+    from hybrid_lmc_jax.training.curves import learning_signals_figure, plot_learning_curve
+    from hybrid_lmc_jax.training.logs import lqr_baseline, read_jsonl
 
     tb = []
     monkeypatch.setattr(loop.TensorBoardLogger, "log", lambda self, step, rec: tb.append(rec))

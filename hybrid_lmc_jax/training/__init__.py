@@ -20,12 +20,12 @@ from hybrid_lmc_jax.training.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
+from hybrid_lmc_jax.training.curves import plot_learning_curve
 from hybrid_lmc_jax.training.logs import (
     JsonlLogger,
     Progress,
     TensorBoardLogger,
     json_record,
-    plot_learning_curve,
     read_jsonl,
 )
 from hybrid_lmc_jax.training.memory import (
