@@ -303,15 +303,15 @@ def header(title: str, sz: Size, quick: bool, wall_s: float, train_s: float = 0.
     which differs from ``wall_s`` when finished or stopped trainings were reused. ``mode``
     replaces the size line (full / reduced / quick) for runs that are not a table's;
     ``trains=False`` (a script that only evaluates) leaves out the training lines."""
-    dev = jax.devices()[0]
+    where = provenance()
     mode = mode or size_mode(sz, quick)
     plant = plant or EnvConfig().plant
     return (f"# {title}\n\n"
             f"- mode: {mode}\n- plant: {plant} (docs/design.md)\n"
-            f"- device: {len(jax.devices())} x {dev.device_kind} "
-            f"({jax.default_backend()}), host {platform.node() or 'unknown'}\n"
-            f"- commit: {git_commit()}\n"
-            f"- date: {datetime.datetime.now(datetime.UTC).strftime('%Y-%m-%d %H:%M UTC')}\n"
+            f"- device: {len(jax.devices())} x {where['card']} "
+            f"({where['platform']}), host {platform.node() or 'unknown'}\n"
+            f"- commit: {where['commit']}\n"
+            f"- date: {where['date']}\n"
             + (f"- seeds: {sz.seeds}; env steps per run: {sz.steps:,}; " if trains else "- ")
             + f"evaluation trials: {sz.trials}; episode: {sz.episode_time:g} s\n"
             + ("- the trainings' evaluations stepped inside their chunks (eval_in_chunk)\n"

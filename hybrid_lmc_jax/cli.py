@@ -123,7 +123,8 @@ class TrainArgs:
                               "(the exported actor has them folded in)")
     hidden: tuple[float, ...] | None = opt(None, "hidden layer widths of the learner's actor "
                                            "and critic networks, e.g. 64,64 (default: the "
-                                           "preset's, 256,256)",
+                                           "preset's: 64,64 for fast on a CPU, else "
+                                           "256,256)",
                                            parse=parse_floats(None, "--hidden"),
                                            metavar="H1,H2")
     target_entropy: float | None = opt(None, "SAC's target entropy (default: -action dims = -1)",

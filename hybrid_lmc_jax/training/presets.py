@@ -43,10 +43,10 @@ _ENV_TUPLES = ("tasks", "obs_masks", "lqr_gains", "reward_k")  # EnvConfig's tup
 CPU_HIDDEN = (64, 64)
 """The networks' hidden widths of the ``fast`` preset on a CPU (issue 28 goal 5: ``make
 train`` in ten minutes on two cores). Measured on the 2-core CPU, Task 2 case 1, the
-satyrr plant: 256 x 256 took ~42 s a 4,000-step chunk with its evaluation (bench section
-7 at 138ebf8), 64 x 64 ~23 s with a test run beside it
-(experiments/results/cpu_reduced/mu_phi_split/); the best and final evaluations of the
-two were alike (0.96 x / 1.44 x and 0.99 x / 1.32 x the LQR's position RMSE)."""
+satyrr plant, bench section 7 (``make train``): 256 x 256 took ~42 s a 4,000-step chunk
+with its evaluation (138ebf8, idle cores), 64 x 64 ~12 s (129dcfd, a test run beside it);
+the best and final evaluations of the two were alike (0.96 x / 1.44 x and 0.99 x /
+1.28 x the LQR's position RMSE on the training's trials)."""
 
 
 def _widths(hidden: tuple[int, ...]) -> dict:
