@@ -245,16 +245,18 @@ _network_policy = functools.lru_cache(maxsize=16)(policy_apply)  # one function 
 def _eval_fn(env_cfg: EnvConfig, policy, n_cells: int, trials: int):
     """The jitted evaluation of P policies on n_cells x trials (compiled once per shape)."""
     env = SatyrrEnv(env_cfg)
-    run = make_rollout(env, policy, record=True)
+    # per policy: params, gains, LQR on, mask; shared: trial keys, physics, task
+    run = make_rollout(env, policy, record=True, policy_axes=(0, None, None, None, 0, None, 0, 0))
     first = jnp.arange(n_cells) * trials  # trial 0 of every (task, case): kept for plots
 
-    def one(params, lqr, gain, mask, ks, ph, tid):
-        gg = jnp.broadcast_to(gain, (ks.shape[0], 4))
-        acc, traj = run(params, ks, ph, None, gg, tid, jnp.full(tid.shape, lqr),
-                        jnp.full(tid.shape, mask))
-        return acc, jax.tree_util.tree_map(lambda x: x[:, first], traj)
+    def all_policies(params, lqr, gain, mask, ks, ph, tid):
+        per_trial = (lqr.shape[0], ks.shape[0])
+        acc, traj = run(params, ks, ph, None, jnp.broadcast_to(gain[:, None], per_trial + (4,)),
+                        tid, jnp.broadcast_to(lqr[:, None], per_trial),
+                        jnp.broadcast_to(mask[:, None], per_trial))
+        return acc, jax.tree_util.tree_map(lambda x: x[:, :, first], traj)
 
-    return env, jax.jit(jax.vmap(one, in_axes=(0, 0, 0, 0, None, None, None)))
+    return env, jax.jit(all_policies)
 
 
 def keep_section(path: str, title: str, default: str) -> str:

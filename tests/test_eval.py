@@ -239,3 +239,34 @@ def test_the_wip_plant_reproduces_the_results_from_before_the_multi_body_plant()
     assert rmse["position"] == pytest.approx(0.0072011398, rel=1e-4)
     assert rmse["velocity"] == pytest.approx(0.0176491889, rel=1e-4)
     assert rmse["pitch"] == pytest.approx(0.0040140348, rel=1e-4)
+
+
+def test_rollout_over_policies_equals_the_vmap_of_rollouts():
+    """make_rollout(policy_axes=...) (the vmap inside the time scan, as the experiment
+    scripts evaluate P policies) gives the values and shapes of jax.vmap(run): per-policy
+    params, LQR switch and gains, shared keys and physics; recorded ticks too."""
+    from hybrid_lmc_jax.envs import SatyrrEnv
+    from hybrid_lmc_jax.evaluation.rollout import make_rollout
+
+    env = SatyrrEnv(EnvConfig(task="velocity", episode_time=0.3, sim=SimOptions(plant="wip")))
+
+    def policy(params, obs, tau_lqr, key):  # a residual that depends on params and state
+        return jnp.tanh(params * obs[:1] + 0.1 * jax.random.normal(key, (1,)))
+
+    n, axes = 3, (0, None, None, None, 0, None, 0)
+    params = jnp.asarray([0.0, 2.0])
+    keys = jax.random.split(jax.random.PRNGKey(3), n)
+    phys = P.nominal_batch(n, "wip")
+    gains = jnp.stack([jnp.tile(jnp.asarray(env.config.lqr_gains, jnp.float32), (n, 1)),
+                       jnp.tile(jnp.asarray([-150.0, -350, -50, -50]), (n, 1))])
+    lqr_on = jnp.asarray([[1.0] * n, [0.0, 1.0, 1.0]])
+    task = jnp.zeros((n,), jnp.int32)
+    args = (params, keys, phys, None, gains, task, lqr_on)
+    want = jax.jit(jax.vmap(make_rollout(env, policy, record=True), in_axes=axes))(*args)
+    got = jax.jit(make_rollout(env, policy, record=True, policy_axes=axes))(*args)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+        assert g.shape == w.shape and g.shape[0] == 2
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-5, atol=1e-6)
+    ret = np.asarray(got[0].ret)
+    assert abs(ret[0] - ret[1]).max() > 1e-3  # the two policies differ

@@ -220,6 +220,19 @@ class SatyrrEnv(Env):
         return State(data, obs, zero, zero, metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
+        """One control tick (``n_substeps`` MJX steps under the controller of eq. (1)).
+        Jitted per config and input shapes (:func:`_step_program`), so the programs that
+        step an env of one config (a training's chunk, its evaluations, an experiment's
+        evaluation grids) trace the MJX step once between them, not once each."""
+        return _step_program(self, state, action)
+
+    def __eq__(self, other) -> bool:  # everything an env holds derives from its config
+        return type(other) is type(self) and other.config == self.config
+
+    def __hash__(self) -> int:
+        return hash((type(self), self.config))
+
+    def _step(self, state: State, action: jax.Array) -> State:
         cfg, info = self.config, state.info
         model = self.robot.apply_params(*info["phys"])
         gains = self._gains(info["K"])
@@ -319,3 +332,9 @@ class SatyrrEnv(Env):
     def phys_batch(self, params: list[PhysicalParams]) -> ParamBatch:
         """Validated physical parameter sets as a ParamBatch for ``vmap(reset_with)``."""
         return P.as_batch(params)
+
+
+# the env is static (hashed by its config): a nested jit, inlined by XLA, so a program
+# compiles as without it; what it saves is the trace (about 1 s on a CPU) of every program
+# after the first that steps an env of the same config
+_step_program = jax.jit(lambda env, state, action: env._step(state, action), static_argnums=0)

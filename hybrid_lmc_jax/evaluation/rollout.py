@@ -90,7 +90,8 @@ def rollout_parts(env, policy_apply: PolicyApply, signals: SignalsFn | None = No
 
 
 def make_rollout(env, policy_apply: PolicyApply, n_steps: int | None = None,
-                 record: bool = False, signals: SignalsFn | None = None):
+                 record: bool = False, signals: SignalsFn | None = None,
+                 policy_axes: tuple | None = None):
     """A function ``run(params, keys, phys, ref_params, gains, task_id, lqr_on)`` over a
     leading batch axis.
 
@@ -106,9 +107,18 @@ def make_rollout(env, policy_apply: PolicyApply, n_steps: int | None = None,
     scalar}`` for one robot, evaluated on the observation each action is taken on; given,
     the RunningErrors' ``signals`` sum them with eq. (6)'s terms and tau_phi over the
     alive ticks (:func:`metrics.finalize_signals`); None: no learning signals.
+
+    ``policy_axes``: P rollouts at once, ``jax.vmap(run, in_axes=policy_axes)`` in effect
+    (0: the argument has a leading P axis, None: shared; ``params``' entry must be 0 or
+    None) with outputs of shape (P, B) and (P, T, B), but with the vmap inside the time
+    scan: a vmap of a scan batches the scan's body once per pass of its fixpoint (twice
+    here: the running sums start unbatched), the whole env step each time, so this traces
+    in about half the time; the P x B robots' env steps are one vmap. The same values.
     """
     steps = env.episode_steps if n_steps is None else n_steps
     parts = rollout_parts(env, policy_apply, signals)
+    if policy_axes is not None:
+        return _rollout_over_policies(env, parts, steps, record, tuple(policy_axes))
 
     def run(params, keys, phys, ref_params=None, gains=None, task_id=None, lqr_on=None,
             mask_id=None):
@@ -121,6 +131,37 @@ def make_rollout(env, policy_apply: PolicyApply, n_steps: int | None = None,
         return trials.acc, traj
 
     return run
+
+
+def _rollout_over_policies(env, parts: Rollout, steps: int, record: bool, axes: tuple):
+    """:func:`make_rollout`'s ``run`` over P policies (``policy_axes``): each tick is the
+    P batches' actions and sums, vmapped, around one env step of all P x B robots; the
+    scan over ticks is outside."""
+    axes = axes + (None,) * (8 - len(axes))
+
+    def run(*args):
+        args = args + (None,) * (8 - len(args))
+        trials = jax.vmap(parts.start, in_axes=axes)(*args)
+
+        def tick(trials, _):
+            a, fusion, key = jax.vmap(parts.act, in_axes=(axes[0], 0))(args[0], trials)
+            nxt = _flat_step(env, trials.state, a)
+            trials = jax.vmap(parts.advance)(trials, nxt, fusion, key)
+            return trials, (trials.state.metrics if record else None)
+
+        trials, traj = jax.lax.scan(tick, trials, None, length=steps)
+        return trials.acc, jax.tree_util.tree_map(lambda x: jnp.moveaxis(x, 0, 1), traj)
+
+    return run
+
+
+def _flat_step(env, states, actions):
+    """``vmap(vmap(env.step))`` over (P, B) robots as one vmap over P * B: the step's
+    trace is batched once (batching the MJX step costs about 2 s a level on a CPU)."""
+    lead = actions.shape[:2]
+    nxt = jax.vmap(env.step)(*jax.tree_util.tree_map(
+        lambda x: x.reshape((lead[0] * lead[1],) + x.shape[2:]), (states, actions)))
+    return jax.tree_util.tree_map(lambda x: x.reshape(lead + x.shape[1:]), nxt)
 
 
 def evaluate(env, policy_apply: PolicyApply, params, keys, phys, ref_params=None, gains=None,

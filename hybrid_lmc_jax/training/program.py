@@ -15,7 +15,12 @@ import jax.numpy as jnp
 from hybrid_lmc_jax import xla_options
 from hybrid_lmc_jax.training.memory import check_fits, tree_bytes
 from hybrid_lmc_jax.training.runs import Run, check_runs, run_arrays
-from hybrid_lmc_jax.training.selection import keep_best, keep_best_of, raw_actor
+from hybrid_lmc_jax.training.selection import (
+    keep_best,
+    keep_best_of,
+    make_evaluate_runs,
+    raw_actor,
+)
 from hybrid_lmc_jax.training.sharding import (
     layout_of,
     minibatch_sharding,
@@ -103,13 +108,13 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
     # updated in place; the caller must not use the state it passed in
     chunk = jax.jit(jax.vmap(tr.chunk), in_shardings=(sharding,),
                     out_shardings=(sharding, None), donate_argnums=0, compiler_options=opts)
-    ev = jax.vmap(tr.evaluate)
+    ev = make_evaluate_runs(cfg, tr.env, tr.spec)  # = jax.vmap(tr.evaluate), traced faster
     evaluate = jax.jit(lambda ts: ev(raw_actor(ts), ts.phys_lo, ts.phys_hi,
                                      ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
                        in_shardings=(sharding,), compiler_options=opts)
     keep = jax.jit(jax.vmap(keep_best), in_shardings=(sharding, None), out_shardings=sharding,
                    donate_argnums=0, compiler_options=opts)
-    ev_many = jax.vmap(ev, in_axes=(0,) + (None,) * 6)  # over the kept actors
+    ev_many = _over_actors(ev)  # over the kept actors
     evaluate_many = jax.jit(lambda ts, actors: ev_many(
         actors, ts.phys_lo, ts.phys_hi, ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
         in_shardings=(sharding, None), compiler_options=opts)
@@ -120,6 +125,21 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
         donate_argnums=0, compiler_options=opts)
     return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout, keep,
                    evaluate_many, keep_snapshot, finish)
+
+
+def _over_actors(ev):
+    """``jax.vmap(ev, in_axes=(0,) + (None,) * 6)`` for an evaluation ``ev`` over runs:
+    A actors of every run (leaves (A, R, ...)) as A x R runs of one ``ev``, its results
+    (A, R, ...)."""
+    def many(actors, *per_run):
+        a = jax.tree_util.tree_leaves(actors)[0].shape[0]
+        flat = jax.tree_util.tree_map(lambda x: x.reshape((-1,) + x.shape[2:]), actors)
+        tiled = jax.tree_util.tree_map(
+            lambda x: jnp.broadcast_to(x, (a,) + x.shape).reshape((-1,) + x.shape[1:]), per_run)
+        out = ev(flat, *tiled)
+        return jax.tree_util.tree_map(lambda x: x.reshape((a, -1) + x.shape[1:]), out)
+
+    return many
 
 
 def state_spec(prog: Program):

@@ -45,6 +45,22 @@ def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec):
     return evaluate
 
 
+def make_evaluate_runs(cfg: TrainConfig, env, spec: PolicySpec, actor_axis: int | None = 0):
+    """:func:`make_evaluate` for R runs at once (every argument with a leading R axis; the
+    actor's too, unless ``actor_axis`` is None: one actor for all): the values of
+    ``jax.vmap(make_evaluate(...), in_axes=(actor_axis, 0, ...))``, with the vmap inside
+    the rollout's time scan (``make_rollout``'s ``policy_axes``), which traces in about
+    half the time."""
+    run = make_rollout(env, policy_apply(spec), signals=fusion_signals(spec),
+                       policy_axes=(actor_axis, 0, 0, None, None, 0, 0, 0))
+    trials_of = jax.vmap(functools.partial(eval_trials, cfg.eval_trials))
+
+    def evaluate(actor_params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key):
+        return run(actor_params, *trials_of(phys_lo, phys_hi, task_id, lqr_on, mask_id, key))[0]
+
+    return evaluate
+
+
 def eval_trials(n: int, phys_lo, phys_hi, task_id, lqr_on, mask_id, key) -> tuple:
     """The rollout arguments after the actor of a run's ``n`` evaluation trials (keys,
     physical draws, task, LQR and mask), fixed by the run's evaluation ``key``."""
