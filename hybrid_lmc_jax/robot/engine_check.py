@@ -47,7 +47,7 @@ def mjx_rollout(m: mujoco.MjModel, qpos0, ctrl) -> np.ndarray:
     """:func:`c_rollout` in MJX (one jitted scan; float64 where x64 is on)."""
     mx = mjx.put_model(m)
     d = mjx.make_data(mx)
-    d = mjx.forward(mx, d.replace(qpos=jnp.asarray(qpos0, d.qpos.dtype)))
+    d = jax.jit(mjx.forward)(mx, d.replace(qpos=jnp.asarray(qpos0, d.qpos.dtype)))
 
     def body(dd, c):
         dd = mjx.step(mx, dd.replace(ctrl=c.astype(dd.ctrl.dtype)))
