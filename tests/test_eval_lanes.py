@@ -95,7 +95,7 @@ def test_lane_evaluations_equal_evaluate_on_the_same_actor(cfg):
     prog = loop.build_program(cfg, runs)
     tr = prog.trainer
     keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
-    evaluate = jax.jit(lambda ts, actor: jax.vmap(tr.evaluate)(
+    evaluate = jax.jit(lambda ts, actor: tr.evaluate(
         actor, ts.phys_lo, ts.phys_hi, ts.task_id, ts.lqr_on, ts.mask_id, keys))
     ts, actors, ended = prog.init(), {}, []
     for c in range(tr.sizes.chunks):

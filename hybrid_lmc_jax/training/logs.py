@@ -298,7 +298,7 @@ def lqr_baseline(program) -> list[dict]:
     import jax.numpy as jnp
 
     from hybrid_lmc_jax.training.runs import run_arrays
-    from hybrid_lmc_jax.training.selection import eval_summary, make_evaluate_runs
+    from hybrid_lmc_jax.training.selection import eval_summary, make_evaluate
     from hybrid_lmc_jax.training.trainer import make_train
 
     cfg = program.trainer.config
@@ -308,7 +308,7 @@ def lqr_baseline(program) -> list[dict]:
     keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
     lo, hi = (jnp.asarray([getattr(r, k) for r in runs], jnp.float32)
               for k in ("phys_lo", "phys_hi"))
-    ev = jax.jit(make_evaluate_runs(lcfg, tr.env, tr.spec, actor_axis=None))
+    ev = jax.jit(make_evaluate(lcfg, tr.env, tr.spec, actor_axis=None))
     acc = jax.device_get(ev(None, lo, hi, *run_arrays(lcfg, runs), keys))
     return [{"run": run.name, **eval_summary(jax.tree_util.tree_map(lambda x, i=i: x[i], acc),
                                              tr.env)} for i, run in enumerate(runs)]

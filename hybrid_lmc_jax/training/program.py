@@ -15,12 +15,7 @@ import jax.numpy as jnp
 from hybrid_lmc_jax import xla_options
 from hybrid_lmc_jax.training.memory import check_fits, tree_bytes
 from hybrid_lmc_jax.training.runs import Run, check_runs, run_arrays
-from hybrid_lmc_jax.training.selection import (
-    keep_best,
-    keep_best_of,
-    make_evaluate_runs,
-    raw_actor,
-)
+from hybrid_lmc_jax.training.selection import keep_best, keep_best_of, raw_actor
 from hybrid_lmc_jax.training.sharding import (
     layout_of,
     minibatch_sharding,
@@ -108,7 +103,7 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
     # updated in place; the caller must not use the state it passed in
     chunk = jax.jit(jax.vmap(tr.chunk), in_shardings=(sharding,),
                     out_shardings=(sharding, None), donate_argnums=0, compiler_options=opts)
-    ev = make_evaluate_runs(cfg, tr.env, tr.spec)  # = jax.vmap(tr.evaluate), traced faster
+    ev = tr.evaluate  # already over the runs
     evaluate = jax.jit(lambda ts: ev(raw_actor(ts), ts.phys_lo, ts.phys_hi,
                                      ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
                        in_shardings=(sharding,), compiler_options=opts)

@@ -2,7 +2,7 @@
 after a chunk, what the evaluation lanes step (training/eval_lanes.py), and which actor a
 run exports.
 
-``make_evaluate``: the deterministic evaluation on a run's fixed trials (``eval_trials``;
+``make_evaluate``: the deterministic evaluation of runs on their fixed trials (``eval_trials``;
 the same trials at every evaluation); ``eval_summary``: its record (``metrics.jsonl``'s
 ``eval_*``). "We chose the best model from each method" (Experiments): each run keeps the
 actor of its best evaluation (``keep_best``, by ``selection_score``), and
@@ -31,26 +31,14 @@ if TYPE_CHECKING:  # trainer imports this module
 
 
 # ----------------------------------------------------------------------------- evaluation
-def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec):
-    """Deterministic evaluation on ``eval_trials`` fixed trials of the run's case range
-    (the same trials at every evaluation, so curves are comparable), with the learning
-    signals (eq. (6)'s terms, tau_phi, and eqs. (3)-(5)'s w and var_Pi for fused methods;
-    :func:`eval_summary`)."""
-    run = make_rollout(env, policy_apply(spec), signals=fusion_signals(spec))
-
-    def evaluate(actor_params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key):
-        trials = eval_trials(cfg.eval_trials, phys_lo, phys_hi, task_id, lqr_on, mask_id, key)
-        return run(actor_params, *trials)[0]
-
-    return evaluate
-
-
-def make_evaluate_runs(cfg: TrainConfig, env, spec: PolicySpec, actor_axis: int | None = 0):
-    """:func:`make_evaluate` for R runs at once (every argument with a leading R axis; the
-    actor's too, unless ``actor_axis`` is None: one actor for all): the values of
-    ``jax.vmap(make_evaluate(...), in_axes=(actor_axis, 0, ...))``, with the vmap inside
-    the rollout's time scan (``make_rollout``'s ``policy_axes``), which traces in about
-    half the time."""
+def make_evaluate(cfg: TrainConfig, env, spec: PolicySpec, actor_axis: int | None = 0):
+    """Deterministic evaluation of R runs, each on its ``eval_trials`` fixed trials of its
+    case range (the same trials at every evaluation, so curves are comparable), with the
+    learning signals (eq. (6)'s terms, tau_phi, and eqs. (3)-(5)'s w and var_Pi for fused
+    methods; :func:`eval_summary`). Every argument has a leading R axis; the actor's too,
+    unless ``actor_axis`` is None (one actor for all runs). The runs' vmap is inside the
+    rollout's time scan (``make_rollout``'s ``policy_axes``), which traces in about half
+    the time of a vmap over one run's evaluation, with the same values."""
     run = make_rollout(env, policy_apply(spec), signals=fusion_signals(spec),
                        policy_axes=(actor_axis, 0, 0, None, None, 0, 0, 0))
     trials_of = jax.vmap(functools.partial(eval_trials, cfg.eval_trials))

@@ -125,7 +125,8 @@ class TrainState:
 
 
 class Trainer(NamedTuple):
-    """The pure functions of one configuration (jit them; vmap them over runs)."""
+    """The pure functions of one configuration (jit them; vmap them over runs, except
+    ``evaluate``, which takes the runs' axis itself)."""
 
     config: TrainConfig
     sizes: Sizes
@@ -134,7 +135,9 @@ class Trainer(NamedTuple):
     env: SatyrrEnv
     init: Any  # (key, phys_lo, phys_hi, task_id, lqr_on, mask_id) -> TrainState
     chunk: Any  # TrainState -> (TrainState, metrics)
-    evaluate: Any  # (params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key) -> RunningErrors
+    # (params, phys_lo, phys_hi, task_id, lqr_on, mask_id, key), each with a leading runs
+    # axis -> RunningErrors (runs, trials): selection.make_evaluate
+    evaluate: Any
     # eval_in_chunk: TrainState -> (TrainState, LaneResult), a chunk's evaluation ticks
     # without its training (what ends the evaluations in flight); else None
     finish_evals: Any = None
