@@ -133,14 +133,17 @@ def make_rollout(env, policy_apply: PolicyApply, n_steps: int | None = None,
     return run
 
 
+_RUN_ARGS = 8  # run(params, keys, phys, ref_params, gains, task_id, lqr_on, mask_id)
+
+
 def _rollout_over_policies(env, parts: Rollout, steps: int, record: bool, axes: tuple):
     """:func:`make_rollout`'s ``run`` over P policies (``policy_axes``): each tick is the
     P batches' actions and sums, vmapped, around one env step of all P x B robots; the
     scan over ticks is outside."""
-    axes = axes + (None,) * (8 - len(axes))
+    axes = axes + (None,) * (_RUN_ARGS - len(axes))
 
     def run(*args):
-        args = args + (None,) * (8 - len(args))
+        args = args + (None,) * (_RUN_ARGS - len(args))
         trials = jax.vmap(parts.start, in_axes=axes)(*args)
 
         def tick(trials, _):
