@@ -17,13 +17,21 @@ states of the LQR with a constant residual tau_phi = b (``--bias``) on the table
    loss takes it) of finished trainings (``--critics``: learning_candidates.py's
    candidates, read from their work directories), d min_i Q_i(s, a) / da at a = 0 on the
    same states, in reward units (divided by the candidate's reward scale), beside the
-   true slope under that candidate's tracking weight K (the tracking term is linear in K).
+   true slope under that candidate's tracking weight K (the tracking term is linear in K);
+   and on each run's own replay buffer, the spread of Q(s, .) over the action bound, its
+   argmax and the member's mean action.
+3. **Each member's critic against its own policy** (``--policy-credit``): the critic of
+   member m estimates the value of m's own policy (its losses' next action is its own
+   sample), so from states of the run's executed policy the true slope is taken with
+   branches that follow m's mean action tanh(mu_m) after the push, and compared with the
+   critic's slope at (s, tanh(mu_m(s))).
 
 It answers whether eq. (6) at the paper's gamma gives the learner a usable signal
 towards the correction, and whether the critics carry it.
 
     python experiments/action_credit.py [--trials 5] [--bias 0 0.7] [--hold 1 5]
-        [--critics alpha_max_0.2 reward_k_1] [--runs-dir DIR] [--quick]
+        [--critics alpha_max_0.2 reward_k_1] [--policy-credit alpha_max_0.2]
+        [--work-dir DIR] [--steps N] [--seeds N] [--quick]
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ import common as C  # noqa: E402
 import learning_candidates as LC  # noqa: E402
 
 from hybrid_lmc_jax.agents.obs_norm import normalize  # noqa: E402
+from hybrid_lmc_jax.agents.policy import policy_apply  # noqa: E402
 from hybrid_lmc_jax.agents.sac import make_sac_networks  # noqa: E402
 from hybrid_lmc_jax.cliutil import UserError  # noqa: E402
 from hybrid_lmc_jax.envs import SatyrrEnv  # noqa: E402
@@ -69,7 +78,12 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="ticks a decision is held (default 1 5)")
     p.add_argument("--critics", nargs="*", default=[], metavar="CANDIDATE",
                    help="learning_candidates.py candidates whose final critics to probe")
-    p.add_argument("--runs-dir", default=RUNS_DIR, help="their work directories' parent")
+    p.add_argument("--policy-credit", default=None, metavar="CANDIDATE",
+                   help="also compare members' critics with their own policy's true slope")
+    p.add_argument("--policy-runs", type=int, default=2, help="runs for --policy-credit")
+    p.add_argument("--policy-members", type=int, default=2, help="members a run")
+    p.add_argument("--work-dir", default=RUNS_DIR, help="learning_candidates.py's --work-dir "
+                   "(its candidates' work directories' parent; default: the committed CPU runs')")
     p.add_argument("--steps", type=int, default=64000, help="their env steps per run")
     p.add_argument("--seeds", type=int, default=5, help="their seeds")
     p.add_argument("--quick", action="store_true", help="2 trials, 3 start ticks (smoke run)")
@@ -77,7 +91,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     a = p.parse_args(argv)
     if a.trials < 1 or any(h < 1 for h in a.hold) or any(abs(b) > 1 for b in a.bias):
         p.error("--trials and --hold must be >= 1 and every --bias within [-1, 1]")
-    for name in a.critics:
+    for name in a.critics + ([a.policy_credit] if a.policy_credit else []):
         if name not in LC.CANDIDATES:
             p.error(f"--critics: unknown candidate {name!r} (one of {', '.join(LC.CANDIDATES)})")
     return a
@@ -88,36 +102,45 @@ def env_of(sz) -> SatyrrEnv:
     return SatyrrEnv(dataclasses.replace(cfg, randomize=None))
 
 
+def constant_action(b, obs, tau_lqr):
+    """The constant residual b (action units), whatever the state."""
+    del obs, tau_lqr
+    return jnp.reshape(b, (1,)).astype(jnp.float32)
+
+
 @functools.lru_cache(maxsize=8)
-def branch_fn(env: SatyrrEnv, hold: int, starts: tuple[int, ...]):
-    """``(keys, phys, b) -> (rewards, obs)``: per trial and start tick, the per-tick terms
-    of eq. (6) (branch, trial, start, tick, 3) of the branches b - delta, b + delta (held
-    ``hold`` ticks) and, for hold 1, b -+ delta kept to the end; and the start's observation."""
+def branch_fn(env: SatyrrEnv, hold: int, starts: tuple[int, ...], base=constant_action,
+              cont=constant_action):
+    """``(keys, phys, base_params, cont_params) -> (rewards, obs)``: episodes under
+    ``base(base_params, obs, tau_lqr) -> action``; from each trial's start ticks, branches under
+    ``cont`` with +- delta added for the first ``hold`` ticks and, for hold 1, kept to the
+    end. Returns the per-tick terms of eq. (6) (branch, trial, start, tick, 3) and the
+    starts' observations (trial, start, obs_dim)."""
     T, st = env.episode_steps, jnp.asarray(starts)
     H = T - min(starts)
     branches = [(-DELTA, False), (DELTA, False)] + ([(-DELTA, True), (DELTA, True)]
                                                     if hold == 1 else [])
 
-    def base(key, phys, b):
+    def episode(key, phys, pb):
         def tick(s, _):
-            return env.step(s, jnp.reshape(b, (1,))), s
+            return env.step(s, base(pb, s.obs, s.info["tau_lqr"])), s
         return jax.lax.scan(tick, env.reset_with(key, phys), None, length=T)[1]
 
-    def branch(s, b, d, persist):
+    def branch(s, pc, d, persist):
         def tick(carry, k):
             s, alive = carry
-            a = jnp.where((k < hold) | persist, b + d, b)
-            s2 = env.step(s, jnp.reshape(a, (1,)))
+            a = cont(pc, s.obs, s.info["tau_lqr"]) + jnp.where((k < hold) | persist, d, 0.0)
+            s2 = env.step(s, a)
             w = alive * (s.info["t"] < T)
             r = jnp.stack([s2.metrics[f"reward_{n}"] for n in TERMS]) * w
             return (s2, alive * (1.0 - s2.done)), r
         return jax.lax.scan(tick, (s, jnp.float32(1.0)), jnp.arange(H))[1]
 
     @jax.jit
-    def run(keys, phys, b):
-        states = jax.vmap(base, in_axes=(0, None, None))(keys, phys, b)
+    def run(keys, phys, pb, pc):
+        states = jax.vmap(episode, in_axes=(0, None, None))(keys, phys, pb)
         at = jax.tree_util.tree_map(lambda x: x[:, st], states)
-        per = [jax.vmap(jax.vmap(lambda s, d=d, p=p: branch(s, b, d, p)))(at)
+        per = [jax.vmap(jax.vmap(lambda s, d=d, p=p: branch(s, pc, d, p)))(at)
                for d, p in branches]
         return jnp.stack(per), at.obs
     return run
@@ -137,7 +160,8 @@ def true_credit(env, keys, phys, biases, holds, starts) -> dict:
     out = {}
     for b in biases:
         for h in holds:
-            r, obs = jax.device_get(branch_fn(env, h, starts)(keys, phys, jnp.float32(b)))
+            b32 = jnp.float32(b)
+            r, obs = jax.device_get(branch_fn(env, h, starts)(keys, phys, b32, b32))
             r = np.asarray(r, np.float64)
             cell = {"one_step": slopes(r[:2], h), "obs": np.asarray(obs)}
             if h == 1:
@@ -158,7 +182,7 @@ def training_of(name: str, a):
     """(config, runs, work dir) of a learning_candidates.py candidate, checked to hold a
     training of that config (UserError otherwise)."""
     cfg = LC.config_of(name, C.size(False, seeds=a.seeds, steps=a.steps))
-    work, runs = os.path.join(a.runs_dir, name), loop.make_runs(cfg, a.seeds)
+    work, runs = os.path.join(a.work_dir, name), loop.make_runs(cfg, a.seeds)
     if not (loop.has_training(work) and loop.same_config(work, cfg, runs)):
         raise UserError(f"--critics {name}: no training of {a.seeds} seeds x {a.steps} steps "
                         f"in {work}")
@@ -166,10 +190,10 @@ def training_of(name: str, a):
 
 
 def load_training(name: str, a):
-    """(config, final TrainState) of a candidate's training (finished first if it is not)."""
+    """(config, final TrainState, PolicySpec) of a candidate's training (finished first if it is not)."""
     cfg, runs, work = training_of(name, a)
-    return cfg, loop.train_loop(cfg, runs, work, resume=True, progress=False,
-                                log=lambda *_: None).state
+    res = loop.train_loop(cfg, runs, work, resume=True, progress=False, log=lambda *_: None)
+    return cfg, res.state, res.program.trainer.spec
 
 
 def buffer_obs(st, n: int, seed: int = 0) -> np.ndarray:
@@ -214,6 +238,81 @@ def probe_members(cfg, st, obs_lqr: np.ndarray, obs_buf: np.ndarray) -> dict:
     else:
         out = jax.jit(jax.vmap(one_run))(ag.critic_params, ag.actor_params, st.obs_stats, buf)
     return {k: np.asarray(v) for k, v in out.items()}
+
+
+@functools.lru_cache(maxsize=4)
+def trained_policies(spec, sac_cfg):
+    """``(fused, member)``, each ``(params, obs, tau_lqr) -> action``: eq. (3)'s executed
+    policy as the evaluations run it (deterministic; params: a run's stacked members) and
+    one member's mean action tanh(mu_m) alone (params: that member's)."""
+    apply, actor = policy_apply(spec), make_sac_networks(sac_cfg, 1).actor
+
+    def fused(params, obs, tau_lqr):
+        return apply(params, obs, tau_lqr, jax.random.PRNGKey(0))
+
+    def member(params, obs, tau_lqr):
+        del tau_lqr
+        return jnp.tanh(actor.apply(params, obs)[0])
+    return fused, member
+
+
+def policy_credit(env, keys, phys, starts, name: str, a) -> list[dict]:
+    """Members' critics against the true slope of their own policy: states of run r's
+    executed policy (eq. (3), deterministic), branches that follow member m's mean action
+    (the policy its critic evaluates: its losses' next action is its own sample) after
+    a push of +- delta; member m's critic's slope at (s, tanh(mu_m(s)))."""
+    cfg, st, spec = load_training(name, a)
+    if st.obs_stats is not None:
+        raise UserError(f"--policy-credit {name}: candidates with observation "
+                        "normalisation are not supported")
+    fused, member = trained_policies(spec, cfg.sac)
+    fn = branch_fn(env, 1, starts, fused, member)
+    critic = make_sac_networks(cfg.sac, 1).critic
+
+    def critic_slope(cp, o, act):
+        def q(x, u):
+            return jnp.min(critic.apply(cp, x, u), axis=-1) / cfg.sac.reward_scale
+        return jax.vmap(jax.grad(q, argnums=1))(o, act)[:, 0]
+    rows = []
+    for r in range(min(a.policy_runs, a.seeds)):
+        for m in range(min(a.policy_members, spec.method.members)):
+            pb = jax.tree_util.tree_map(lambda x, r=r: x[r], st.agent.actor_params)
+            pc = jax.tree_util.tree_map(lambda x, m=m: x[m], pb)
+            cp = jax.tree_util.tree_map(lambda x, r=r, m=m: x[r, m], st.agent.critic_params)
+            rew, obs = jax.device_get(fn(keys, phys, pb, pc))
+            rew, o = np.asarray(rew, np.float64), jnp.asarray(obs.reshape(-1, obs.shape[-1]))
+            act = jax.vmap(lambda x, pc=pc: member(pc, x, None))(o)
+            true, pers = slopes(rew[:2], 1), slopes(rew[2:], 1)
+            total = true["per_state"].sum(1)
+            learned = np.asarray(jax.jit(critic_slope)(cp, o, act))
+            rows.append({"run": r, "member": m, "action": float(np.mean(act)),
+                         "saturated": float(np.mean(np.abs(np.asarray(act)) > 1 - DELTA)),
+                         "true_mean": float(total.mean()),
+                         "true_se": float(total.std() / np.sqrt(len(total))),
+                         "true_tracking": float(true["mean"][0]),
+                         "true_improving": float(true["mean"][2]),
+                         "persistent": float(pers["per_state"].sum(1).mean()),
+                         "critic_mean": float(learned.mean()),
+                         "corr": float(np.corrcoef(learned, total)[0, 1]),
+                         "sign_agree": float(np.mean(np.sign(learned) == np.sign(total)))})
+            print(f"{name} run {r} member {m}: true dQ/da {rows[-1]['true_mean']:+.3f}, "
+                  f"critic {rows[-1]['critic_mean']:+.3f}")
+    return rows
+
+
+def policy_table(name: str, rows: list[dict]) -> str:
+    out = [f"Candidate `{name}`: states of each run's executed policy (eq. (3), as "
+           "evaluated), the push at the member's own mean action, then that member's "
+           "policy (deterministic) to the episode's end.", "",
+           "| run, member | member's action: mean (share within delta of the bound) | true "
+           "dQ/da: total (tracking; improving) | critic's dQ/da: mean | corr. over states "
+           "| same sign | persistent push: true total |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['run']}, {r['member']} | {r['action']:+.3f} ({100 * r['saturated']:.0f} %)"
+                   f" | {_pm(r['true_mean'], r['true_se'], 3)} ({r['true_tracking']:+.4f}; "
+                   f"{r['true_improving']:+.3f}) | {r['critic_mean']:+.3f} | {r['corr']:+.2f} | "
+                   f"{100 * r['sign_agree']:.0f} % | {r['persistent']:+.2f} |")
+    return "\n".join(out)
 
 
 def _pm(m: float, e: float, digits: int = 4) -> str:
@@ -322,8 +421,8 @@ def main(argv=None) -> int:
     starts = starts[::10] if a.quick else starts
     keys = jax.random.split(jax.random.PRNGKey(123), sz.trials)  # the tables' trial keys
     phys = tuple(x[0] for x in C.case_batch(("case1",), env.config.plant))
-    for name in a.critics:  # before minutes of rollouts
-        training_of(name, a)
+    for name in a.critics + ([a.policy_credit] if a.policy_credit else []):
+        training_of(name, a)  # before minutes of rollouts
     if a.critics and 1 not in a.hold:
         raise UserError("--critics needs --hold 1 (the critics' one-tick decisions)")
     t0 = time.monotonic()
@@ -331,18 +430,20 @@ def main(argv=None) -> int:
     ref = tc.get((a.bias[0], 1))
     rows = []
     for name in a.critics:
-        cfg, st = load_training(name, a)
+        cfg, st, _ = load_training(name, a)
         pr = probe_members(cfg, st, ref["obs"], buffer_obs(st, BUFFER_STATES))
         rows.append(critic_row(name, cfg, pr, ref["one_step"]))
         print(f"{name}: critics' dQ/da {rows[-1]['lqr_slope']:+.3f} on the LQR's states "
               f"(true {rows[-1]['true_mean']:+.3f}), Q range {rows[-1]['q_range']:.2f} on "
               "the buffer's")
+    prows = policy_credit(env, keys, phys, starts, a.policy_credit, a) if a.policy_credit else []
     wall = time.monotonic() - t0
     doc = {"true": [{"bias": b, "hold": h, **{k: {q: np.asarray(v[q]).tolist() for q in
                                                     ("mean", "se", "sd")}
                                                for k, v in c.items() if k != "obs"}}
                     for (b, h), c in tc.items()],
-           "critics": rows, "starts": list(starts), "trials": sz.trials, "delta": DELTA,
+           "critics": rows, "policy_credit": {"candidate": a.policy_credit, "rows": prows},
+           "starts": list(starts), "trials": sz.trials, "delta": DELTA,
            "gamma": GAMMA, "wall_s": wall, "quick": a.quick, "measured": C.provenance()}
     C.write(a.out_dir, "action_credit.json", json.dumps(doc, indent=1) + "\n")
     plot(tc, rows, os.path.join(a.out_dir, "action_credit.png"))
@@ -359,6 +460,8 @@ def main(argv=None) -> int:
               "the states).\n\n## 1. The true slope, by term\n\n" + true_table(tc)
             + "\n\n## 2. The critics' slope (b = 0, one-tick decisions)\n\n"
             + (critic_tables(rows) if rows else "(no --critics given)")
+            + "\n\n## 3. The critics against their own policy's slope\n\n"
+            + (policy_table(a.policy_credit, prows) if prows else "(no --policy-credit given)")
             + "\n\n![action credit](action_credit.png)\n\n## Discussion\n\n" + discussion)
     C.write(a.out_dir, "action_credit.md", text)
     print(f"wrote {md}")

@@ -61,7 +61,7 @@ def test_critic_row_scales_the_tracking_term_by_the_candidates_k():
 
 
 @pytest.mark.parametrize("argv", [["--bias", "1.5"], ["--hold", "0"], ["--trials", "0"],
-                                  ["--critics", "nope"]])
+                                  ["--critics", "nope"], ["--policy-credit", "nope"]])
 def test_bad_arguments_exit_2(argv, tmp_path):
     with pytest.raises(SystemExit) as e:
         AC.main(argv + ["--out-dir", str(tmp_path)])
@@ -70,6 +70,6 @@ def test_bad_arguments_exit_2(argv, tmp_path):
 
 def test_a_missing_training_is_refused_before_any_rollout(tmp_path):
     with pytest.raises(UserError, match="--critics baseline: no training"):
-        AC.main(["--critics", "baseline", "--runs-dir", str(tmp_path / "none"),
+        AC.main(["--critics", "baseline", "--work-dir", str(tmp_path / "none"),
                  "--out-dir", str(tmp_path)])
     assert not os.listdir(tmp_path)
