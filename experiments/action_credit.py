@@ -132,7 +132,8 @@ def branch_fn(env: SatyrrEnv, hold: int, starts: tuple[int, ...], base=constant_
             a = cont(pc, s.obs, s.info["tau_lqr"]) + jnp.where((k < hold) | persist, d, 0.0)
             s2 = env.step(s, a)
             w = alive * (s.info["t"] < T)
-            r = jnp.stack([s2.metrics[f"reward_{n}"] for n in TERMS]) * w
+            r = jnp.stack([s2.metrics[f"reward_{n}"] for n in TERMS])
+            r = jnp.where(w > 0, r, 0.0)  # after a fall the physics may be NaN
             return (s2, alive * (1.0 - s2.done)), r
         return jax.lax.scan(tick, (s, jnp.float32(1.0)), jnp.arange(H))[1]
 
