@@ -28,6 +28,7 @@ sys.path.insert(0, ROOT)
 
 from hybrid_lmc_jax.agents import DDPGConfig, SACConfig  # noqa: E402
 from hybrid_lmc_jax.agents.policy import policy_apply  # noqa: E402
+from hybrid_lmc_jax.cliutil import UserError  # noqa: E402
 from hybrid_lmc_jax.envs import EnvConfig, SatyrrEnv  # noqa: E402
 from hybrid_lmc_jax.evaluation.metrics import finalize  # noqa: E402
 from hybrid_lmc_jax.evaluation.rollout import lqr_policy, make_rollout  # noqa: E402
@@ -335,3 +336,13 @@ def fmt_cell(vals: np.ndarray, lasted: np.ndarray) -> str:
     text = f"{m:.3f} ± {s:.3f}" if vals.size > 1 else f"{m:.3f}"
     lf = float(np.mean(lasted))
     return text + (f" ({lf:.2f})" if lf < 0.999 else "")
+
+
+def run_script(main) -> None:
+    """``sys.exit(main())`` for a script's ``__main__``: a UserError (a user's mistake) is
+    one line ``error: ...`` on stderr and exit status 2, never a traceback."""
+    try:
+        sys.exit(main())
+    except UserError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

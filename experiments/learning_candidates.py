@@ -254,8 +254,4 @@ def _write(a, sz, results, wall, train_s, trials):
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(main())
-    except UserError as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+    C.run_script(main)

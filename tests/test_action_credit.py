@@ -73,3 +73,18 @@ def test_a_missing_training_is_refused_before_any_rollout(tmp_path):
         AC.main(["--critics", "baseline", "--work-dir", str(tmp_path / "none"),
                  "--out-dir", str(tmp_path)])
     assert not os.listdir(tmp_path)
+
+
+def test_a_scripts_user_error_is_one_line_and_exit_2(capsys):
+    import common
+
+    def main():
+        raise UserError("--critics baseline: no training of 5 seeds x 64000 steps in /x")
+    with pytest.raises(SystemExit) as e:
+        common.run_script(main)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err == "error: --critics baseline: no training of 5 seeds " \
+        "x 64000 steps in /x\n"
+    with pytest.raises(SystemExit) as e:
+        common.run_script(lambda: 0)
+    assert e.value.code == 0
