@@ -26,7 +26,7 @@
 #   HLMC_XLA_OPTIONS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,\
 #   CUDNN,WHILE,CONDITIONAL" bash experiments/gpu_session.sh bench --sections 4
 set -o pipefail
-# a warm machine (a call within idle_release_s of the last) keeps /tmp: the wheels, the
+# a later job on the same host, while its /tmp lasts, keeps the wheels, the
 # training work dirs (a stopped table resumes its checkpoints) and the compilation cache
 [ -f /tmp/site/.installed ] || { ls wheelhouse/*.whl | grep -v hybrid_lmc_jax | xargs \
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site \

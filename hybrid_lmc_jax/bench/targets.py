@@ -405,12 +405,12 @@ def table2_target(files: dict | None) -> dict:
         return t
     train_s = e["train_s"]
     others = ", ".join(g for g in TABLE2_GROUPS if g not in groups)
-    split = (f"this invocation trained {', '.join(groups)} in {wall:.0f} s and loaded "
-             f"{others} from earlier ones")
+    split = (f"this command trained {', '.join(groups)} in {wall:.0f} s and read "
+             f"{others} from the group files (--groups) of earlier commands")
     if train_s is not None and train_s > TABLE2_GOAL_S:
         t.update(value=train_s, figure=f">= {train_s:.0f} s")
         t["pass"] = False if one_h100 else None
-        t["note"] = (f"the trainings' chunks alone took {train_s:.0f} s over all invocations "
+        t["note"] = (f"the trainings' chunks alone took {train_s:.0f} s summed over its groups "
                      f"(> {TABLE2_GOAL_S:.0f} s before compilation and evaluation); {split}"
                      f"{where}")
         return t
