@@ -405,7 +405,7 @@ def table2_target(files: dict | None) -> dict:
         return t
     train_s = e["train_s"]
     others = ", ".join(g for g in TABLE2_GROUPS if g not in groups)
-    split = (f"this command trained {', '.join(groups)} in {wall:.0f} s and read "
+    split = (f"this command trained {', '.join(groups)} in {wall:.0f} s and loaded "
              f"{others} from the group files (--groups) of earlier commands")
     if train_s is not None and train_s > TABLE2_GOAL_S:
         t.update(value=train_s, figure=f">= {train_s:.0f} s")
