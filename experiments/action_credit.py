@@ -257,16 +257,15 @@ def trained_policies(spec, sac_cfg):
     return fused, member
 
 
-def policy_credit(env, keys, phys, starts, name: str, a) -> list[dict]:
+def policy_credit(env, keys, phys, starts, name: str, trained, a) -> list[dict]:
     """Members' critics against the true slope of their own policy: states of run r's
     executed policy (eq. (3), deterministic), branches that follow member m's mean action
     (the policy its critic evaluates: its losses' next action is its own sample) after
-    a push of +- delta; member m's critic's slope at (s, tanh(mu_m(s)))."""
-    cfg, st, spec = load_training(name, a)
-    if st.obs_stats is not None:
-        raise UserError(f"--policy-credit {name}: candidates with observation "
-                        "normalisation are not supported")
+    a push of +- delta; member m's critic's slope at (s, tanh(mu_m(s))). ``trained``:
+    :func:`load_training`'s (config, state, spec) of candidate ``name``."""
+    cfg, st, spec = trained
     fused, member = trained_policies(spec, cfg.sac)
+    member_action = jax.jit(jax.vmap(member, in_axes=(None, 0, None)))
     fn = branch_fn(env, 1, starts, fused, member)
     critic = make_sac_networks(cfg.sac, 1).critic
 
@@ -282,7 +281,7 @@ def policy_credit(env, keys, phys, starts, name: str, a) -> list[dict]:
             cp = jax.tree_util.tree_map(lambda x, r=r, m=m: x[r, m], st.agent.critic_params)
             rew, obs = jax.device_get(fn(keys, phys, pb, pc))
             rew, o = np.asarray(rew, np.float64), jnp.asarray(obs.reshape(-1, obs.shape[-1]))
-            act = jax.vmap(lambda x, pc=pc: member(pc, x, None))(o)
+            act = member_action(pc, o, None)
             true, pers = slopes(rew[:2], 1), slopes(rew[2:], 1)
             total = true["per_state"].sum(1)
             learned = np.asarray(jax.jit(critic_slope)(cp, o, act))
@@ -422,22 +421,27 @@ def main(argv=None) -> int:
     starts = starts[::10] if a.quick else starts
     keys = jax.random.split(jax.random.PRNGKey(123), sz.trials)  # the tables' trial keys
     phys = tuple(x[0] for x in C.case_batch(("case1",), env.config.plant))
-    for name in a.critics + ([a.policy_credit] if a.policy_credit else []):
-        training_of(name, a)  # before minutes of rollouts
+    names = list(dict.fromkeys(a.critics + ([a.policy_credit] if a.policy_credit else [])))
+    for name in names:  # checked before minutes of rollouts
+        if training_of(name, a)[0].normalize_obs and name == a.policy_credit:
+            raise UserError(f"--policy-credit {name}: candidates with observation "
+                            "normalisation are not supported")
     if a.critics and 1 not in a.hold:
         raise UserError("--critics needs --hold 1 (the critics' one-tick decisions)")
     t0 = time.monotonic()
     tc = true_credit(env, keys, phys, a.bias, a.hold, starts)
     ref = tc.get((a.bias[0], 1))
+    trained = {name: load_training(name, a) for name in names}  # each read once
     rows = []
     for name in a.critics:
-        cfg, st, _ = load_training(name, a)
+        cfg, st, _ = trained[name]
         pr = probe_members(cfg, st, ref["obs"], buffer_obs(st, BUFFER_STATES))
         rows.append(critic_row(name, cfg, pr, ref["one_step"]))
         print(f"{name}: critics' dQ/da {rows[-1]['lqr_slope']:+.3f} on the LQR's states "
               f"(true {rows[-1]['true_mean']:+.3f}), Q range {rows[-1]['q_range']:.2f} on "
               "the buffer's")
-    prows = policy_credit(env, keys, phys, starts, a.policy_credit, a) if a.policy_credit else []
+    prows = (policy_credit(env, keys, phys, starts, a.policy_credit, trained[a.policy_credit], a)
+             if a.policy_credit else [])
     wall = time.monotonic() - t0
     doc = {"true": [{"bias": b, "hold": h, **{k: {q: np.asarray(v[q]).tolist() for q in
                                                     ("mean", "se", "sd")}
