@@ -45,12 +45,15 @@ wheelhouse:
 	  --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
 	  --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
 	  --platform manylinux1_x86_64 --platform any -d $(WHEELS) -r requirements/gpu-extra.txt
-	# the project's own wheel: an isolated build (a current setuptools from the index;
-	# the license field needs setuptools >= 77), else the installed setuptools (offline)
-	$(PYTHON) -m pip wheel -q --no-deps -w $(WHEELS) . 2>$(WHEELS)/.build.log || \
-	  { echo "isolated build failed ($(WHEELS)/.build.log); building with the installed setuptools"; \
-	    $(PYTHON) -m pip wheel -q --no-deps --no-build-isolation -w $(WHEELS) .; }
-	@ls $(WHEELS)
+	# the project's own wheel into dist/ (a host that runs from a copy of this tree, like
+	# experiments/gpu_session.sh, needs only wheelhouse/): an isolated build (a current
+	# setuptools from the index; the license field needs setuptools >= 77), else the
+	# installed setuptools (offline)
+	mkdir -p dist
+	$(PYTHON) -m pip wheel -q --no-deps -w dist . 2>dist/.build.log || \
+	  { echo "isolated build failed (dist/.build.log); building with the installed setuptools"; \
+	    $(PYTHON) -m pip wheel -q --no-deps --no-build-isolation -w dist .; }
+	@ls $(WHEELS) dist
 
 reproduce: $(STAMP)
 	$(PY) experiments/reproduce.py $(ARGS)
