@@ -94,6 +94,17 @@ def test_progress_of_a_resumed_run_counts_only_its_own_steps_in_the_rate(monkeyp
     assert line.startswith("train: 700/1k steps (70%) 10 steps/s eta ?"), line
 
 
+def test_progress_of_a_finished_resumed_run_prints_nothing_but_one_that_steps_does(monkeypatch):
+    monkeypatch.delenv("CI", raising=False)
+    out = io.StringIO()
+    with Progress(1_000, desc="train", interval=3600.0, file=out, initial=1_000):
+        pass  # nothing left to train: no "took 0.0s" line
+    assert out.getvalue() == ""
+    with Progress(1_000, desc="train", interval=3600.0, file=out, initial=900) as p:
+        p.update(100)
+    assert out.getvalue().count("train: 1k/1k steps (100%)") == 2  # first update, close
+
+
 def test_progress_rate_and_eta_leave_out_the_time_before_the_first_update(monkeypatch):
     monkeypatch.delenv("CI", raising=False)
     import hybrid_lmc_jax.training.logs as logs_mod

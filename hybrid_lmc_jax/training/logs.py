@@ -184,7 +184,8 @@ class Progress:
     the line says ``eta ?``). `disable=None` turns the bar off when `file` (default
     stdout) is not a TTY or ``CI`` is true; then a line like
     ``train: 1.02M/5M steps (20%) 512k steps/s eta 7.8s | ret=12.3 rmse=0.041`` is printed
-    on the first update, at most every `interval` seconds after, and on :meth:`close`.
+    on the first update, at most every `interval` seconds after, and on :meth:`close`
+    (unless nothing was done: a resumed run that had finished prints no line).
     """
 
     def __init__(
@@ -275,7 +276,7 @@ class Progress:
         self._closed = True
         if self._bar is not None:
             self._bar.close()
-        else:
+        elif self.steps > self.initial:  # a resumed, finished run did nothing to report
             self._print(time.monotonic())
 
     def __enter__(self) -> Progress:
