@@ -61,6 +61,19 @@ def _paper_schedule(cfg):
                                iters_per_chunk=max(1, per_chunk // p.collect_steps))
 
 
+PAPER_REPLAY_RATIO = 64
+"""Samples a member draws per collected transition in the paper's schedule: 1,000
+gradient steps of batch 64 per 1,000 env steps."""
+
+
+def _paper_replay_ratio(cfg):
+    """The paper's replay ratio (:data:`PAPER_REPLAY_RATIO`) in the preset's own shape (its
+    envs, collection, batch and chunks): only the gradient steps per iteration change."""
+    per_iter = cfg.num_envs * cfg.collect_steps
+    return dataclasses.replace(cfg, grad_steps=max(
+        1, round(PAPER_REPLAY_RATIO * per_iter / cfg.batch_size)))
+
+
 CANDIDATES: dict[str, Candidate] = {
     "baseline": Candidate(
         "the `fast` preset as shipped (members' losses at their own samples, target "
@@ -68,6 +81,13 @@ CANDIDATES: dict[str, Candidate] = {
     "paper_schedule": Candidate(
         "the `paper` preset's replay ratio: 1,000 gradient steps of batch 64 per 1,000 "
         "env steps of one env", "Training Details (Spinning Up's schedule)", _paper_schedule),
+    "replay_ratio_64": Candidate(
+        "the paper's replay ratio (each transition drawn 64 times a member: 1,000 gradient "
+        "steps of batch 64 per 1,000 env steps) in the preset's shape: its envs, batch and "
+        "collection, more gradient steps an iteration (16 instead of 8 on the CPU, 128 "
+        "instead of 16 on a GPU)", "Training Details (Spinning Up's schedule), with the "
+        "updates interleaved with many envs' collection instead of in phases of 1,000",
+        _paper_replay_ratio),
     "longer": Candidate(
         "3 x the env steps", "the paper trains 2e6 steps (500 epochs of 4,000)",
         lambda c: dataclasses.replace(c, total_steps=3 * c.total_steps)),

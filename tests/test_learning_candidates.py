@@ -38,6 +38,7 @@ def _diff(a, b, prefix=""):
     ("reward_scale_10", {"sac.reward_scale"}),
     ("obs_norm", {"normalize_obs"}),
     ("reward_k_1", {"env.reward_k"}),
+    ("replay_ratio_64", {"grad_steps"}),
     ("paper_schedule", {"num_envs", "collect_steps", "grad_steps", "batch_size",
                         "iters_per_chunk"}),
 ])
@@ -54,6 +55,15 @@ def test_paper_schedule_keeps_the_env_steps_between_evaluations():
     assert cfg.num_envs * cfg.collect_steps * cfg.iters_per_chunk == 51_000
     assert base.num_envs * base.collect_steps * base.iters_per_chunk == 51_200
     assert (cfg.grad_steps, cfg.batch_size) == (1000, 64)
+
+
+def test_replay_ratio_64_draws_each_transition_64_times_a_member():
+    for shape in ({}, {"num_envs": 512, "collect_steps": 1, "batch_size": 256}):
+        sz = SZ._replace(overrides={**SZ.overrides, **shape})
+        base, cfg = LC.config_of("baseline", sz), LC.config_of("replay_ratio_64", sz)
+        per_iter = cfg.num_envs * cfg.collect_steps
+        assert cfg.grad_steps * cfg.batch_size == LC.PAPER_REPLAY_RATIO * per_iter
+        assert cfg.grad_steps > base.grad_steps
 
 
 def _fake(monkeypatch, calls):
