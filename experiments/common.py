@@ -290,13 +290,20 @@ def provenance() -> dict:
 
 
 def size_mode(sz: Size, quick: bool) -> str:
-    """The results header's mode line: quick, full size, or reduced (and by how much)."""
+    """The results header's mode line: quick, full size, or reduced, larger or mixed (and
+    by how much)."""
     full = size(False)
     if quick:
         return "QUICK (reduced size on CPU: a smoke run, not a result)"
     if (sz.seeds, sz.steps) == (full.seeds, full.steps):
         return "full size"
-    return (f"REDUCED size ({sz.seeds} seeds x {sz.steps:,} env steps per run; full size "
+    if sz.seeds <= full.seeds and sz.steps <= full.steps:
+        kind = "REDUCED size"
+    elif sz.seeds >= full.seeds and sz.steps >= full.steps:
+        kind = "LARGER than full size"
+    else:
+        kind = "OTHER size"
+    return (f"{kind} ({sz.seeds} seeds x {sz.steps:,} env steps per run; full size "
             f"is {full.seeds} x {full.steps:,})")
 
 

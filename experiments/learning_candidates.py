@@ -170,15 +170,16 @@ def _pm(v) -> str:
 
 
 def table(results: dict) -> str:
-    lines = ["| candidate | position / LQR | pitch / LQR | falls | return (LQR) | w at the "
-             "last evaluation | training s | card, commit, date |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| candidate | env steps a run | position / LQR | pitch / LQR | falls | return "
+             "(LQR) | w at the last evaluation | training s | card, commit, date |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for name in CANDIDATES:
         if name not in results:
             continue
         r = results[name]
         w = _pm(r["eval_w_last"]) if r["eval_w_last"] else "-"
-        lines.append(f"| {name} | {_pm(r['position_ratio'])} | {_pm(r['pitch_ratio'])} | "
+        lines.append(f"| {name} | {r['config']['total_steps']:,} | "
+                     f"{_pm(r['position_ratio'])} | {_pm(r['pitch_ratio'])} | "
                      f"{r['fell']:.0f} | {np.mean(r['return']):.0f} ({r['lqr_return']:.0f}) | "
                      f"{w} | "
                      f"{r['train_s']:.0f} | {_measured(r)} |")

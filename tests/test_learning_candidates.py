@@ -78,7 +78,7 @@ def _fake(monkeypatch, calls):
                 "position": [0.1, 0.1], "pitch": [0.02, 0.02], "lqr_position": 0.2,
                 "lqr_pitch": 0.02, "fell": 0.0, "lqr_fell": 0.0, "return": [900.0, 910.0],
                 "lqr_return": 880.0, "eval_w_last": [0.4, 0.4], "train_s": 12.0,
-                "config": {}, **({"measured": {"card": "H100", "commit": "abc1234",
+                "config": {"total_steps": cfg.total_steps}, **({"measured": {"card": "H100", "commit": "abc1234",
                                               "date": "2026-12-17 21:00 UTC"}}
                                  if k == 1 else {})}
 
@@ -96,7 +96,9 @@ def test_results_accumulate_and_a_finished_candidate_is_not_retrained(monkeypatc
     doc = json.load(open(os.path.join(out, "learning_candidates.json")))["results"]
     assert set(doc) == {"baseline", "fused_loss"}
     md = open(os.path.join(out, "learning_candidates.md")).read()
-    assert "| baseline | 0.500 ± 0.000 |" in md and "| fused_loss | 1.000 ± 0.000 |" in md
+    steps = f"{LC.config_of('baseline', SZ).total_steps:,}"  # each row says its own size
+    assert f"| baseline | {steps} | 0.500 ± 0.000 |" in md
+    assert f"| fused_loss | {steps} | 1.000 ± 0.000 |" in md
     # each candidate says where and when it was measured (the file accumulates)
     assert "| 12 | H100, abc1234, 2026-12-17 21:00 UTC |" in md and "| 12 | not recorded |" in md
     rec = C.provenance()
@@ -127,3 +129,12 @@ def test_an_unknown_candidate_exits_2_in_one_line(capsys, tmp_path):
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert "bigger_net unknown" in err
     assert not os.listdir(tmp_path)
+
+
+def test_the_header_names_a_size_above_full_as_larger_not_reduced():
+    full = C.size(False)
+    assert C.size_mode(full, False) == "full size"
+    assert C.size_mode(C.size(False, 2, 64_000), False).startswith("REDUCED size (2 seeds")
+    assert C.size_mode(C.size(False, full.seeds, 2 * full.steps), False).startswith(
+        "LARGER than full size (5 seeds x 2,000,000")
+    assert C.size_mode(C.size(False, 2, 2 * full.steps), False).startswith("OTHER size")
