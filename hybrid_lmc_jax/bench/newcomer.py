@@ -58,8 +58,9 @@ from hybrid_lmc_jax.bench.timing import Budget, log
 
 # the Makefile's ``train`` target: ``hlmc train --method hybrid_lmc --task velocity --video
 # --out runs/default $(ARGS)`` (tests/test_newcomer.py reads the Makefile against it)
-MAKE_TRAIN_ARGS = ("--method", "hybrid_lmc", "--task", "velocity", "--video")
-QUICK_STEPS = 8_000  # --quick: two chunks of the CPU preset, no clip
+MAKE_TRAIN_ARGS = ("--method", "hybrid_lmc", "--task", "velocity", "--preset", "paper",
+                   "--hidden", "64,64", "--steps", "100000", "--video")
+QUICK_STEPS = 8_000  # --quick: two chunks of the paper preset's 4,000 env steps, no clip
 ETA_GOAL = 0.20  # issue 28 goal 5: the ETA right within 20 %
 HELDOUT_TRIALS, HELDOUT_SEED = 20, 7  # policy.npz against the LQR on fresh trials
 GRACE_S = (120.0, 30.0)  # after SIGINT, then after SIGTERM, before the next signal
@@ -155,7 +156,8 @@ def train_command(out_dir: str, quick: bool) -> list[str]:
     """The child's command line: ``make train``'s training into ``out_dir``."""
     args = list(MAKE_TRAIN_ARGS)
     if quick:
-        args = [a for a in args if a != "--video"] + ["--steps", str(QUICK_STEPS)]
+        args = [a for a in args if a != "--video"]
+        args[args.index("--steps") + 1] = str(QUICK_STEPS)
     return [sys.executable, "-m", "hybrid_lmc_jax.cli", "train", *args, "--out", out_dir]
 
 
