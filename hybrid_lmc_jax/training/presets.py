@@ -20,7 +20,9 @@
   ratio of gradient steps to collected transitions (replay ratio) is what governs sample
   efficiency here. The CPU numbers (8 envs, networks of :data:`CPU_HIDDEN`) keep a
   100,000-step run on a 2-core machine within about ten minutes (with 256 x 256 networks
-  ``make train`` took 1,157 s, bench section 7 at 138ebf8).
+  it took 1,157 s, bench section 7 at 138ebf8). ``make train`` has since used the
+  ``paper`` preset with :data:`CPU_HIDDEN` networks for 100,000 env steps instead (the
+  Makefile; its policy against this preset's: bench.md's Changes).
 """
 
 from __future__ import annotations
