@@ -440,16 +440,28 @@ def main(argv=None) -> int:
         print(f"{name}: critics' dQ/da {rows[-1]['lqr_slope']:+.3f} on the LQR's states "
               f"(true {rows[-1]['true_mean']:+.3f}), Q range {rows[-1]['q_range']:.2f} on "
               "the buffer's")
-    prows = (policy_credit(env, keys, phys, starts, a.policy_credit, trained[a.policy_credit], a)
-             if a.policy_credit else [])
-    wall = time.monotonic() - t0
+    stopped = False
+    try:
+        prows = (policy_credit(env, keys, phys, starts, a.policy_credit,
+                               trained[a.policy_credit], a) if a.policy_credit else [])
+    except KeyboardInterrupt:  # sections 1-2 are done: write them, say 3 did not finish
+        prows, stopped = [], True
+        print("stopped during section 3: writing sections 1-2", file=sys.stderr)
+    write_results(a, sz, env, starts, tc, rows, prows, time.monotonic() - t0, stopped)
+    return 130 if stopped else 0
+
+
+def write_results(a, sz, env, starts, tc, rows, prows, wall, stopped=False) -> None:
+    """action_credit.json, .png and .md (its Discussion kept); ``stopped``: section 3 was
+    interrupted, so its rows are absent and the files say so."""
     doc = {"true": [{"bias": b, "hold": h, **{k: {q: np.asarray(v[q]).tolist() for q in
                                                     ("mean", "se", "sd")}
                                                for k, v in c.items() if k != "obs"}}
                     for (b, h), c in tc.items()],
            "critics": rows, "policy_credit": {"candidate": a.policy_credit, "rows": prows},
            "starts": list(starts), "trials": sz.trials, "delta": DELTA,
-           "gamma": GAMMA, "wall_s": wall, "quick": a.quick, "measured": C.provenance()}
+           "gamma": GAMMA, "wall_s": wall, "quick": a.quick, "section_3_stopped": stopped,
+           "measured": C.provenance()}
     C.write(a.out_dir, "action_credit.json", json.dumps(doc, indent=1) + "\n")
     plot(tc, rows, os.path.join(a.out_dir, "action_credit.png"))
     md = os.path.join(a.out_dir, "action_credit.md")
@@ -466,11 +478,12 @@ def main(argv=None) -> int:
             + "\n\n## 2. The critics' slope (b = 0, one-tick decisions)\n\n"
             + (critic_tables(rows) if rows else "(no --critics given)")
             + "\n\n## 3. The critics against their own policy's slope\n\n"
-            + (policy_table(a.policy_credit, prows) if prows else "(no --policy-credit given)")
+            + (policy_table(a.policy_credit, prows) if prows else
+               "(stopped (SIGINT) before this section finished: no rows)" if stopped else
+               "(no --policy-credit given)")
             + "\n\n![action credit](action_credit.png)\n\n## Discussion\n\n" + discussion)
     C.write(a.out_dir, "action_credit.md", text)
     print(f"wrote {md}")
-    return 0
 
 
 if __name__ == "__main__":

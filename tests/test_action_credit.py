@@ -88,3 +88,40 @@ def test_a_scripts_user_error_is_one_line_and_exit_2(capsys):
     with pytest.raises(SystemExit) as e:
         common.run_script(lambda: 0)
     assert e.value.code == 0
+
+
+def test_a_stop_in_section_3_still_writes_sections_1_and_2(monkeypatch, tmp_path):
+    """SIGINT during the long section 3: the first two sections' results are written,
+    section 3 says it did not finish, and the exit code is 130 (nothing compiled here:
+    the rollouts and the trained critics are stand-ins)."""
+    cfg = SimpleNamespace(normalize_obs=False)
+    one = {"mean": np.array([0.0085, 0.0, 0.05]), "se": np.zeros(3), "sd": np.ones(3),
+           "per_state": np.zeros((4, 3))}
+    monkeypatch.setattr(AC, "env_of", lambda sz: SimpleNamespace(
+        episode_steps=1000, config=SimpleNamespace(plant="satyrr")))
+    monkeypatch.setattr(AC, "training_of", lambda name, a: (cfg, None, None))
+    monkeypatch.setattr(AC, "load_training", lambda name, a: (cfg, None, None))
+    monkeypatch.setattr(AC, "true_credit", lambda *args: {(0.0, 1): {
+        "one_step": one, "persistent": one, "one_step_undiscounted": one, "obs": None}})
+    monkeypatch.setattr(AC, "buffer_obs", lambda st, n: None)
+    monkeypatch.setattr(AC, "probe_members", lambda *args: None)
+    monkeypatch.setattr(AC, "critic_row", lambda name, c, pr, ref: {"candidate": name,
+                                                                    "lqr_slope": -0.03,
+                                                                    "true_mean": 0.1,
+                                                                    "q_range": 1.9})
+    monkeypatch.setattr(AC, "critic_tables", lambda rows: "CRITICS TABLE")
+    monkeypatch.setattr(AC, "plot", lambda tc, rows, path: open(path, "wb").close())
+
+    def interrupted(*args):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(AC, "policy_credit", interrupted)
+    out = str(tmp_path)
+    assert AC.main(["--critics", "baseline", "--policy-credit", "baseline",
+                    "--out-dir", out]) == 130
+    md = open(os.path.join(out, "action_credit.md")).read()
+    assert "CRITICS TABLE" in md and "+0.0085" in md
+    assert "stopped (SIGINT) before this section finished" in md
+    import json
+    doc = json.load(open(os.path.join(out, "action_credit.json")))
+    assert doc["section_3_stopped"] is True and doc["policy_credit"]["rows"] == []
+    assert doc["critics"][0]["candidate"] == "baseline"
