@@ -16,6 +16,9 @@
 #   exp     NAME ARGS -> experiments/NAME.py ARGS (experiments/results/NAME.json is
 #                   copied to $RES/NAME/ first unless one is there: a script whose results
 #                   accumulate, like learning_candidates, goes on from the committed ones)
+#   exp     NAME:TAG ARGS -> the same into $RES/NAME_TAG/ with its own work dir
+#                   /tmp/work/NAME_TAG, nothing copied in (e.g. the same candidates at
+#                   another size: exp learning_candidates:2M --steps 2000000)
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
 # Issue 28's physics candidates and flat optimizer buffers on the card (a few candidates a
 # call: the timings come at the end of a physics_options run, after every compile):
@@ -61,12 +64,16 @@ run_stage() {
              python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench ;;  # real compiles
     table2) go table2 python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 \
               --work-dir /tmp/work ;;
-    exp) local name=$1; shift
-         # an accumulating script (learning_candidates) goes on from the committed JSON
-         mkdir -p $RES/$name
-         [ -f $RES/$name/$name.json ] || [ ! -f experiments/results/$name.json ] || \
-           cp experiments/results/$name.json $RES/$name/
-         go $name python3 "experiments/$name.py" "$@" --out-dir $RES/$name --work-dir /tmp/work ;;
+    exp) local name=${1%%:*} tag=${1#*:}; shift
+         if [ "$tag" = "$name" ]; then  # exp NAME: an accumulating script (learning_candidates)
+           local dir=$name work=/tmp/work  # goes on from the committed JSON
+           [ -f $RES/$dir/$name.json ] || [ ! -f experiments/results/$name.json ] || \
+             { mkdir -p $RES/$dir; cp experiments/results/$name.json $RES/$dir/; }
+         else  # exp NAME:TAG: its own results folder and work dir, from nothing committed
+           local dir=${name}_$tag work=/tmp/work/${name}_$tag
+         fi
+         mkdir -p $RES/$dir
+         go $dir python3 "experiments/$name.py" "$@" --out-dir $RES/$dir --work-dir $work ;;
     *) echo "unknown stage $stage"; return 2 ;;
   esac
 }
