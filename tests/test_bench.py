@@ -393,7 +393,7 @@ def test_hlmc_commit_overrides_git(monkeypatch):
 
 
 def test_peer_ratio_needs_a_trained_evaluation_on_both_sides():
-    # the H100 run of session 8: brax was stopped at its first (untrained) evaluation,
+    # the H100 run at c660be3: brax was stopped at its first (untrained) evaluation,
     # whose return 76.9 ours had passed at its first trained one; that is no time to target
     ours = [{"env_steps": 0, "eval_return": 34.5, "wall_s": 5.4},
             {"env_steps": 51_200, "eval_return": 90.0, "wall_s": 27.9},

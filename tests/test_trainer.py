@@ -297,7 +297,7 @@ def test_progress_fields_leave_out_return_when_no_episode_ended():
     assert "ret" not in shown and shown["rew"] == 2.5
     calm = dict(ended, alpha_max=0.5)  # within 10 x the mean: not shown
     assert "alpha_max" not in loop._show([calm], 0.4)
-    hot = dict(ended, alpha_max=3700.0)  # session 7's BCF member
+    hot = dict(ended, alpha_max=3700.0)  # Table II's BCF member (d85b958)
     assert loop._show([calm, hot], 0.4)["alpha_max"] == 3700.0
 
 

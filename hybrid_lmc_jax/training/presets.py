@@ -7,7 +7,7 @@
 * ``fast`` (default): many envs, bigger batches and fewer, larger updates, for wall-clock
   to a good policy on one GPU; on a CPU the same shape with few envs. The accelerator
   numbers were reasoned from docs/design.md's measured H100 update throughput, then swept on
-  an H100 (experiments/fast_preset_sweep.py; six schedules over two sessions,
+  an H100 (experiments/fast_preset_sweep.py; six schedules at two commits,
   experiments/results/wip_plant/gpu_h100_full/fast_preset_sweep*.md): G = 32 reached 0.95 x the
   LQR's position RMSE first (0.90-0.92 x in 55 s, against 1.05 x for this G = 16), one
   seed a point. Kept at G = 16: the gap is inside the seed and trial spread, and G = 32
