@@ -65,14 +65,13 @@ run_stage() {
     table2) go table2 python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 \
               --work-dir /tmp/work ;;
     exp) local name=${1%%:*} tag=${1#*:}; shift
-         if [ "$tag" = "$name" ]; then  # exp NAME: an accumulating script (learning_candidates)
-           local dir=$name work=/tmp/work  # goes on from the committed JSON
-           [ -f $RES/$dir/$name.json ] || [ ! -f experiments/results/$name.json ] || \
-             { mkdir -p $RES/$dir; cp experiments/results/$name.json $RES/$dir/; }
-         else  # exp NAME:TAG: its own results folder and work dir, from nothing committed
-           local dir=${name}_$tag work=/tmp/work/${name}_$tag
-         fi
+         local dir=$name work=/tmp/work
+         # exp NAME:TAG: its own results folder and work dir, from nothing committed
+         [ "$tag" = "$name" ] || { dir=${name}_$tag; work=/tmp/work/$dir; }
          mkdir -p $RES/$dir
+         # exp NAME: an accumulating script (learning_candidates) goes on from the committed JSON
+         [ "$dir" != "$name" ] || [ -f $RES/$dir/$name.json ] || \
+           [ ! -f experiments/results/$name.json ] || cp experiments/results/$name.json $RES/$dir/
          go $dir python3 "experiments/$name.py" "$@" --out-dir $RES/$dir --work-dir $work ;;
     *) echo "unknown stage $stage"; return 2 ;;
   esac

@@ -61,9 +61,14 @@ def _paper_schedule(cfg):
                                iters_per_chunk=max(1, per_chunk // p.collect_steps))
 
 
-PAPER_REPLAY_RATIO = 64
-"""Samples a member draws per collected transition in the paper's schedule: 1,000
-gradient steps of batch 64 per 1,000 env steps."""
+def _replay_ratio(cfg) -> float:
+    """Samples a member draws per collected transition: gradient steps x batch over the
+    transitions an iteration collects."""
+    return cfg.grad_steps * cfg.batch_size / (cfg.num_envs * cfg.collect_steps)
+
+
+PAPER_REPLAY_RATIO = _replay_ratio(preset("paper"))
+"""The ``paper`` preset's (1,000 gradient steps of batch 64 per 1,000 env steps): 64."""
 
 
 def _paper_replay_ratio(cfg):

@@ -58,6 +58,7 @@ def test_paper_schedule_keeps_the_env_steps_between_evaluations():
 
 
 def test_replay_ratio_64_draws_each_transition_64_times_a_member():
+    assert LC.PAPER_REPLAY_RATIO == 64  # the paper's 1,000 steps of batch 64 per 1,000
     for shape in ({}, {"num_envs": 512, "collect_steps": 1, "batch_size": 256}):
         sz = SZ._replace(overrides={**SZ.overrides, **shape})
         base, cfg = LC.config_of("baseline", sz), LC.config_of("replay_ratio_64", sz)
@@ -78,9 +79,9 @@ def _fake(monkeypatch, calls):
                 "position": [0.1, 0.1], "pitch": [0.02, 0.02], "lqr_position": 0.2,
                 "lqr_pitch": 0.02, "fell": 0.0, "lqr_fell": 0.0, "return": [900.0, 910.0],
                 "lqr_return": 880.0, "eval_w_last": [0.4, 0.4], "train_s": 12.0,
-                "config": {"total_steps": cfg.total_steps}, **({"measured": {"card": "H100", "commit": "abc1234",
-                                              "date": "2026-12-17 21:00 UTC"}}
-                                 if k == 1 else {})}
+                "config": {"total_steps": cfg.total_steps},
+                **({"measured": {"card": "H100", "commit": "abc1234",
+                                 "date": "2026-12-17 21:00 UTC"}} if k == 1 else {})}
 
     monkeypatch.setattr(C, "train_group", train_group)
     monkeypatch.setattr(LC, "evaluate", evaluate)

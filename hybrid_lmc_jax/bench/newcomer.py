@@ -56,8 +56,9 @@ import types
 from hybrid_lmc_jax.bench.plan import Plan
 from hybrid_lmc_jax.bench.timing import Budget, log
 
-# the Makefile's ``train`` target: ``hlmc train --method hybrid_lmc --task velocity --video
-# --out runs/default $(ARGS)`` (tests/test_newcomer.py reads the Makefile against it)
+# the Makefile's ``train`` target: ``hlmc train --method hybrid_lmc --task velocity --preset
+# paper --hidden 64,64 --steps 100000 --video --out runs/default $(ARGS)``
+# (tests/test_newcomer.py reads the Makefile against it)
 MAKE_TRAIN_ARGS = ("--method", "hybrid_lmc", "--task", "velocity", "--preset", "paper",
                    "--hidden", "64,64", "--steps", "100000", "--video")
 QUICK_STEPS = 8_000  # --quick: two chunks of the paper preset's 4,000 env steps, no clip
