@@ -147,6 +147,7 @@ class Trained(NamedTuple):
     wall_s: float  # this invocation
     program: object  # loop.Program
     train_s: float = 0.0  # the training's chunks over all invocations (training_seconds)
+    resumed: bool = False  # an earlier invocation's checkpointed training was resumed/reused
 
 
 def training_seconds(records: list[dict]) -> float:
@@ -186,7 +187,7 @@ def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
     # actor of its best evaluation during training (selection.keep_best)
     return Trained(runs, selected_actor(res.state), logged if reuse else res.records,
                    res.program.trainer.spec, res.program.trainer.env.config, wall,
-                   res.program, training_seconds(logged))
+                   res.program, training_seconds(logged), reuse)
 
 
 def case_batch(names=CASE_NAMES, plant: str = "satyrr") -> ParamBatch:

@@ -113,16 +113,18 @@ def load_group(store: str, name: str, sz, quick: bool, runs):
 
 def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False):
     """{method: {"train_task": [...], "cells": Cells (policy, task, case, trial)}}, the
-    curves, the trainings' seconds over all invocations, and the groups neither trained
-    here nor found in ``store``. The groups in ``groups`` are trained (or their finished
+    curves, the trainings' seconds over all invocations, the groups neither trained
+    here nor found in ``store``, and the groups whose checkpointed training in ``work``
+    was resumed or reused (their training time is not in this invocation's wall clock). The groups in ``groups`` are trained (or their finished
     training in ``work`` reused) and evaluated, and saved to ``store``; the others are
     loaded from ``store``."""
-    out, records, train_s, missing = {}, [], 0.0, []
+    out, records, train_s, missing, resumed = {}, [], 0.0, [], []
     for prog_method, members in GROUPS:
         cfg, runs = group_runs(prog_method, members, sz)
         tr = None
         if prog_method in groups:
             tr = C.train_group(cfg, runs, os.path.join(work, prog_method))
+            resumed += [prog_method] if tr.resumed else []
             lqr_on = [float(r.method in ("sac_lqr", "ddpg_lqr", "hybrid_lmc")) for r in runs]
             cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, lqr_on,
                                     C.TASKS, trials=sz.trials)
@@ -147,7 +149,7 @@ def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False):
     lqr = C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
                           lqr_only=True)
     out["lqr"] = {"idx": [0], "train_task": [None], "cells": lqr}
-    return out, records, train_s, missing
+    return out, records, train_s, missing, resumed
 
 
 def cell_values(res, method, task, case):
@@ -385,7 +387,7 @@ def main(argv=None) -> int:
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table2")
     store = os.path.join(a.out_dir, "table2_groups")
     t0 = time.monotonic()
-    res, records, train_s, missing = train_and_evaluate(sz, work, groups, store, a.quick)
+    res, records, train_s, missing, resumed = train_and_evaluate(sz, work, groups, store, a.quick)
     if a.export_hybrid:
         print(f"wrote {export_best_hybrid(res, a.export_hybrid)}")
     if missing:
@@ -410,6 +412,10 @@ def main(argv=None) -> int:
         parts.append(f"Groups trained in this invocation: {', '.join(groups)}; the others "
                      f"were loaded from table2_groups/ (trained by earlier invocations; "
                      f"their training seconds are in the header's total).\n")
+    if resumed:
+        parts.append(f"Trainings resumed from the checkpoints of an earlier invocation: "
+                     f"{', '.join(resumed)} (this invocation's wall clock leaves out their "
+                     f"training; the header's chunk total has it).\n")
     for i, task in enumerate(C.TASKS):
         parts.append(f"## Task {i + 1}: {task}\n\n{markdown_table(table, task)}\n")
     parts += ["## Summary\n\n" + facts(table),
@@ -419,7 +425,8 @@ def main(argv=None) -> int:
     C.write(a.out_dir, "table2_benchmark.md", "\n".join(parts))
     C.write(a.out_dir, "table2_benchmark.json", json.dumps(
         {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
-         "train_s": train_s, "groups_here": list(groups), "plant": C.EnvConfig().plant,
+         "train_s": train_s, "groups_here": list(groups),
+         "groups_resumed": resumed, "plant": C.EnvConfig().plant,
          "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick,
          "measured": C.provenance()},
         indent=1) + "\n")

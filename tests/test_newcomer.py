@@ -309,9 +309,9 @@ def test_iteration_target_needs_a_before_and_an_after_on_one_card_and_plant():
 
 
 def _table2(path, wall, card="NVIDIA H100 80GB HBM3", groups=None, train_s=None, seeds=5,
-            steps=1_000_000, date="2026-12-12 18:14 UTC"):
+            steps=1_000_000, date="2026-12-12 18:14 UTC", resumed=None):
     doc = {"wall_s": wall, "train_s": train_s, "groups_here": groups, "seeds": seeds,
-           "steps": steps, "quick": False}
+           "steps": steps, "quick": False, "groups_resumed": resumed}
     return {"path": path, "doc": doc, "header": {"card": card, "device_count": 1,
                                                  "commit": "d85b958", "date": date}}
 
@@ -337,6 +337,20 @@ def test_table2_target_one_command_on_one_h100():
                     date="2026-12-30 10:00 UTC")
     assert _rows({}, {"table2": [newer, _table2(p, 900.0)]})["28.3"]["figure"] == "590 s"
     assert _rows({}, None)["28.3"]["pass"] is None
+
+
+def test_table2_target_is_not_one_command_when_it_resumed_earlier_trainings():
+    """All groups named, but their finished trainings taken from an earlier command's
+    checkpoints: its wall clock (113 s) is no Table II in one command."""
+    p = "experiments/results/x/table2_benchmark.json"
+    g = list(T.TABLE2_GROUPS)
+    t = _rows({}, {"table2": [_table2(p, 113.0, groups=g, train_s=351.0, resumed=g)]})["28.3"]
+    assert t["pass"] is None and "not measured in one command" in t["note"]
+    assert f"resumed the finished trainings of {', '.join(g)}" in t["note"]
+    part = _rows({}, {"table2": [_table2(p, 300.0, groups=g, train_s=700.0,
+                                         resumed=["bcf"])]})["28.3"]
+    assert part["pass"] is False and "this command trained sac, ddpg, hybrid_lmc and " \
+        "resumed the finished trainings of bcf" in part["note"]
 
 
 def test_result_files_read_the_tree_and_the_markdown_header(tmp_path):

@@ -29,6 +29,7 @@ def test_table2_quick_writes_results(tmp_path):
     cell = data["table"]["velocity"]["case1"]["position"]
     assert set(cell) == {"lqr", "ddpg", "sac", "ddpg_lqr", "sac_lqr", "bcf", "hybrid_lmc"}
     assert all(v["mean"] > 0 for v in cell.values())
+    assert data["groups_resumed"] == []  # every group trained from scratch here
     for png in ("fig5_tracking.png", "fig6ab_learning_curves.png"):
         assert open(os.path.join(out, png), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     # every group is saved; a later invocation assembles the same table from them
@@ -38,6 +39,9 @@ def test_table2_quick_writes_results(tmp_path):
     assert table2_benchmark.main(argv + ["--groups", "sac"]) == 0  # sac's training reused
     again = json.load(open(os.path.join(out, "table2_benchmark.json")))
     assert again["table"] == data["table"] and again["groups_here"] == ["sac"]
+    assert again["groups_resumed"] == ["sac"]
+    assert "Trainings resumed from the checkpoints of an earlier invocation: sac" in open(
+        os.path.join(out, "table2_benchmark.md")).read()
     # a missing group: the trained ones are saved, no table is written
     os.remove(os.path.join(out, "table2_benchmark.json"))
     os.remove(os.path.join(store, "hybrid_lmc.npz"))
