@@ -116,6 +116,14 @@ CANDIDATES: dict[str, Candidate] = {
         "everything collected; the exported actor folds them into its first layer)",
         "the paper is silent on observation normalisation",
         lambda c: dataclasses.replace(c, normalize_obs=True)),
+    "prior_torque_units": Candidate(
+        "eq. (3)'s prior mean in the actuator's normalized units, mu_H = tau_LQR / 8 N m "
+        "(the wheel torque limit) instead of tau_LQR / 1 N m (the residual's bound): the "
+        "prior's copy of the LQR inside the residual's tanh, (1 - w) mu_H, no longer "
+        "saturates it (results/prior_mean.md: with mu_Pi = 0 and w = 1/3 that copy alone "
+        "gives the LQR's loop a 0.5 m/s velocity RMSE)",
+        "the paper gives mu_H as 'the original action from LQR' and no units for it or "
+        "for the residual's bound", lambda c: dataclasses.replace(c, prior_units="torque_limit")),
 }
 
 

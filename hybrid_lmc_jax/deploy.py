@@ -25,7 +25,8 @@ What one tick computes (the training env's ``SatyrrEnv.step`` exactly):
     a       = the method's action in [-1, 1] on (s - mean) / std:
                 direct SAC: tanh(mu) (or a tanh sample); DDPG: the actor's output;
                 fused (BCF, Hybrid LMC): eqs. (4)-(5) over the members, eq. (3) with
-                N(tau_LQR / action_scale, sigma_H^2), tanh(mu_phi) (or tanh of a sample);
+                N(tau_LQR / prior_scale, sigma_H^2) (prior_scale: action_scale in files
+                without it), tanh(mu_phi) (or tanh of a sample);
                 ensemble_only: tanh(mu_Pi); LQR: 0
     tau_phi = action_scale * a;   tau_c = tau_LQR + tau_phi (lqr_in_loop, eq. (2)) or tau_phi
     tau_psi = kp_yaw wrap(yaw_des - yaw) + kd_yaw (yawdot_des - yawdot)
@@ -69,7 +70,7 @@ REQUIRED_KEYS = (
     "train_config", "golden_obs", "golden_tau_lqr", "golden_action",
 )
 """Keys every policy file has; the actor's layers ``actor/Dense_{i}/kernel|bias`` come on top."""
-OPTIONAL_KEYS = ("plant", "leg_link_length", "hip_height")
+OPTIONAL_KEYS = ("plant", "leg_link_length", "hip_height", "prior_scale")
 """Keys of files exported since the multi-body plant (a file without them: the ``wip``
 plant)."""
 _FUSIONS = ("none", "direct", "fused")
@@ -286,6 +287,8 @@ class Controller:
         self.biases = [raw[f"actor/Dense_{i}/bias"].astype(f) for i in layers]
         self.log_std = (float(raw["log_std_min"]), float(raw["log_std_max"]))
         self.action_scale, self.sigma_h2 = float(raw["action_scale"]), float(raw["sigma_h2"])
+        # u of eq. (3)'s prior mean mu_H = tau_LQR / u; files without it: u = action_scale
+        self.prior_scale = float(raw["prior_scale"]) if "prior_scale" in raw else self.action_scale
         self.K, self.r = raw["lqr_K"].astype(f), float(raw["wheel_radius"])
         self.kp_yaw, self.kd_yaw, self.kp_h, self.kd_h = (float(g) for g in raw["pd_gains"])
         self.weight_ff = float(raw["torso_mass_ff"]) * float(raw["gravity"])
@@ -337,7 +340,7 @@ class Controller:
         mu_pi, var_pi = mixture_moments(mu, np.exp(2.0 * log_std))  # eqs. (4)-(5)
         if self.ensemble_only:
             return np.tanh(mu_pi)
-        mu_h = np.full(self.act_dim, tau_lqr / self.action_scale)
+        mu_h = np.full(self.act_dim, tau_lqr / self.prior_scale)
         mu_phi, var_phi = product_with_prior(mu_pi, var_pi, mu_h, self.sigma_h2)  # eq. (3)
         return self._tanh_sample(mu_phi, np.sqrt(var_phi))
 

@@ -112,6 +112,7 @@ def _header(spec: PolicySpec, cfg: EnvConfig, members: int) -> dict[str, np.ndar
         "obs_names": _json(list(OBS_NAMES)), "obs_mask_name": _s(cfg.obs_mask),
         "obs_index": idx.astype(np.int32),
         "action_scale": np.array(spec.action_scale, f), "sigma_h2": np.array(spec.sigma_h2, f),
+        "prior_scale": np.array(spec.prior_units, f),
         "ensemble_only": np.array(bool(spec.ensemble_only)),
         "lqr_K": np.asarray(g.K, f),
         "pd_gains": np.array([g.kp_yaw, g.kd_yaw, g.kp_height, g.kd_height], f),
@@ -246,9 +247,11 @@ def _spec(raw) -> PolicySpec:
     configs = {name: _config(raw, f"{name}_config", learner.config,
                              hidden if name == m.learner else None)
                for name, learner in LEARNERS.items()}
-    return PolicySpec(m, action_scale=float(raw["action_scale"]),
-                      sigma_h2=float(raw["sigma_h2"]), ensemble_only=bool(raw["ensemble_only"]),
-                      act_dim=int(raw["act_dim"]), **configs)
+    scale = float(raw["action_scale"])
+    prior = float(raw["prior_scale"]) if "prior_scale" in raw else scale  # older files: u = scale
+    return PolicySpec(m, action_scale=scale, sigma_h2=float(raw["sigma_h2"]),
+                      ensemble_only=bool(raw["ensemble_only"]), act_dim=int(raw["act_dim"]),
+                      prior_scale=None if prior == scale else prior, **configs)
 
 
 def _params(raw) -> dict:

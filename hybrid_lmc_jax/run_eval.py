@@ -428,6 +428,7 @@ def policy_info(path: str) -> dict:
         "hidden": [int(h) for h in raw["hidden"]], "ensemble_only": bool(raw["ensemble_only"]),
         "obs_mask": s("obs_mask_name"), "obs_index": raw["obs_index"].tolist(),
         "action_scale": float(raw["action_scale"]), "sigma_h2": float(raw["sigma_h2"]),
+        "prior_scale": float(raw["prior_scale"] if "prior_scale" in raw else raw["action_scale"]),
         "lqr_gains": [float(k) for k in raw["lqr_K"]],
         "pd_gains": [float(k) for k in raw["pd_gains"]],
         "control_dt": float(raw["control_dt"]), "physics_dt": float(raw["physics_dt"]),
@@ -464,7 +465,8 @@ def info_command(a) -> int:
         print(f"policy {pol['path']} ({pol['format']}, exported by hybrid_lmc_jax "
               f"{pol['exported_by']}):")
         for k in ("method", "plant", "fusion", "lqr_in_loop", "members", "hidden",
-                  "ensemble_only", "obs_mask", "obs_index", "action_scale", "sigma_h2", "lqr_gains",
+                  "ensemble_only", "obs_mask", "obs_index", "action_scale", "sigma_h2",
+                  "prior_scale", "lqr_gains",
                   "pd_gains", "control_dt", "physics_dt", "env", "golden_vectors",
                   "training"):
             print(f"  {k:<14} {pol[k]}")

@@ -53,6 +53,7 @@ def _config(a):
     try:
         cfg = build_config(a.preset, a.method, env=env_kw, seed=a.seed,
                            agent_selection=a.agent_selection, actor_loss_at=a.actor_loss_at,
+                           prior_units=a.prior_units,
                            normalize_obs=a.normalize_obs,
                            checkpoint_buffer=a.checkpoint_buffer,
                            eval_in_chunk=a.eval_in_chunk, **over)

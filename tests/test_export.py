@@ -2,6 +2,7 @@
 that numpy reads without pickle, one-line errors for every kind of bad file, atomic writes,
 and the observation-layout check."""
 
+import dataclasses
 import io
 import json
 import os
@@ -243,3 +244,36 @@ def test_pretrained_resolution(monkeypatch, tmp_path, good):
         export.load_policy("pretrained")
     monkeypatch.setattr(export, "pretrained_path", lambda: str(good))
     assert export.load_policy("pretrained").spec.method.name == "hybrid_lmc"
+
+
+def test_prior_scale_round_trips_and_moves_the_fused_action(params, tmp_path):
+    """TrainConfig.prior_units="torque_limit": mu_H = tau_LQR / 8 N m instead of / 1 N m.
+    The file keeps u, the JAX policy and the numpy controller agree on it, and it changes
+    the executed action (so the two readings of eq. (3)'s prior are not the same file)."""
+    cfg = CASES["hybrid_lmc"][1]
+    base = _spec("hybrid_lmc", cfg)
+    spec = dataclasses.replace(base, prior_scale=cfg.sim.wheel_torque_limit)
+    assert spec.prior_units == 8.0 and base.prior_units == cfg.action_scale
+    path = export.export_policy(tmp_path / "u8.npz", spec, params["sac3"], cfg, n_golden=8)
+    lp = export.load_policy(path)
+    assert lp.spec == spec
+    ctl = deploy.Controller.load(path)
+    assert ctl.prior_scale == 8.0
+    n, err = deploy.selftest(ctl)
+    assert n == 8 and err < deploy.SELFTEST_TOL
+    fn_u8, fn_u1 = lp.policy_fn(), export.load_policy(
+        export.export_policy(tmp_path / "u1.npz", base, params["sac3"], cfg)).policy_fn()
+    o, t = lp.golden["obs"], lp.golden["tau_lqr"]
+    k = jax.random.PRNGKey(0)
+    a8 = np.stack([fn_u8(lp.actor_params, oi, ti, k) for oi, ti in zip(o, t, strict=True)])
+    a1 = np.stack([fn_u1(lp.actor_params, oi, ti, k) for oi, ti in zip(o, t, strict=True)])
+    assert np.max(np.abs(a8 - a1)) > 1e-3
+
+
+def test_a_file_without_prior_scale_reads_as_the_action_units(good, tmp_path):
+    """Files exported before prior_scale existed: u = action_scale, as they were trained."""
+    old = _rewrite(good, tmp_path / "old.npz", drop=("prior_scale",))
+    lp = export.load_policy(old)
+    assert lp.spec.prior_scale is None and lp.spec == export.load_policy(good).spec
+    n, err = deploy.selftest(deploy.Controller.load(old))
+    assert n > 0 and err < deploy.SELFTEST_TOL

@@ -118,6 +118,19 @@ def test_actor_loss_at_is_checked():
         TrainConfig(method="sac_lqr", actor_loss_at="fused")
 
 
+def test_prior_units_are_checked_and_reach_the_spec():
+    from hybrid_lmc_jax.training.trainer import env_for, spec_for
+
+    with pytest.raises(ValueError, match="prior_units must be"):
+        TrainConfig(prior_units="newton")
+    with pytest.raises(ValueError, match="method bcf executes no LQR beside its prior"):
+        TrainConfig(method="bcf", prior_units="torque_limit")
+    cfg = TrainConfig(prior_units="torque_limit")
+    assert spec_for(cfg, env_for(cfg)).prior_units == cfg.env.sim.wheel_torque_limit
+    default = TrainConfig()
+    assert spec_for(default, env_for(default)).prior_units == default.env.action_scale
+
+
 def test_a_fused_training_chunk_stores_the_prior_of_s_and_s_next():
     cfg = TrainConfig(
         method="hybrid_lmc", env=EnvConfig(task="balance", episode_time=1.0), num_envs=2,

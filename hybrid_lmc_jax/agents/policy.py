@@ -8,7 +8,8 @@ executes ``action_scale * a`` and adds tau_LQR for methods with ``lqr_in_loop``:
 * ``direct`` (sac, ddpg, sac_lqr, ddpg_lqr): the single member's action (SAC: tanh
   sample / tanh(mu); DDPG: mu + exploration noise / mu).
 * ``fused`` (bcf, hybrid_lmc): eqs. (4)-(5) over the M members, eq. (3) with the LQR's
-  N(mu_H, sigma_H^2), mu_H = tau_LQR / action_scale in the policies' (pre-tanh) units,
+  N(mu_H, sigma_H^2), mu_H = tau_LQR / u in the policies' (pre-tanh) units (u =
+  action_scale, or the wheel torque limit with TrainConfig.prior_units="torque_limit"),
   then tanh of a sample of phi (Algorithm 1; deterministic: tanh(mu_phi)). Hybrid LMC
   runs with the LQR in the loop (a = H + tanh(phi)), BCF without. ``ensemble_only``
   evaluates BCF as its authors deploy it: tanh(mu_Pi), no LQR prior.
@@ -50,6 +51,12 @@ class PolicySpec:
     sigma_h2: float = SIGMA_H2
     ensemble_only: bool = False
     act_dim: int = 1
+    prior_scale: float | None = None  # N m of tau_LQR per unit of mu_H (None: action_scale)
+
+    @property
+    def prior_units(self) -> float:
+        """u of eq. (3)'s prior mean mu_H = tau_LQR / u (N m)."""
+        return self.action_scale if self.prior_scale is None else self.prior_scale
 
 
 def _gaussian_actor(spec: PolicySpec):
@@ -77,9 +84,10 @@ def act(spec: PolicySpec, actor_params, obs: jax.Array, tau_lqr: jax.Array, key:
 
 
 def prior_mean(spec: PolicySpec, tau_lqr: jax.Array) -> jax.Array:
-    """mu_H = tau_LQR / action_scale, eq. (3)'s prior mean in the policies' units:
+    """mu_H = tau_LQR / u, eq. (3)'s prior mean in the policies' (pre-tanh) units, u =
+    ``spec.prior_units`` (action_scale unless TrainConfig.prior_units says otherwise):
     tau_lqr (...,) -> (..., act_dim)."""
-    mu = jnp.expand_dims(tau_lqr / spec.action_scale, -1)
+    mu = jnp.expand_dims(tau_lqr / spec.prior_units, -1)
     return jnp.broadcast_to(mu, jnp.shape(tau_lqr) + (spec.act_dim,))
 
 

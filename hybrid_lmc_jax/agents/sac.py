@@ -63,8 +63,8 @@ class Transition(NamedTuple):
     obs (B, obs_dim), action (B, act_dim) in normalized units [-1, 1] (the executed
     policy part), reward (B,), next_obs (B, obs_dim), discount (B,): 0 where s' is a
     termination (fall), 1 otherwise (including time-limit truncation). mu_h, next_mu_h
-    (B, act_dim): the LQR prior's mean at s and s' (tau_LQR / action_scale), stored only
-    for the ``fused`` reading of the losses (module docstring); None otherwise.
+    (B, act_dim): the LQR prior's mean at s and s' (tau_LQR / PolicySpec.prior_units),
+    stored only for the ``fused`` reading of the losses (module docstring); None otherwise.
     """
 
     obs: jax.Array

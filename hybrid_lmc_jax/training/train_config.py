@@ -10,6 +10,8 @@ from hybrid_lmc_jax.agents.learners import learner_fields
 from hybrid_lmc_jax.envs import EnvConfig
 from hybrid_lmc_jax.methods import FUSED_METHODS, get_method, in_words
 
+PRIOR_UNITS = ("action", "torque_limit")  # TrainConfig.prior_units
+
 
 @dataclasses.dataclass(frozen=True)
 @learner_fields(after="normalize_obs")
@@ -32,6 +34,11 @@ class TrainConfig:
     # which policy a fused method's members take their losses' actions from: their own
     # pi_m ("own") or eq. (3)'s executed phi ("fused"); agents/sac.py's docstring
     actor_loss_at: str = "own"
+    # the units of eq. (3)'s prior mean mu_H = tau_LQR / u (Hybrid LMC; the paper gives
+    # none): "action", u = the residual's action_scale (tau_LQR in the residual's own
+    # action units), or "torque_limit", u = the wheel torque limit (the actuator's
+    # normalized units); experiments/prior_mean.py measures what each adds to the LQR
+    prior_units: str = "action"
     # the networks take running-normalised observations (agents/obs_norm.py; the paper is
     # silent); what leaves the trainer is the actor on raw observations
     normalize_obs: bool = False
@@ -78,6 +85,13 @@ class TrainConfig:
             raise ValueError(f"actor_loss_at='fused' is the reading of eq. (3)'s fused "
                              f"methods ({', '.join(FUSED_METHODS)}); method {m.name} has "
                              "no fusion")
+        if self.prior_units not in PRIOR_UNITS:
+            raise ValueError(f"prior_units must be {in_words(PRIOR_UNITS)}, got "
+                             f"{self.prior_units!r}")
+        if self.prior_units != "action" and not (m.fusion == "fused" and m.lqr_in_loop):
+            raise ValueError(f"prior_units={self.prior_units!r} is Hybrid LMC's choice (the "
+                             f"prior's mean beside the additive LQR); method {m.name} "
+                             "executes no LQR beside its prior")
         if self.members is not None and self.members < 1:
             raise ValueError(f"members must be >= 1, got {self.members}")
         if self.members not in (None, 1) and m.fusion != "fused":

@@ -166,9 +166,10 @@ def env_for(cfg: TrainConfig) -> SatyrrEnv:
 
 
 def spec_for(cfg: TrainConfig, env: SatyrrEnv) -> PolicySpec:
+    prior = cfg.env.sim.wheel_torque_limit if cfg.prior_units == "torque_limit" else None
     return PolicySpec(get_method(cfg.method), action_scale=cfg.env.action_scale,
                       sigma_h2=cfg.sigma_h2, ensemble_only=False, act_dim=env.action_size,
-                      **configs_of(cfg))
+                      prior_scale=prior, **configs_of(cfg))
 
 
 # ----------------------------------------------------------------------------- init
