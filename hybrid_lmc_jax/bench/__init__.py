@@ -56,8 +56,11 @@ others are kept.
 A section's time budget is checked between measurements (a jitted call cannot be
 interrupted, nor can brax's ``train``): a measurement whose estimated time exceeds what is
 left is skipped and recorded as skipped. One failing measurement or section is recorded
-(``status``, ``error``) and the rest still run. Sections 1 and 2 use one device; sections
-3-5 pass ``--devices`` to the trainer (default 1) and brax gets as many.
+(``status``, ``error``) and the rest still run. A KeyboardInterrupt (Ctrl-C, a job
+deadline's SIGINT) stops the run after the section it lands in, recorded ``interrupted``,
+and ``hlmc bench`` exits 130; section 3 keeps its curve so far (its rows and summary, with
+``stopped`` "interrupted"), the other sections keep nothing. Sections 1 and 2 use one
+device; sections 3-5 pass ``--devices`` to the trainer (default 1) and brax gets as many.
 
 JSON layout (``schema`` = ``hlmc-bench/1``)::
 
@@ -86,6 +89,8 @@ JSON layout (``schema`` = ``hlmc-bench/1``)::
                    seconds_to_target (compile in, evaluation out),
                    seconds_to_target_no_compile, train_seconds_to_target,
                    seconds_to_target_with_eval, compile_s, eval_compile_s, stopped
+                   (target | steps budget | time budget | section budget | non-finite
+                   parameters | interrupted), env_steps_run, seconds_run
     peer rows:     who (ours|brax), env_steps, wall_s, eval_return, eval_rmse_position,
                    eval_fell; summary: target_return, {ours,brax}_max_return,
                    {ours,brax}_seconds_to_target, ratio_brax_over_ours, ...;
@@ -173,6 +178,7 @@ from hybrid_lmc_jax.bench.time_to_target import (
 )
 from hybrid_lmc_jax.bench.timing import (
     Budget,
+    SectionInterrupted,
     block_ready,
     compile_ahead,
     median_of,
@@ -184,7 +190,7 @@ from hybrid_lmc_jax.bench.updates import random_buffer, section_updates, update_
 __all__ = [
     "CHANGES_DEFAULT", "CHANGES_HEADING", "DEFAULT_OUT", "DEFAULT_OUT_QUICK", "SCHEMA",
     "SECTIONS", "SECTIONS_BY_NAME", "TARGET_RMSE_FACTOR", "BenchError", "BenchOptions",
-    "Budget", "Curve", "Plan", "TwoWheelReference", "block_ready", "brax_actor_as_ours",
+    "Budget", "Curve", "Plan", "SectionInterrupted", "TwoWheelReference", "block_ready", "brax_actor_as_ours",
     "carried_sections", "check_brax_conversion", "common_return", "compile_ahead",
     "config_record", "eta_errors", "evaluate_targets", "first_reach", "lqr_evaluation",
     "lqr_evaluations", "make_plan", "median_of", "no_ratio_reason", "options",

@@ -33,7 +33,9 @@ def _missing(ax, sec: dict | None) -> None:
 
 
 def _usable(sec: dict | None) -> bool:
-    return bool(sec) and sec.get("status") in ("ok", "partial") and bool(sec.get("rows"))
+    # "interrupted" with rows: section 3 stopped by a SIGINT keeps its curve so far
+    return (bool(sec) and sec.get("status") in ("ok", "partial", "interrupted")
+            and bool(sec.get("rows")))
 
 
 def _ok(rows: list[dict]) -> list[dict]:

@@ -1,6 +1,10 @@
 """``hlmc bench``'s run: the sections in order (section 5 first, while this process has
 not touched the accelerator), each recorded with its card, commit and status, and
-``bench.json`` / ``bench.md`` / ``bench.png`` rewritten after every section."""
+``bench.json`` / ``bench.md`` / ``bench.png`` rewritten after every section. A
+KeyboardInterrupt stops the run after the section it lands in (recorded as
+``interrupted``, with the rows and summary it kept if it raised
+:class:`~hybrid_lmc_jax.bench.timing.SectionInterrupted`, as section 3 does) and
+propagates: the CLI exits 130."""
 
 from __future__ import annotations
 
@@ -28,11 +32,13 @@ from hybrid_lmc_jax.bench.report import evaluate_targets, read_changes, render_m
 from hybrid_lmc_jax.bench.scaling import section_scaling
 from hybrid_lmc_jax.bench.targets import result_files
 from hybrid_lmc_jax.bench.time_to_target import section_time_to_target
-from hybrid_lmc_jax.bench.timing import Budget, err, log
+from hybrid_lmc_jax.bench.timing import Budget, SectionInterrupted, err, log
 from hybrid_lmc_jax.bench.updates import section_updates
 from hybrid_lmc_jax.fileio import atomic_write_text, clean_json
 from hybrid_lmc_jax.provenance import device_info, environment_record, now_iso
 
+INTERRUPTED_KEPT = ("KeyboardInterrupt (Ctrl-C or a deadline's SIGINT) before the section "
+                    "ended: what it measured until then is kept")
 _RUNNERS: dict[str, Callable[[Plan, Budget], dict]] = {
     "physics": section_physics, "updates": section_updates,
     "time_to_target": section_time_to_target, "peer": section_peer, "memory": section_memory,
@@ -91,6 +97,12 @@ def _run_section(n: int, plan: Plan, env_rec: dict) -> dict:
         statuses = {r.get("status", "ok") for r in out.get("rows", [])}
         rec["status"] = "ok" if statuses <= {"ok"} else "partial"
         rec["error"] = None
+    except SectionInterrupted as e:  # it kept what it measured; the bench still stops
+        rec.update(e.partial, status="interrupted", error=INTERRUPTED_KEPT,
+                   seconds=budget.elapsed)
+        log(f"section {n} {name}: interrupted after {rec['seconds']:.1f} s, its rows kept")
+        e.record = rec
+        raise
     except Exception as e:  # noqa: BLE001 - recorded; the other sections still run
         rec.update(status="error", error=err(e), traceback=traceback.format_exc()[-4000:])
         log(f"section {n} {name}: FAILED {err(e)}")
@@ -98,6 +110,14 @@ def _run_section(n: int, plan: Plan, env_rec: dict) -> dict:
     log(f"section {n} {name}: {rec['status']} in {rec['seconds']:.1f} s")
     gc.collect()
     return rec
+
+
+def _interrupted(n: int, plan: Plan, env_rec: dict) -> dict:
+    """The record of section ``n`` stopped by a KeyboardInterrupt that kept nothing."""
+    return {"number": n, "title": SECTIONS[n][1], "status": "interrupted",
+            "error": "KeyboardInterrupt", "measured_at": now_iso(),
+            "card": env_rec.get("card"), "commit": env_rec.get("git_commit"),
+            "quick": plan.quick, "carried_over": False}
 
 
 def run_bench(o: BenchOptions) -> dict:
@@ -132,12 +152,9 @@ def run_bench(o: BenchOptions) -> dict:
     for n in order:
         try:
             doc["sections"][SECTIONS[n][0]] = _run_section(n, plan, env_rec)
-        except KeyboardInterrupt:
-            doc["sections"][SECTIONS[n][0]] = {
-                "number": n, "title": SECTIONS[n][1], "status": "interrupted",
-                "error": "KeyboardInterrupt", "measured_at": now_iso(),
-                "card": env_rec.get("card"), "commit": env_rec.get("git_commit"),
-                "quick": plan.quick, "carried_over": False}
+        except KeyboardInterrupt as e:  # a SectionInterrupted brings the section's record
+            doc["sections"][SECTIONS[n][0]] = (getattr(e, "record", None)
+                                              or _interrupted(n, plan, env_rec))
             _write(doc, out, changes)
             raise
         _write(doc, out, changes)

@@ -200,11 +200,28 @@ def time_to_target_target(sections: dict) -> dict:
         t["note"] = f"{s:.1f} s ({'under' if s <= TTT_GOAL_S else 'over'} by " \
                     f"{abs(TTT_GOAL_S - s):.1f} s)"
         return t
+    if ttt.get("stopped") == "interrupted":
+        return _interrupted_ttt(t, ttt)
     t["pass"] = False
     t["figure"] = "not reached"
     t["note"] = (f"not reached ({ttt.get('stopped')}: {ttt.get('env_steps_run', 0):,} env "
                  f"steps, best rmse_x {_fmt(ttt.get('best_rmse_position'), 4)} vs target "
                  f"{_fmt(ttt.get('target_rmse_position'), 4)})")
+    return t
+
+
+def _interrupted_ttt(t: dict, ttt: dict) -> dict:
+    """Row 25.5 of a section 3 stopped by a SIGINT before its target: a MISS if its curve
+    ran past the goal's seconds without reaching it, else not measured (it decides
+    nothing)."""
+    run_s = ttt.get("seconds_run")
+    past = run_s is not None and run_s > TTT_GOAL_S
+    t["pass"] = False if past else None
+    t["figure"] = "not reached (interrupted)"
+    t["note"] = (f"not reached (interrupted after {ttt.get('env_steps_run', 0):,} env steps "
+                 f"and {_fmt(run_s)} s, best rmse_x {_fmt(ttt.get('best_rmse_position'), 4)} "
+                 f"vs target {_fmt(ttt.get('target_rmse_position'), 4)})"
+                 + ("" if past else f"; stopped before the goal's {TTT_GOAL_S:.0f} s"))
     return t
 
 

@@ -2,7 +2,10 @@
 ``velocity``, case 1, until the trainer's own evaluation shows a position RMSE <= 0.6 x the
 LQR's on the same evaluation trials, with no trial falling; trained chunk by chunk through
 ``loop.build_program`` with every program compiled ahead of time, so compilation is
-measured apart (:func:`train_curve`, also section 4's and fast_preset_sweep's trainer)."""
+measured apart (:func:`train_curve`, also section 4's and fast_preset_sweep's trainer).
+A SIGINT during the training keeps the curve so far: the section raises
+:class:`~hybrid_lmc_jax.bench.timing.SectionInterrupted` with its rows and summary
+(``stopped`` "interrupted"), and the bench records them and stops."""
 
 from __future__ import annotations
 
@@ -15,7 +18,14 @@ import numpy as np
 
 from hybrid_lmc_jax import xla_options
 from hybrid_lmc_jax.bench.plan import TARGET_RMSE_FACTOR, Plan, config_record, train_config
-from hybrid_lmc_jax.bench.timing import Budget, block_ready, compile_ahead, fetch, log
+from hybrid_lmc_jax.bench.timing import (
+    Budget,
+    SectionInterrupted,
+    block_ready,
+    compile_ahead,
+    fetch,
+    log,
+)
 from hybrid_lmc_jax.training import loop
 from hybrid_lmc_jax.training.selection import eval_summary
 
@@ -52,7 +62,8 @@ class Curve(dict):
 
 def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Budget,
                 stop: Callable[[dict], bool] | None = None, tag: str = "",
-                keep_state: bool = False, devices: int = 1, eval_every: int = 1) -> Curve:
+                keep_state: bool = False, devices: int = 1, eval_every: int = 1,
+                keep_on_interrupt: bool = False) -> Curve:
     """Train chunk by chunk through ``loop.build_program``, every program compiled ahead
     of time; evaluate after every ``eval_every``-th chunk (and after the last) with the
     Program's own evaluation.
@@ -66,19 +77,14 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
     ``wall_with_eval_s`` is the plain wall clock. With ``cfg.eval_in_chunk`` (``--train
     eval_in_chunk=true``) the chunks also step their evaluation lanes, so ``train_s``
     includes what the lanes cost, while the points still come from the evaluation here.
+    ``keep_on_interrupt``: a KeyboardInterrupt in the chunk loop (Ctrl-C, a deadline's
+    SIGINT) ends training with ``stopped`` "interrupted" and the curve so far (no state:
+    the interrupted chunk may have consumed it) instead of propagating.
     """
     t0 = time.monotonic()
-    prog = loop.build_program(cfg, runs, devices)
-    plan_line = loop.memory_plan(prog)
-    env = prog.trainer.env
-    together = xla_options.compile_ahead()
-    t = time.perf_counter()
-    progs = loop.compile_programs(prog, ("init", "chunk"), concurrent=together)
-    c_train = time.perf_counter() - t  # the wall clock of both compiles
-    (init_c, c_init), (chunk_c, c_chunk) = progs["init"], progs["chunk"]
-    ts = block_ready(init_c())
-    eval_c, c_eval = compile_ahead(prog.evaluate, ts)
-    eval_s, train_s = c_eval, 0.0
+    prog, plan_line, ts, chunk_c, eval_c, compile_s = _compiled(cfg, runs, devices)
+    env, c_train = prog.trainer.env, compile_s["training"]
+    eval_s, train_s = compile_s["evaluate"], 0.0
     curve: list[dict] = []
     stopped, reached = "steps budget", None
 
@@ -101,34 +107,57 @@ def train_curve(cfg, runs, steps_budget: int, seconds_budget: float, budget: Bud
     if stop is not None and stop(point):
         stopped, reached = "target", point
     chunks = 0
-    while reached is None:
-        t = time.perf_counter()
-        ts, m = chunk_c(ts)  # the chunk donates the state it is given
-        m = fetch(m)
-        train_s += time.perf_counter() - t
-        chunks += 1
-        if float(np.asarray(m["params_finite"])[0]) < 1:
-            stopped = "non-finite parameters"  # ts: the state after that chunk
-            break
-        env_steps = int(np.asarray(m["env_steps"])[0])
-        stop_now = _why_stop(env_steps, steps_budget, time.monotonic() - t0 - eval_s,
-                             seconds_budget, budget, train_s / chunks)
-        if chunks % eval_every and stop_now is None:
-            continue
-        point = evaluate(chunks, env_steps)
-        if stop is not None and stop(point):
-            stopped, reached = "target", point
-            break
-        if stop_now is not None:
-            stopped = stop_now
-            break
+    try:
+        while reached is None:
+            t = time.perf_counter()
+            ts, m = chunk_c(ts)  # the chunk donates the state it is given
+            m = fetch(m)
+            train_s += time.perf_counter() - t
+            chunks += 1
+            if float(np.asarray(m["params_finite"])[0]) < 1:
+                stopped = "non-finite parameters"  # ts: the state after that chunk
+                break
+            env_steps = int(np.asarray(m["env_steps"])[0])
+            stop_now = _why_stop(env_steps, steps_budget, time.monotonic() - t0 - eval_s,
+                                 seconds_budget, budget, train_s / chunks)
+            if chunks % eval_every and stop_now is None:
+                continue
+            point = evaluate(chunks, env_steps)
+            if stop is not None and stop(point):
+                stopped, reached = "target", point
+                break
+            if stop_now is not None:
+                stopped = stop_now
+                break
+    except KeyboardInterrupt:
+        if not keep_on_interrupt:
+            raise
+        stopped, keep_state = "interrupted", False
+        log(f"{tag}interrupted after {chunks} chunks: the curve so far is kept")
     out = Curve(memory_plan=plan_line, eval_s=eval_s, curve=curve, stopped=stopped,
-                reached=reached, compile_s={"init": c_init, "chunk": c_chunk,
-                                            "evaluate": c_eval, "training": c_train,
-                                            "together": together})
+                reached=reached, compile_s=compile_s)
     if keep_state:
         out.state, out.evaluate, out.env = ts, eval_c, env
     return out
+
+
+def _compiled(cfg, runs, devices: int) -> tuple:
+    """``cfg``'s Program compiled as :func:`train_curve` describes: (Program, its memory
+    plan line, the initial state, the compiled chunk and evaluation, compile seconds
+    {init, chunk, evaluate, training (the wall clock of init's and chunk's compiles),
+    together})."""
+    prog = loop.build_program(cfg, runs, devices)
+    plan_line = loop.memory_plan(prog)
+    together = xla_options.compile_ahead()
+    t = time.perf_counter()
+    progs = loop.compile_programs(prog, ("init", "chunk"), concurrent=together)
+    c_train = time.perf_counter() - t
+    (init_c, c_init), (chunk_c, c_chunk) = progs["init"], progs["chunk"]
+    ts = block_ready(init_c())
+    eval_c, c_eval = compile_ahead(prog.evaluate, ts)
+    return prog, plan_line, ts, chunk_c, eval_c, {
+        "init": c_init, "chunk": c_chunk, "evaluate": c_eval, "training": c_train,
+        "together": together}
 
 
 def _why_stop(env_steps: int, steps_budget: int, wall_s: float, seconds_budget: float,
@@ -157,10 +186,25 @@ def section_time_to_target(plan: Plan, budget: Budget) -> dict:
         return p["eval_rmse_position"] <= target and p["eval_fell"] == 0
 
     res = train_curve(cfg, runs, plan.ttt_steps, min(plan.ttt_seconds, budget.left),
-                      budget, hit, tag="3 time to target: ", devices=plan.devices)
+                      budget, hit, tag="3 time to target: ", devices=plan.devices,
+                      keep_on_interrupt=True)
+    params = {"config": config_record(cfg), "steps_budget": plan.ttt_steps,
+              "seconds_budget": plan.ttt_seconds, "lqr": lqr,
+              "target_rule": f"eval position RMSE <= {TARGET_RMSE_FACTOR} x the LQR's on the "
+                             "same trials, no trial falling",
+              "compile_s": res["compile_s"], "memory_plan": res["memory_plan"]}
+    out = {"params": params, "rows": res["curve"], "summary": _summary(lqr, target, res)}
+    if res["stopped"] == "interrupted":  # the bench stops after this section, keeping it
+        raise SectionInterrupted(out)
+    return out
+
+
+def _summary(lqr: dict, target: float, res: Curve) -> dict:
+    """Section 3's summary of :func:`train_curve`'s ``res`` (the ``*_to_target`` figures
+    None unless it reached ``target``)."""
     r, curve = res["reached"], res["curve"]
     best = min((p["eval_rmse_position"] for p in curve), default=float("nan"))
-    summary = {
+    return {
         "lqr_rmse_position": lqr["eval_rmse_position"], "target_rmse_position": target,
         "target_factor": TARGET_RMSE_FACTOR, "best_rmse_position": best,
         "reached": r is not None,
@@ -174,9 +218,3 @@ def section_time_to_target(plan: Plan, budget: Budget) -> dict:
         "env_steps_run": curve[-1]["env_steps"] if curve else 0,
         "seconds_run": curve[-1]["wall_s"] if curve else None,
     }
-    params = {"config": config_record(cfg), "steps_budget": plan.ttt_steps,
-              "seconds_budget": plan.ttt_seconds, "lqr": lqr,
-              "target_rule": f"eval position RMSE <= {TARGET_RMSE_FACTOR} x the LQR's on the "
-                             "same trials, no trial falling",
-              "compile_s": res["compile_s"], "memory_plan": res["memory_plan"]}
-    return {"params": params, "rows": curve, "summary": summary}

@@ -1,5 +1,6 @@
 """The bench's clocks: a soft section :class:`Budget`, warm-up-then-median timing of a
-synchronized call (:func:`timed`), ahead-of-time compilation, and its one-line log."""
+synchronized call (:func:`timed`), ahead-of-time compilation, its one-line log, and
+:class:`SectionInterrupted` (a SIGINT that keeps a section's partial result)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,16 @@ class Budget:
     @property
     def left(self) -> float:
         return self.seconds - self.elapsed
+
+
+class SectionInterrupted(KeyboardInterrupt):
+    """A SIGINT (Ctrl-C, a job's deadline) that stopped a section which kept what it had
+    measured: ``partial`` is the section's ``{params, rows, summary}``. Still a
+    KeyboardInterrupt, so the bench stops after this section and exits 130."""
+
+    def __init__(self, partial: dict):
+        super().__init__("interrupted; what was measured is kept")
+        self.partial = partial
 
 
 def err(e: BaseException) -> str:
