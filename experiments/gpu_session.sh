@@ -7,11 +7,17 @@
 # of /tmp/work included), and every stage is stopped (SIGINT, then a kill 30 s later) at
 # DEADLINE seconds after the start (default 560: under ten minutes), so the last
 # pack always happens.
-#   bench   ARGS -> hlmc bench ARGS (--budget: the seconds left less 30, unless given;
-#                   the committed experiments/results/bench.json and .md are copied to
+#   bench   ARGS -> hlmc bench ARGS, one section a command (hlmc bench's --budget is each
+#                   section's, not the run's): for each section of --sections a,b,c in
+#                   the order given (no --sections: hlmc bench's default ones,
+#                   hybrid_lmc_jax.bench.plan.DEFAULT_SECTIONS), hlmc bench ARGS
+#                   --sections X --budget (the seconds then left less 30), all into
+#                   $RES/bench/, until less than 40 s is left (it says which sections got
+#                   no time); with --budget given, one hlmc bench ARGS as given. The
+#                   committed experiments/results/bench.json and .md are copied to
 #                   $RES/bench/ first unless a bench.json is there, so the sections not
-#                   run and the Changes log are carried over: the bench.md that comes
-#                   back is whole)
+#                   run and the Changes log are carried over (and each command keeps the
+#                   sections before it): the bench.md that comes back is whole
 #   table2  ARGS -> experiments/table2_benchmark.py ARGS
 #   exp     NAME ARGS -> experiments/NAME.py ARGS (experiments/results/NAME.json is
 #                   copied to $RES/NAME/ first unless one is there: a script whose results
@@ -46,22 +52,61 @@ pack() {
   tar czf "$part" -C $RES . && mv "$part" "$OUT/results.tgz"
 }
 ( while sleep 60; do pack; done ) & PACKER=$!
-go() {  # go DIR CMD...: CMD, stopped at the deadline ($left, set by run_stage), logged to DIR/log
+go() {  # go DIR CMD...: CMD, stopped at the deadline ($left, set by run_stage and
+        # bench_stage), logged to DIR/log
   local dir=$RES/$1; shift; mkdir -p $dir
   timeout -s INT -k 30 $left "$@" 2>&1 | tee -a $dir/log
+}
+say() { echo "$*" | tee -a $RES/bench/log; }  # a line of the bench stage, in its log too
+bench_one() {  # bench_one ARGS: one hlmc bench into $RES/bench, stopped at the deadline
+  go bench env -u JAX_COMPILATION_CACHE_DIR \
+    python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench  # real compiles
+}
+bench_sections() {  # the --sections value of ARGS (a,b,c), else hlmc bench's default ones
+  local s=""
+  while [ $# -gt 0 ]; do
+    case $1 in --sections) s=${2-}; shift ;; --sections=*) s=${1#--sections=} ;; esac
+    shift
+  done
+  [ -n "$s" ] && echo "$s" || python3 -c \
+    'from hybrid_lmc_jax.bench.plan import DEFAULT_SECTIONS as d; print(*d, sep=",")'
+}
+bench_stage() {  # bench_stage ARGS: the bench stage (see the top): a section a command
+  mkdir -p $RES/bench
+  [ -f $RES/bench/bench.json ] || cp experiments/results/bench.{json,md} $RES/bench/
+  [[ " $* " == *" --budget "* || " $*" == *" --budget="* ]] && { bench_one "$@"; return; }
+  local sections rest=() list=() ran="," i rc=0 r
+  sections=$(bench_sections "$@") || { say "bench: cannot read hlmc bench's default" \
+    "sections: one command for all"; bench_one "$@" --budget $((left - 30)); return; }
+  while [ $# -gt 0 ]; do  # ARGS without --sections
+    case $1 in --sections) shift ;; --sections=*) ;; *) rest+=("$1") ;; esac
+    [ $# -gt 0 ] && shift
+  done
+  IFS=, read -ra list <<< "$sections"
+  for i in "${!list[@]}"; do
+    local s=${list[i]// }
+    [ -n "$s" ] && [[ $ran != *",$s,"* ]] || continue  # an empty or repeated one
+    left=$((DEADLINE - ($(date +%s) - START)))  # go's deadline: the time left now
+    if [ $left -lt 40 ]; then  # a budget under 10 s measures nothing
+      say "bench: no time left (${left} s) for section(s) $(IFS=,; echo "${list[*]:i}")"
+      return 124
+    fi
+    say "bench: section $s, --budget $((left - 30)) (${left} s to the deadline)"
+    bench_one "${rest[@]}" --sections "$s" --budget $((left - 30)); r=$?
+    [ $r -eq 0 ] || rc=$r
+    ran="$ran$s,"
+  done
+  return $rc
 }
 run_stage() {
   local stage=$1; shift
   local left=$((DEADLINE - ($(date +%s) - START)))
   [ $left -gt 10 ] || { echo "no time left for stage $stage"; return 124; }
   case $stage in
-    bench) # a section cut by the deadline is lost: without --budget, each section gets the
-           # time left (bench stops between measurements, brax's SAC between evaluations)
-           [[ " $* " == *" --budget "* ]] || set -- "$@" --budget $((left - 30))
-           mkdir -p $RES/bench
-           [ -f $RES/bench/bench.json ] || cp experiments/results/bench.{json,md} $RES/bench/
-           go bench env -u JAX_COMPILATION_CACHE_DIR \
-             python3 -m hybrid_lmc_jax.cli bench "$@" --out-dir $RES/bench ;;  # real compiles
+    bench) # a section cut by the deadline keeps little (section 3 its curve so far): each
+           # section gets the time left when it starts (bench stops between
+           # measurements, brax's SAC between evaluations)
+           bench_stage "$@" ;;
     table2) go table2 python3 experiments/table2_benchmark.py "$@" --out-dir $RES/table2 \
               --work-dir /tmp/work ;;
     exp) local name=${1%%:*} tag=${1#*:}; shift

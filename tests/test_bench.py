@@ -554,3 +554,11 @@ def test_time_to_target_row_of_an_interrupted_run():
     assert row["note"] == ("not reached (interrupted after 3,170,000 env steps and 95 s, "
                            "best rmse_x 0.097 vs target 0.076)")
 
+
+def test_cli_default_sections_are_the_package_constant():
+    """experiments/gpu_session.sh reads bench.DEFAULT_SECTIONS for a bench stage without
+    --sections: it must be what ``hlmc bench`` runs by default."""
+    from hybrid_lmc_jax.cli import BenchArgs
+
+    assert bench.parse_sections(BenchArgs().sections) == bench.DEFAULT_SECTIONS
+    assert bench.options().sections == bench.DEFAULT_SECTIONS

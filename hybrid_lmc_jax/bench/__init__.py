@@ -49,9 +49,10 @@ call; M = 1, 2, 5, 10 at batch 256 and 4,096 (256x256, 200 updates per call, a b
 overrides it) for at most 5 M / 2 M env steps (``--steps``) or 300 / 150 s; memory grid
 (envs, buffer) = (1,024, 1 M), (4,096, 1 M), (16,384, 1 M), (1,024, 100 k), (1,024, 4 M).
 Section 7 takes neither ``--train`` nor ``--steps``: it runs ``make train``'s command.
-Default section budgets: 480, 180, 420, 540, 300, 420, 1,800 s (``--budget`` sets all).
-On a machine whose commands are limited to 10 minutes, run one section per command; the
-others are kept.
+Default section budgets: 480, 180, 420, 540, 300, 420, 1,800 s (``--budget`` sets all:
+each section's, not the run's; ``experiments/gpu_session.sh``'s bench stage therefore runs
+one section a command, each with the time then left). On a machine whose commands are
+limited to 10 minutes, run one section per command; the others are kept.
 
 A section's time budget is checked between measurements (a jitted call cannot be
 interrupted, nor can brax's ``train``): a measurement whose estimated time exceeds what is
@@ -145,6 +146,7 @@ from hybrid_lmc_jax.bench.physics import section_physics
 from hybrid_lmc_jax.bench.plan import (
     DEFAULT_OUT,
     DEFAULT_OUT_QUICK,
+    DEFAULT_SECTIONS,
     SCHEMA,
     SECTIONS,
     SECTIONS_BY_NAME,
@@ -188,15 +190,15 @@ from hybrid_lmc_jax.bench.timing import (
 from hybrid_lmc_jax.bench.updates import random_buffer, section_updates, update_program
 
 __all__ = [
-    "CHANGES_DEFAULT", "CHANGES_HEADING", "DEFAULT_OUT", "DEFAULT_OUT_QUICK", "SCHEMA",
-    "SECTIONS", "SECTIONS_BY_NAME", "TARGET_RMSE_FACTOR", "BenchError", "BenchOptions",
-    "Budget", "Curve", "Plan", "SectionInterrupted", "TwoWheelReference", "block_ready", "brax_actor_as_ours",
-    "carried_sections", "check_brax_conversion", "common_return", "compile_ahead",
-    "config_record", "eta_errors", "evaluate_targets", "first_reach", "lqr_evaluation",
-    "lqr_evaluations", "make_plan", "median_of", "no_ratio_reason", "options",
+    "CHANGES_DEFAULT", "CHANGES_HEADING", "DEFAULT_OUT", "DEFAULT_OUT_QUICK", "DEFAULT_SECTIONS",
+    "SCHEMA", "SECTIONS", "SECTIONS_BY_NAME", "TARGET_RMSE_FACTOR", "BenchError", "BenchOptions",
+    "Budget", "Curve", "Plan", "SectionInterrupted", "TwoWheelReference", "block_ready",
+    "brax_actor_as_ours", "carried_sections", "check_brax_conversion", "common_return",
+    "compile_ahead", "config_record", "eta_errors", "evaluate_targets", "first_reach",
+    "lqr_evaluation", "lqr_evaluations", "make_plan", "median_of", "no_ratio_reason", "options",
     "parse_progress_line", "parse_sections", "parse_train_overrides", "random_buffer",
-    "read_changes", "render_md", "result_files", "run_bench", "run_brax_sac",
-    "section_memory", "section_newcomer", "section_peer", "section_physics",
-    "section_scaling", "section_time_to_target", "section_updates", "sim_options",
-    "threaded", "timed", "train_config", "train_curve", "trained", "update_program",
+    "read_changes", "render_md", "result_files", "run_bench", "run_brax_sac", "section_memory",
+    "section_newcomer", "section_peer", "section_physics", "section_scaling",
+    "section_time_to_target", "section_updates", "sim_options", "threaded", "timed",
+    "train_config", "train_curve", "trained", "update_program",
 ]

@@ -27,6 +27,8 @@ DEFAULT_OUT = os.path.join("experiments", "results")
 DEFAULT_OUT_QUICK = os.path.join("experiments", "results", "quick")
 TARGET_RMSE_FACTOR = 0.6  # section 3's target: this x the LQR's position RMSE
 SECTIONS_BY_NAME = {name: n for n, (name, _) in SECTIONS.items()}
+# what ``hlmc bench`` runs without --sections (experiments/gpu_session.sh reads it)
+DEFAULT_SECTIONS: tuple[int, ...] = (1, 2, 3, 4, 5)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,7 +36,7 @@ class BenchOptions:
     """What ``hlmc bench`` was asked to do (validated by :func:`options`)."""
 
     quick: bool = False
-    sections: tuple[int, ...] = (1, 2, 3, 4, 5)
+    sections: tuple[int, ...] = DEFAULT_SECTIONS
     out_dir: str | None = None
     reps: int = 3
     devices: int | None = None
@@ -81,7 +83,7 @@ def sim_options(plan: Plan):
     return SimOptions(**{k: int(v) for k, v in given.items() if v is not None})
 
 
-def options(quick=False, sections="1,2,3,4,5", out_dir=None, reps=3, devices=None,
+def options(quick=False, sections=DEFAULT_SECTIONS, out_dir=None, reps=3, devices=None,
             budget=None, steps=None, train=None) -> BenchOptions:
     """Validated :class:`BenchOptions` from the CLI's values (raises :class:`BenchError`)."""
     if int(reps) < 1:
