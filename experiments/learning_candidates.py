@@ -125,6 +125,10 @@ CANDIDATES: dict[str, Candidate] = {
         "the paper gives mu_H as 'the original action from LQR' and no units for it or "
         "for the residual's bound", lambda c: dataclasses.replace(c, prior_units="torque_limit")),
 }
+CANDIDATES["prior_torque_units+paper_schedule"] = Candidate(
+    "both: mu_H = tau_LQR / 8 N m and the paper preset's schedule (the best CPU-size "
+    "schedule, `paper_schedule`)", "the two readings above together",
+    lambda c: dataclasses.replace(_paper_schedule(c), prior_units="torque_limit"))
 
 
 def _reward_k(k: float):
