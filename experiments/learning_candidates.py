@@ -129,6 +129,10 @@ CANDIDATES["prior_torque_units+paper_schedule"] = Candidate(
     "both: mu_H = tau_LQR / 8 N m and the paper preset's schedule (the best CPU-size "
     "schedule, `paper_schedule`)", "the two readings above together",
     lambda c: dataclasses.replace(_paper_schedule(c), prior_units="torque_limit"))
+CANDIDATES["prior_torque_units+replay_ratio_64"] = Candidate(
+    "both: mu_H = tau_LQR / 8 N m and the paper's replay ratio in the preset's shape (the "
+    "best GPU-size schedule, `replay_ratio_64`)", "the two readings above together",
+    lambda c: dataclasses.replace(_paper_replay_ratio(c), prior_units="torque_limit"))
 
 
 def _reward_k(k: float):
