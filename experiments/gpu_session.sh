@@ -26,6 +26,13 @@
 #                   /tmp/work/NAME_TAG, nothing copied in (e.g. the same candidates at
 #                   another size: exp learning_candidates:2M --steps 2000000)
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
+# The open GPU work, one ~10-minute call each (issue 25: time to target and the prior's
+# units at full size; issue 28: Table II in one command, on a machine with nothing in
+# /tmp/work, so that no training is resumed):
+#   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 3
+#   DEADLINE=540 bash experiments/gpu_session.sh exp learning_candidates:full --candidates \
+#     baseline,prior_torque_units,prior_torque_units+replay_ratio_64
+#   DEADLINE=590 bash experiments/gpu_session.sh table2
 # Issue 28's physics candidates and flat optimizer buffers on the card (a few candidates a
 # call: the timings come at the end of a physics_options run, after every compile):
 #   bash experiments/gpu_session.sh exp physics_options --envs 512 --candidates \
