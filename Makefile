@@ -9,11 +9,6 @@ ARGS   ?=
 # pytest workers (pytest-xdist); each test file stays on one worker, so every jitted
 # function still compiles once per module. CI's machine has 2 cores.
 TEST_WORKERS ?= 2
-# the longest test files first (their durations in a CI run), then the rest in name order
-# (pytest skips a file named twice): a worker that draws a long file last would finish
-# minutes after the other (test_table2.py sorted late took 4 minutes at the end)
-SLOW_TESTS := $(addprefix tests/test_,table2.py bench.py multidevice.py experiments.py \
-              eval_lanes.py trainer.py cli.py)
 
 .PHONY: install test test-fast train lint wheelhouse reproduce bench clean
 
@@ -31,7 +26,7 @@ install: $(STAMP)
 # A deep XLA compilation can need more than the default 8 MiB of stack.
 test: $(STAMP)
 	ulimit -s unlimited 2>/dev/null || ulimit -s 65536 2>/dev/null || true; \
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15 $(SLOW_TESTS) tests $(ARGS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=15 tests $(ARGS)
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" tests $(ARGS)
