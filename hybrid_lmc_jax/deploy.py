@@ -221,6 +221,12 @@ def pretrained_path() -> str:
     return os.path.join(here, "assets", "pretrained_hybrid_lmc.npz")
 
 
+def prior_scale_of(raw: dict) -> float:
+    """u of eq. (3)'s prior mean mu_H = tau_LQR / u (N m); files without ``prior_scale``
+    (exported before it existed) were trained with u = action_scale."""
+    return float(raw["prior_scale"] if "prior_scale" in raw else raw["action_scale"])
+
+
 def read_policy(path) -> dict[str, np.ndarray]:
     """Read and validate a policy file (numpy only); see :func:`read_npz`, :func:`validate`."""
     raw = read_npz(path)
@@ -287,8 +293,7 @@ class Controller:
         self.biases = [raw[f"actor/Dense_{i}/bias"].astype(f) for i in layers]
         self.log_std = (float(raw["log_std_min"]), float(raw["log_std_max"]))
         self.action_scale, self.sigma_h2 = float(raw["action_scale"]), float(raw["sigma_h2"])
-        # u of eq. (3)'s prior mean mu_H = tau_LQR / u; files without it: u = action_scale
-        self.prior_scale = float(raw["prior_scale"]) if "prior_scale" in raw else self.action_scale
+        self.prior_scale = prior_scale_of(raw)
         self.K, self.r = raw["lqr_K"].astype(f), float(raw["wheel_radius"])
         self.kp_yaw, self.kd_yaw, self.kp_h, self.kd_h = (float(g) for g in raw["pd_gains"])
         self.weight_ff = float(raw["torso_mass_ff"]) * float(raw["gravity"])

@@ -248,7 +248,7 @@ def _spec(raw) -> PolicySpec:
                              hidden if name == m.learner else None)
                for name, learner in LEARNERS.items()}
     scale = float(raw["action_scale"])
-    prior = float(raw["prior_scale"]) if "prior_scale" in raw else scale  # older files: u = scale
+    prior = deploy.prior_scale_of(raw)
     return PolicySpec(m, action_scale=scale, sigma_h2=float(raw["sigma_h2"]),
                       ensemble_only=bool(raw["ensemble_only"]), act_dim=int(raw["act_dim"]),
                       prior_scale=None if prior == scale else prior, **configs)

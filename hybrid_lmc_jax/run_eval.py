@@ -428,7 +428,7 @@ def policy_info(path: str) -> dict:
         "hidden": [int(h) for h in raw["hidden"]], "ensemble_only": bool(raw["ensemble_only"]),
         "obs_mask": s("obs_mask_name"), "obs_index": raw["obs_index"].tolist(),
         "action_scale": float(raw["action_scale"]), "sigma_h2": float(raw["sigma_h2"]),
-        "prior_scale": float(raw["prior_scale"] if "prior_scale" in raw else raw["action_scale"]),
+        "prior_scale": deploy.prior_scale_of(raw),
         "lqr_gains": [float(k) for k in raw["lqr_K"]],
         "pd_gains": [float(k) for k in raw["pd_gains"]],
         "control_dt": float(raw["control_dt"]), "physics_dt": float(raw["physics_dt"]),
