@@ -133,6 +133,12 @@ CANDIDATES["prior_torque_units+replay_ratio_64"] = Candidate(
     "both: mu_H = tau_LQR / 8 N m and the paper's replay ratio in the preset's shape (the "
     "best GPU-size schedule, `replay_ratio_64`)", "the two readings above together",
     lambda c: dataclasses.replace(_paper_replay_ratio(c), prior_units="torque_limit"))
+CANDIDATES["prior_torque_units+fused_loss"] = Candidate(
+    "both: mu_H = tau_LQR / 8 N m and each member's losses at eq. (3)'s executed phi: "
+    "trained at their own samples, the members learn the residual that would be best "
+    "executed alone, and eq. (3) executes w times it (plus the prior's share)",
+    "the two readings above together",
+    lambda c: dataclasses.replace(c, prior_units="torque_limit", actor_loss_at="fused"))
 
 
 def _reward_k(k: float):

@@ -39,6 +39,8 @@ def _diff(a, b, prefix=""):
     ("obs_norm", {"normalize_obs"}),
     ("reward_k_1", {"env.reward_k"}),
     ("replay_ratio_64", {"grad_steps"}),
+    ("prior_torque_units", {"prior_units"}),
+    ("prior_torque_units+fused_loss", {"prior_units", "actor_loss_at"}),
     ("paper_schedule", {"num_envs", "collect_steps", "grad_steps", "batch_size",
                         "iters_per_chunk"}),
 ])
