@@ -81,8 +81,10 @@ def _paper_replay_ratio(cfg):
 
 CANDIDATES: dict[str, Candidate] = {
     "baseline": Candidate(
-        "the `fast` preset as shipped (members' losses at their own samples, target "
-        "entropy -1, alpha unbounded, reward scale 1)", "the project's defaults", lambda c: c),
+        "the `fast` preset (members' losses at their own samples, target entropy -1, alpha "
+        "unbounded, reward scale 1) with eq. (3)'s prior mean in action units, mu_H = "
+        "tau_LQR / 1 N m", "the project's defaults until prior_torque_units was adopted",
+        lambda c: c),
     "paper_schedule": Candidate(
         "the `paper` preset's replay ratio: 1,000 gradient steps of batch 64 per 1,000 "
         "env steps of one env", "Training Details (Spinning Up's schedule)", _paper_schedule),
@@ -157,7 +159,11 @@ CANDIDATES.update({
 
 
 def config_of(name: str, sz):
-    base = C.train_config("hybrid_lmc", ("velocity",), sz)
+    """The candidate's TrainConfig. Each changes the baseline, eq. (3)'s prior in action
+    units (the default when the candidates were first measured; torque_limit, Hybrid
+    LMC's default since, is the candidate prior_torque_units)."""
+    base = dataclasses.replace(C.train_config("hybrid_lmc", ("velocity",), sz),
+                               prior_units="action")
     return CANDIDATES[name].change(base)
 
 

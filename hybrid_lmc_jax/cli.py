@@ -119,10 +119,10 @@ class TrainArgs:
     actor_loss_at: str = opt("own", f"{_FUSED}: the members' SAC losses act with their own "
                              "samples (own) or with eq. (3)'s executed action (fused)",
                              choices=("own", "fused"))
-    prior_units: str = opt("action", "Hybrid LMC: units u of eq. (3)'s prior mean mu_H = "
-                           "tau_LQR / u: action (u = the residual's bound, 1 N m) or "
-                           "torque_limit (u = the wheel torque limit, 8 N m)",
-                           choices=("action", "torque_limit"))
+    prior_units: str | None = opt(None, "Hybrid LMC: units u of eq. (3)'s prior mean mu_H = "
+                                  "tau_LQR / u: torque_limit (u = the wheel torque limit, "
+                                  "8 N m; the default) or action (u = the residual's "
+                                  "bound, 1 N m)", choices=("action", "torque_limit"))
     normalize_obs: bool = opt(False, "the networks take running-normalised observations "
                               "(the exported actor has them folded in)")
     hidden: tuple[float, ...] | None = opt(None, "hidden layer widths of the learner's actor "

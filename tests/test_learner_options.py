@@ -16,7 +16,12 @@ from hybrid_lmc_jax.agents.networks import GaussianActor
 from hybrid_lmc_jax.agents.sac import FusedPolicy, Transition, policy_moments
 from hybrid_lmc_jax.envs import EnvConfig
 from hybrid_lmc_jax.training.checkpoint import load_checkpoint, save_checkpoint
-from hybrid_lmc_jax.training.trainer import TrainConfig, make_train, phys_range
+from hybrid_lmc_jax.training.trainer import (
+    TrainConfig,
+    make_train,
+    phys_range,
+    resolved_prior_units,
+)
 
 CFG = SACConfig(hidden=(8, 8))
 M, B, OBS = 3, 5, 15
@@ -125,10 +130,26 @@ def test_prior_units_are_checked_and_reach_the_spec():
         TrainConfig(prior_units="newton")
     with pytest.raises(ValueError, match="method bcf executes no LQR beside its prior"):
         TrainConfig(method="bcf", prior_units="torque_limit")
-    cfg = TrainConfig(prior_units="torque_limit")
-    assert spec_for(cfg, env_for(cfg)).prior_units == cfg.env.sim.wheel_torque_limit
-    default = TrainConfig()
-    assert spec_for(default, env_for(default)).prior_units == default.env.action_scale
+    cfg = TrainConfig(prior_units="action")
+    assert spec_for(cfg, env_for(cfg)).prior_units == cfg.env.action_scale
+    default = TrainConfig()  # Hybrid LMC's default: the wheel torque limit
+    assert spec_for(default, env_for(default)).prior_units == default.env.sim.wheel_torque_limit
+    for method in ("sac_lqr", "bcf", "sac"):  # no prior beside an LQR: action units
+        c = TrainConfig(method=method)
+        assert resolved_prior_units(c) == "action"
+        assert spec_for(c, env_for(c)).prior_scale is None
+
+
+def test_config_files_say_which_prior_units_their_training_used():
+    from hybrid_lmc_jax.training.configio import to_dict, train_config_from_dict
+
+    assert to_dict(TrainConfig())["prior_units"] == "torque_limit"
+    assert to_dict(TrainConfig(method="bcf"))["prior_units"] == "action"
+    back = train_config_from_dict(to_dict(TrainConfig()))
+    assert resolved_prior_units(back) == "torque_limit"
+    old = to_dict(TrainConfig())
+    del old["prior_units"]  # a config.json from before the field: action units
+    assert train_config_from_dict(old).prior_units == "action"
 
 
 def test_a_fused_training_chunk_stores_the_prior_of_s_and_s_next():

@@ -13,7 +13,7 @@ from hybrid_lmc_jax.envs.config_io import ENV_NESTED, build, env_config_from_dic
 from hybrid_lmc_jax.fileio import atomic_write_text, to_jsonable
 from hybrid_lmc_jax.training.checkpoint import latest_checkpoint
 from hybrid_lmc_jax.training.runs import Run
-from hybrid_lmc_jax.training.trainer import TrainConfig
+from hybrid_lmc_jax.training.trainer import TrainConfig, resolved_prior_units
 
 # the dataclasses inside a TrainConfig: the env's, and each learner's config by its name
 _NESTED = {**ENV_NESTED, **{name: learner.config for name, learner in LEARNERS.items()}}
@@ -23,11 +23,18 @@ __all__ = ["config_doc", "env_config_from_dict", "has_training", "load_config", 
 
 
 def to_dict(cfg) -> dict:
-    return to_jsonable(dataclasses.asdict(cfg))
+    """A config as JSON-able dict; a TrainConfig's prior_units resolved (the method's
+    default written out), so a file says which units its training used."""
+    d = to_jsonable(dataclasses.asdict(cfg))
+    if isinstance(cfg, TrainConfig):
+        d["prior_units"] = resolved_prior_units(cfg)
+    return d
 
 
 def train_config_from_dict(d: dict) -> TrainConfig:
-    return build(TrainConfig, d, _NESTED)
+    """The TrainConfig of a dict from :func:`to_dict`. One written before prior_units was
+    a field trained with eq. (3)'s prior in action units, the only units then."""
+    return build(TrainConfig, {"prior_units": "action", **d}, _NESTED)
 
 
 def config_doc(cfg: TrainConfig, runs: list[Run]) -> dict:

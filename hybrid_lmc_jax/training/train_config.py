@@ -34,11 +34,13 @@ class TrainConfig:
     # which policy a fused method's members take their losses' actions from: their own
     # pi_m ("own") or eq. (3)'s executed phi ("fused"); agents/sac.py's docstring
     actor_loss_at: str = "own"
-    # the units of eq. (3)'s prior mean mu_H = tau_LQR / u (Hybrid LMC; the paper gives
-    # none): "action", u = the residual's action_scale (tau_LQR in the residual's own
-    # action units), or "torque_limit", u = the wheel torque limit (the actuator's
-    # normalized units); experiments/prior_mean.py measures what each adds to the LQR
-    prior_units: str = "action"
+    # the units of eq. (3)'s prior mean mu_H = tau_LQR / u (the paper gives none):
+    # "action", u = the residual's action_scale (tau_LQR in the residual's own action
+    # units), or "torque_limit", u = the wheel torque limit (the actuator's normalized
+    # units); None: the method's default (resolved_prior_units), torque_limit for Hybrid
+    # LMC (experiments/results/gpu_h100/learning_candidates/ has the evidence), action for
+    # the rest; experiments/prior_mean.py measures what each adds to the LQR
+    prior_units: str | None = None
     # the networks take running-normalised observations (agents/obs_norm.py; the paper is
     # silent); what leaves the trainer is the actor on raw observations
     normalize_obs: bool = False
@@ -85,10 +87,10 @@ class TrainConfig:
             raise ValueError(f"actor_loss_at='fused' is the reading of eq. (3)'s fused "
                              f"methods ({', '.join(FUSED_METHODS)}); method {m.name} has "
                              "no fusion")
-        if self.prior_units not in PRIOR_UNITS:
+        if self.prior_units not in (None, *PRIOR_UNITS):
             raise ValueError(f"prior_units must be {in_words(PRIOR_UNITS)}, got "
                              f"{self.prior_units!r}")
-        if self.prior_units != "action" and not (m.fusion == "fused" and m.lqr_in_loop):
+        if self.prior_units not in (None, "action") and not _prior_beside_lqr(m):
             raise ValueError(f"prior_units={self.prior_units!r} is Hybrid LMC's choice (the "
                              f"prior's mean beside the additive LQR); method {m.name} "
                              "executes no LQR beside its prior")
@@ -102,3 +104,16 @@ class TrainConfig:
         if self.num_envs * self.collect_steps > self.buffer_size:
             raise ValueError("buffer_size must hold at least one iteration's transitions "
                              f"({self.num_envs * self.collect_steps})")
+
+
+def _prior_beside_lqr(m) -> bool:
+    """Does method ``m`` execute eq. (3)'s prior beside an additive LQR (Hybrid LMC)?"""
+    return m.fusion == "fused" and m.lqr_in_loop
+
+
+def resolved_prior_units(cfg: TrainConfig) -> str:
+    """``cfg.prior_units``, else the method's default: "torque_limit" where eq. (3)'s prior
+    sits beside the additive LQR (Hybrid LMC), "action" for every other method."""
+    if cfg.prior_units is not None:
+        return cfg.prior_units
+    return "torque_limit" if _prior_beside_lqr(get_method(cfg.method)) else "action"

@@ -75,7 +75,10 @@ from hybrid_lmc_jax.training.eval_lanes import (
     step_with_lanes,
 )
 from hybrid_lmc_jax.training.selection import eval_rollout, eval_trials, make_evaluate, raw_actor
-from hybrid_lmc_jax.training.train_config import TrainConfig  # noqa: F401  (re-exported)
+from hybrid_lmc_jax.training.train_config import (  # noqa: F401  (TrainConfig re-exported)
+    TrainConfig,
+    resolved_prior_units,
+)
 
 
 class Sizes(NamedTuple):
@@ -166,7 +169,8 @@ def env_for(cfg: TrainConfig) -> SatyrrEnv:
 
 
 def spec_for(cfg: TrainConfig, env: SatyrrEnv) -> PolicySpec:
-    prior = cfg.env.sim.wheel_torque_limit if cfg.prior_units == "torque_limit" else None
+    units = resolved_prior_units(cfg)
+    prior = cfg.env.sim.wheel_torque_limit if units == "torque_limit" else None
     return PolicySpec(get_method(cfg.method), action_scale=cfg.env.action_scale,
                       sigma_h2=cfg.sigma_h2, ensemble_only=False, act_dim=env.action_size,
                       prior_scale=prior, **configs_of(cfg))
