@@ -26,13 +26,15 @@
 #                   /tmp/work/NAME_TAG, nothing copied in (e.g. the same candidates at
 #                   another size: exp learning_candidates:2M --steps 2000000)
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
-# The open GPU work, one ~10-minute call each (issue 25: time to target and the prior's
-# units at full size; issue 28: Table II in one command, on a machine with nothing in
-# /tmp/work, so that no training is resumed):
+# The open GPU work, one ~10-minute call each (issue 25: the paper's experiments again
+# with Hybrid LMC's default prior units, torque_limit; issue 28: Table II in one command,
+# with nothing to resume and no compilation cache: a host keeps /tmp between calls, so
+# the first command empties them):
+#   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=590 bash experiments/gpu_session.sh \
+#     table2 --export-hybrid /tmp/res/best_hybrid.npz
+#   DEADLINE=560 bash experiments/gpu_session.sh exp table4_lqr_gains ';;' exp \
+#     human_commands ';;' exp table3_ablation
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 3
-#   DEADLINE=540 bash experiments/gpu_session.sh exp learning_candidates:full --candidates \
-#     baseline,prior_torque_units,prior_torque_units+replay_ratio_64
-#   DEADLINE=590 bash experiments/gpu_session.sh table2
 # Issue 28's physics candidates and flat optimizer buffers on the card (a few candidates a
 # call: the timings come at the end of a physics_options run, after every compile):
 #   bash experiments/gpu_session.sh exp physics_options --envs 512 --candidates \
