@@ -226,3 +226,20 @@ def test_a_flat_updates_training_resumes_and_exports(tmp_path):
         kernel = z["actor/Dense_0/kernel"]
     want = res.state.agent.actor_params["params"]["Dense_0"]["kernel"][0]
     np.testing.assert_array_equal(kernel, np.asarray(want))
+
+
+def test_the_lqr_beside_a_hybrid_training_takes_its_own_method_choices():
+    """The LQR's curve beside a training (training/logs.lqr_baseline) and bench section
+    3's LQR run from the training's config: a Hybrid LMC config read back from its file
+    says torque_limit explicitly (and may say fused losses, M = 3), none of it the LQR's."""
+    from hybrid_lmc_jax.training.configio import to_dict, train_config_from_dict
+    from hybrid_lmc_jax.training.train_config import for_method
+
+    cfg = train_config_from_dict(to_dict(TrainConfig(members=3, actor_loss_at="fused")))
+    assert cfg.prior_units == "torque_limit"
+    with pytest.raises(ValueError):
+        dataclasses.replace(cfg, method="lqr", members=None)
+    lqr = for_method(cfg, "lqr")
+    assert (lqr.method, lqr.members, resolved_prior_units(lqr), lqr.actor_loss_at) == (
+        "lqr", None, "action", "own")
+    assert (lqr.env, lqr.num_envs, lqr.eval_trials) == (cfg.env, cfg.num_envs, cfg.eval_trials)

@@ -28,6 +28,7 @@ from hybrid_lmc_jax.bench.timing import (
 )
 from hybrid_lmc_jax.training import loop
 from hybrid_lmc_jax.training.selection import eval_summary
+from hybrid_lmc_jax.training.train_config import for_method
 
 
 def lqr_evaluation(cfg, devices: int = 1) -> dict:
@@ -42,7 +43,7 @@ def lqr_evaluations(cfg, runs, devices: int = 1) -> list[dict]:
     seeds, cases and tasks, so the same eval keys), one summary per run; "seconds": the
     whole program's init and evaluation."""
     small = cfg.num_envs * cfg.collect_steps
-    lcfg = dataclasses.replace(cfg, method="lqr", members=None, buffer_size=small)
+    lcfg = dataclasses.replace(for_method(cfg, "lqr"), buffer_size=small)
     prog = loop.build_program(lcfg, [r._replace(method="lqr") for r in runs], devices)
     t = time.perf_counter()
     ts = prog.init()

@@ -293,17 +293,16 @@ def lqr_baseline(program) -> list[dict]:
     task and mask, through the trainer's own ``evaluate`` of an ``lqr`` config (the
     numbers of ``bench.lqr_evaluations``, without building and initializing a whole
     program: one compiled rollout of ``eval_trials`` robots per run)."""
-    import dataclasses
-
     import jax
     import jax.numpy as jnp
 
     from hybrid_lmc_jax.training.runs import run_arrays
     from hybrid_lmc_jax.training.selection import eval_summary, make_evaluate
+    from hybrid_lmc_jax.training.train_config import for_method
     from hybrid_lmc_jax.training.trainer import make_train
 
     cfg = program.trainer.config
-    lcfg = dataclasses.replace(cfg, method="lqr", members=None)
+    lcfg = for_method(cfg, "lqr")
     runs = [r._replace(method="lqr") for r in program.runs]
     tr = make_train(lcfg)
     keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])

@@ -117,3 +117,10 @@ def resolved_prior_units(cfg: TrainConfig) -> str:
     if cfg.prior_units is not None:
         return cfg.prior_units
     return "torque_limit" if _prior_beside_lqr(get_method(cfg.method)) else "action"
+
+
+def for_method(cfg: TrainConfig, method: str) -> TrainConfig:
+    """``cfg`` for another method (e.g. the LQR beside a training, on its env and trials):
+    the method's own choices (members, prior_units, actor_loss_at) back to its defaults."""
+    return dataclasses.replace(cfg, method=method, members=None, prior_units=None,
+                               actor_loss_at="own")
