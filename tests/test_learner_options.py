@@ -146,7 +146,10 @@ def test_config_files_say_which_prior_units_their_training_used():
     assert to_dict(TrainConfig())["prior_units"] == "torque_limit"
     assert to_dict(TrainConfig(method="bcf"))["prior_units"] == "action"
     back = train_config_from_dict(to_dict(TrainConfig()))
-    assert resolved_prior_units(back) == "torque_limit"
+    assert back == TrainConfig() and resolved_prior_units(back) == "torque_limit"
+    assert TrainConfig(prior_units="torque_limit") == TrainConfig()  # the default, said
+    a = train_config_from_dict(to_dict(TrainConfig(prior_units="action")))
+    assert a == TrainConfig(prior_units="action") != TrainConfig()
     old = to_dict(TrainConfig())
     del old["prior_units"]  # a config.json from before the field: action units
     assert train_config_from_dict(old).prior_units == "action"
@@ -231,12 +234,13 @@ def test_a_flat_updates_training_resumes_and_exports(tmp_path):
 def test_the_lqr_beside_a_hybrid_training_takes_its_own_method_choices():
     """The LQR's curve beside a training (training/logs.lqr_baseline) and bench section
     3's LQR run from the training's config: a Hybrid LMC config read back from its file
-    says torque_limit explicitly (and may say fused losses, M = 3), none of it the LQR's."""
+    (torque_limit written in it; here also fused losses and M = 3), none of it the LQR's."""
     from hybrid_lmc_jax.training.configio import to_dict, train_config_from_dict
     from hybrid_lmc_jax.training.train_config import for_method
 
-    cfg = train_config_from_dict(to_dict(TrainConfig(members=3, actor_loss_at="fused")))
-    assert cfg.prior_units == "torque_limit"
+    written = TrainConfig(members=3, actor_loss_at="fused")
+    cfg = train_config_from_dict(to_dict(written))
+    assert cfg == written and resolved_prior_units(cfg) == "torque_limit"
     with pytest.raises(ValueError):
         dataclasses.replace(cfg, method="lqr", members=None)
     lqr = for_method(cfg, "lqr")

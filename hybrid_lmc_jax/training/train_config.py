@@ -39,7 +39,9 @@ class TrainConfig:
     # units), or "torque_limit", u = the wheel torque limit (the actuator's normalized
     # units); None: the method's default (resolved_prior_units), torque_limit for Hybrid
     # LMC (experiments/results/gpu_h100/learning_candidates/ has the evidence), action for
-    # the rest; experiments/prior_mean.py measures what each adds to the LQR
+    # the rest, and a value equal to it is kept as None (so that a config read back from
+    # its file, which says the units, equals the one written);
+    # experiments/prior_mean.py measures what each adds to the LQR
     prior_units: str | None = None
     # the networks take running-normalised observations (agents/obs_norm.py; the paper is
     # silent); what leaves the trainer is the actor on raw observations
@@ -94,6 +96,8 @@ class TrainConfig:
             raise ValueError(f"prior_units={self.prior_units!r} is Hybrid LMC's choice (the "
                              f"prior's mean beside the additive LQR); method {m.name} "
                              "executes no LQR beside its prior")
+        if self.prior_units == _default_prior_units(m):  # one value for one training:
+            object.__setattr__(self, "prior_units", None)  # equal configs compare equal
         if self.members is not None and self.members < 1:
             raise ValueError(f"members must be >= 1, got {self.members}")
         if self.members not in (None, 1) and m.fusion != "fused":
@@ -114,9 +118,11 @@ def _prior_beside_lqr(m) -> bool:
 def resolved_prior_units(cfg: TrainConfig) -> str:
     """``cfg.prior_units``, else the method's default: "torque_limit" where eq. (3)'s prior
     sits beside the additive LQR (Hybrid LMC), "action" for every other method."""
-    if cfg.prior_units is not None:
-        return cfg.prior_units
-    return "torque_limit" if _prior_beside_lqr(get_method(cfg.method)) else "action"
+    return cfg.prior_units or _default_prior_units(get_method(cfg.method))
+
+
+def _default_prior_units(m) -> str:
+    return "torque_limit" if _prior_beside_lqr(m) else "action"
 
 
 def for_method(cfg: TrainConfig, method: str) -> TrainConfig:
