@@ -8,8 +8,9 @@ executes ``action_scale * a`` and adds tau_LQR for methods with ``lqr_in_loop``:
 * ``direct`` (sac, ddpg, sac_lqr, ddpg_lqr): the single member's action (SAC: tanh
   sample / tanh(mu); DDPG: mu + exploration noise / mu).
 * ``fused`` (bcf, hybrid_lmc): eqs. (4)-(5) over the M members, eq. (3) with the LQR's
-  N(mu_H, sigma_H^2), mu_H = tau_LQR / u in the policies' (pre-tanh) units (u =
-  action_scale, or the wheel torque limit with TrainConfig.prior_units="torque_limit"),
+  N(mu_H, sigma_H^2), mu_H = tau_LQR / u in the policies' (pre-tanh) units (u = the
+  wheel torque limit for Hybrid LMC by default, action_scale for BCF and with
+  TrainConfig.prior_units="action"; PolicySpec.prior_scale, None: action_scale),
   then tanh of a sample of phi (Algorithm 1; deterministic: tanh(mu_phi)). Hybrid LMC
   runs with the LQR in the loop (a = H + tanh(phi)), BCF without. ``ensemble_only``
   evaluates BCF as its authors deploy it: tanh(mu_Pi), no LQR prior.
@@ -85,7 +86,8 @@ def act(spec: PolicySpec, actor_params, obs: jax.Array, tau_lqr: jax.Array, key:
 
 def prior_mean(spec: PolicySpec, tau_lqr: jax.Array) -> jax.Array:
     """mu_H = tau_LQR / u, eq. (3)'s prior mean in the policies' (pre-tanh) units, u =
-    ``spec.prior_units`` (action_scale unless TrainConfig.prior_units says otherwise):
+    ``spec.prior_units`` (its prior_scale, which the trainer sets from
+    TrainConfig.prior_units; None: action_scale):
     tau_lqr (...,) -> (..., act_dim)."""
     mu = jnp.expand_dims(tau_lqr / spec.prior_units, -1)
     return jnp.broadcast_to(mu, jnp.shape(tau_lqr) + (spec.act_dim,))
