@@ -190,21 +190,23 @@ def test_sigma_h2_reaches_the_policy_spec_and_survives_config_json(tmp_path):
 def test_learner_options_reach_the_train_config_and_survive_config_json(tmp_path):
     from hybrid_lmc_jax import run_train
     from hybrid_lmc_jax.cli import TrainArgs
+    from hybrid_lmc_jax.training.train_config import resolved_prior_units
 
     cfg, _ = run_train._config(TrainArgs(actor_loss_at="fused", normalize_obs=True,
                                          target_entropy=-3.0, alpha_max=0.2, steps=1000,
-                                         prior_units="torque_limit"))
+                                         prior_units="action"))  # not the default
     assert (cfg.actor_loss_at, cfg.normalize_obs, cfg.prior_units) == ("fused", True,
-                                                                        "torque_limit")
+                                                                        "action")
     assert (cfg.sac.target_entropy, cfg.sac.alpha_max) == (-3.0, 0.2)
     assert cfg.sac.hidden == run_train._config(TrainArgs())[0].sac.hidden  # the rest kept
     default = run_train._config(TrainArgs())[0]
     assert (default.actor_loss_at, default.normalize_obs, default.sac.alpha_max) == (
         "own", False, None)
+    assert resolved_prior_units(default) == "torque_limit"  # Hybrid LMC's default
     loop.save_config(str(tmp_path), cfg, loop.make_runs(cfg, 1))
     back = loop.load_config(str(tmp_path))[0]
     assert (back.actor_loss_at, back.normalize_obs, back.sac.target_entropy,
-            back.sac.alpha_max, back.prior_units) == ("fused", True, -3.0, 0.2, "torque_limit")
+            back.sac.alpha_max, back.prior_units) == ("fused", True, -3.0, 0.2, "action")
     # --hidden: the method's own learner, SAC's or DDPG's, and nothing else changed
     small = run_train._config(TrainArgs(hidden=(64.0, 32.0), target_entropy=-2.0))[0]
     assert small.sac.hidden == (64, 32) and small.sac.target_entropy == -2.0
