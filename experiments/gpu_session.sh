@@ -26,8 +26,8 @@
 #                   /tmp/work/NAME_TAG, nothing copied in (e.g. the same candidates at
 #                   another size: exp learning_candidates:2M --steps 2000000)
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
-# Set HLMC_COMMIT=<the copied tree's commit> on the command line: the GPU host's git knows
-# only the last landed commit, which its results would otherwise name.
+# Set HLMC_COMMIT=<the commit of the tree that runs> on the command line, so that the
+# results name that commit (provenance.py reads it before git).
 # The open GPU work, one ~10-minute call each (issue 25: the paper's experiments again
 # with Hybrid LMC's default prior units, torque_limit; issue 28: Table II in one command,
 # with nothing to resume and no compilation cache: a host keeps /tmp between calls, so
