@@ -64,7 +64,7 @@ def rule_policy(spec):
         del key
         mu_m, var_m = member_moments(actor, p["actor"], (obs - p["obs_mean"]) / p["obs_std"])
         mu_pi, var_pi = mixture_moments(mu_m, var_m, p["weights"])
-        mu_h = jnp.broadcast_to(tau_lqr / spec.action_scale, mu_pi.shape)
+        mu_h = jnp.broadcast_to(tau_lqr / spec.prior_units, mu_pi.shape)  # eq. (3)'s mu_H
         return jnp.tanh(product_with_prior(mu_pi, var_pi, mu_h, p["var_h"])[0])
 
     return apply

@@ -375,12 +375,13 @@ def test_repeated_policy_flag_concatenates_and_info_takes_a_positional():
 
 
 def test_info_of_the_pretrained_policy_names_its_own_runs_task_and_seed(capsys):
-    """The pretrained policy is seed 2 of the full-size Table II's batched Hybrid LMC
-    program, whose shared config says seed 0: info reports the run's own."""
+    """The pretrained policy is seed 3 of the full-size Table II's batched Hybrid LMC
+    program (experiments/results/gpu_h200/table2/), whose shared config says seed 0: info
+    reports the run's own."""
     code, text, err = _run(["info", "pretrained", "--json"], capsys)
     assert code == 0, err
     tr = json.loads(text)["policy"]["training"]
-    assert (tr["run"], tr["task"], tr["seed"]) == ("hybrid_lmc_velocity_seed2", "velocity", 2)
+    assert (tr["run"], tr["task"], tr["seed"]) == ("hybrid_lmc_velocity_seed3", "velocity", 3)
 
 
 def _without_opt_level_0() -> dict:
