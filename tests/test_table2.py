@@ -19,7 +19,8 @@ def test_table2_quick_writes_results(tmp_path):
     import table2_benchmark
 
     out = str(tmp_path)
-    argv = ["--quick", "--steps", "800", "--out-dir", out]
+    # one evaluation trial a cell (quick: 2): nothing below depends on the trials
+    argv = ["--quick", "--steps", "800", "--trials", "1", "--out-dir", out]
     assert table2_benchmark.main(argv) == 0
     md = open(os.path.join(out, "table2_benchmark.md")).read()
     for task in ("Task 1: balance", "Task 2: velocity", "Task 3: position"):
@@ -42,13 +43,14 @@ def test_table2_quick_writes_results(tmp_path):
     assert again["groups_resumed"] == ["sac"]
     assert "Trainings resumed from the checkpoints of an earlier invocation: sac" in open(
         os.path.join(out, "table2_benchmark.md")).read()
-    # a missing group: the trained ones are saved, no table is written
+    # a missing group: the trained ones are saved, no table is written (bcf: the group
+    # of fewest runs to evaluate again)
     os.remove(os.path.join(out, "table2_benchmark.json"))
     os.remove(os.path.join(store, "hybrid_lmc.npz"))
-    assert table2_benchmark.main(argv + ["--groups", "ddpg"]) == 0
+    assert table2_benchmark.main(argv + ["--groups", "bcf"]) == 0
     assert not os.path.exists(os.path.join(out, "table2_benchmark.json"))
     # another size does not mix with the saved groups
-    assert table2_benchmark.load_group(store, "sac", table2_benchmark.C.size(True, 2, 800),
+    assert table2_benchmark.load_group(store, "sac", table2_benchmark.C.size(True, 2, 800, 1),
                                        True, []) is None
 
 
