@@ -38,7 +38,8 @@ def test_gain_change_residual_equals_the_lqr_with_that_gain():
 
 
 def test_quick_writes_results_with_the_paper_gain_first(tmp_path):
-    assert RH.main(["--quick", "--out-dir", str(tmp_path)]) == 0
+    # one trial a cell (quick: 2): nothing asserted here depends on the trials
+    assert RH.main(["--quick", "--trials", "1", "--out-dir", str(tmp_path)]) == 0
     doc = json.load(open(tmp_path / "residual_headroom.json"))
     assert doc["sweep"]["gain"][0] == [-100.0, -315.0, -40.0, -40.0]
     assert len({tuple(g) for g in doc["sweep"]["gain"]}) == len(doc["sweep"]["gain"])
