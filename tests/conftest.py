@@ -61,11 +61,25 @@ def _free_compiled_programs():
     gc.collect()
 
 
-# the longest modules (minutes each on a 2-core CPU), started first: under CI's
-# `-n 2 --dist loadfile` a module is one unit of work, and a long one started last is the
-# suite's tail while the other worker sits idle
-_LONGEST_FIRST = ("test_table2.py", "test_bench.py", "test_experiments.py",
-                  "test_trainer.py", "test_multidevice.py", "test_env.py")
+# the modules by their time on a 2-core CPU (CI's, longest first: minutes down to ~20 s),
+# started in this order: under CI's `-n 2 --dist loadfile` a module is one unit of work,
+# and a long one started last is the suite's tail while the other worker sits idle; the
+# short modules after these fill the end
+_LONGEST_FIRST = ("test_trainer.py", "test_bench.py", "test_table2.py", "test_experiments.py",
+                  "test_multidevice.py", "test_env.py", "test_eval_lanes.py", "test_cli.py",
+                  "test_robot.py", "test_residual_headroom.py", "test_physics_options.py",
+                  "test_eval.py", "test_learner_options.py", "test_execution_rules.py",
+                  "test_render.py", "test_agents.py", "test_learning_dynamics.py",
+                  "test_sweep.py", "test_obs_norm.py", "test_deploy.py")
+
+
+def pytest_configure(config):
+    """Keep this file's module order under ``--dist loadfile``: pytest-xdist otherwise
+    reorders the modules by their number of tests (``--loadscope-reorder``, its default),
+    which put the one-test multidevice module (minutes) last: a tail of ~2 minutes with
+    the other worker idle."""
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
 
 
 def pytest_collection_modifyitems(config, items):
