@@ -28,15 +28,20 @@
 # Example: bash experiments/gpu_session.sh bench --sections 1,2 ';;' exp table4_lqr_gains
 # Set HLMC_COMMIT=<the commit of the tree that runs> on the command line, so that the
 # results name that commit (provenance.py reads it before git).
-# The open GPU work, one ~10-minute call each (issue 25: the paper's experiments again
-# with Hybrid LMC's default prior units, torque_limit; issue 28: Table II in one command,
-# with nothing to resume and no compilation cache: a host keeps /tmp between calls, so
-# the first command empties them):
-#   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=590 bash experiments/gpu_session.sh \
-#     table2 --export-hybrid /tmp/res/best_hybrid.npz
-#   DEADLINE=560 bash experiments/gpu_session.sh exp table4_lqr_gains ';;' exp \
+# DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
+# a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
+# The open GPU work, one ~10-minute call each (issue 25: Tables III, IV and the
+# human-command test again with Hybrid LMC's default prior units, torque_limit, then
+# bench section 3 with them; Table II with them is in experiments/results/gpu_h200/table2/):
+#   DEADLINE=540 bash experiments/gpu_session.sh exp table4_lqr_gains ';;' exp \
 #     human_commands ';;' exp table3_ablation
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 3
+# Issue 28's goal 3, Table II in one command, with nothing to resume and no compilation
+# cache (a host keeps /tmp between calls, so the command empties them first); as
+# measured (585 s and still evaluating, results/gpu_h200/table2/) it does not fit one
+# 600 s call until the evaluation after the trainings is cheaper:
+#   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
+#     table2 --eval-in-chunk --export-hybrid /tmp/res/best_hybrid.npz
 # Issue 28's physics candidates and flat optimizer buffers on the card (a few candidates a
 # call: the timings come at the end of a physics_options run, after every compile):
 #   bash experiments/gpu_session.sh exp physics_options --envs 512 --candidates \
@@ -59,8 +64,14 @@ DEADLINE=${DEADLINE:-560}; START=$(date +%s)
 pack() {
   mkdir -p $RES/work && (cd /tmp/work 2>/dev/null && find . \( -name metrics.jsonl -o -name config.json \) \
     -exec cp --parents {} $RES/work/ \; 2>/dev/null)
-  local part="$OUT/.results.$BASHPID"
-  tar czf "$part" -C $RES . && mv "$part" "$OUT/results.tgz"
+  local part="$OUT/.results.$BASHPID" f
+  # the .npz files (Table II's group files, 21 MB together; an exported policy) travel
+  # beside the archive, each its own file (a file comes back only under 16 MiB), named
+  # by their path under $RES (table2/table2_groups/sac.npz -> table2_table2_groups_sac.npz)
+  tar czf "$part" --exclude='*.npz' -C $RES . && mv "$part" "$OUT/results.tgz"
+  for f in $(cd $RES && find . -name '*.npz' | sort | head -n 7); do
+    f=${f#./}; cp "$RES/$f" "$part" && mv "$part" "$OUT/${f//\//_}"
+  done
 }
 ( while sleep 60; do pack; done ) & PACKER=$!
 go() {  # go DIR CMD...: CMD, stopped at the deadline ($left, set by run_stage and
