@@ -14,9 +14,12 @@ import datetime
 import functools
 import os
 import platform
+import queue
 import shutil
 import sys
+import threading
 import time
+from concurrent.futures import Future
 from typing import NamedTuple
 
 import jax
@@ -163,6 +166,39 @@ def training_seconds(records: list[dict]) -> float:
             seg.append([r.get("started"), 0.0])
         seg[-1] = [r.get("started"), w]
     return max((sum(w for _, w in seg) for seg in segs.values()), default=0.0)
+
+
+class Background:
+    """Calls run one after another on one daemon thread, beside the caller's: an
+    experiment's evaluations overlap its next training (the host compiles and traces one
+    program while the device runs another). ``submit`` returns a Future whose
+    ``result()`` re-raises the call's error. A daemon, so a stopped script (SIGINT) does
+    not wait for the call in flight; leaving the ``with`` block ends the thread after
+    the calls already submitted."""
+
+    def __init__(self):
+        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
+        threading.Thread(target=self._work, name="experiment-background", daemon=True).start()
+
+    def _work(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            fut, fn, args, kw = job
+            if fut.set_running_or_notify_cancel():
+                try:
+                    fut.set_result(fn(*args, **kw))
+                except BaseException as e:  # noqa: BLE001 - result() raises it
+                    fut.set_exception(e)
+
+    def submit(self, fn, *args, **kw) -> Future:
+        fut: Future = Future()
+        self._jobs.put((fut, fn, args, kw))
+        return fut
+
+    def __enter__(self) -> Background:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._jobs.put(None)
 
 
 def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:

@@ -11,6 +11,9 @@ Methods that act and learn alike share one batched program (sac + sac_lqr, ddpg 
 ddpg_lqr: the LQR in the loop and the task are per-run data); bcf and hybrid_lmc (the
 same learner, M = 10) are two programs, so that each group's training fits one 10-minute
 GPU call (15 x 1M bcf env steps alone take ~7 min on an H100). Four compilations in all.
+Each group's evaluation (and the LQR's, first) runs on a background thread beside the
+next group's training (common.Background), so the host compiles one while the device
+runs the other; the cells are the same as evaluating after each training.
 
     python experiments/table2_benchmark.py            # full size (GPU)
     python experiments/table2_benchmark.py --quick    # minutes on a CPU (a smoke run)
@@ -111,32 +114,56 @@ def load_group(store: str, name: str, sz, quick: bool, runs):
     return cells, meta["records"], float(meta["train_s"])
 
 
+def _evaluate_group(tr, runs, sz, store, name, quick):
+    """(cells, records, training seconds) of a trained group, saved to ``store``."""
+    lqr_on = [float(r.method in ("sac_lqr", "ddpg_lqr", "hybrid_lmc")) for r in runs]
+    cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, lqr_on, C.TASKS,
+                            trials=sz.trials)
+    if store:
+        save_group(store, name, sz, quick, runs, cells, tr.records, tr.train_s)
+    return cells, tr.records, tr.train_s
+
+
+def _lqr_cells(sz):
+    cfg = C.train_config("sac", C.TASKS, sz)
+    return C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
+                           lqr_only=True)
+
+
 def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False):
     """{method: {"train_task": [...], "cells": Cells (policy, task, case, trial)}}, the
     curves, the trainings' seconds over all invocations, the groups neither trained
     here nor found in ``store``, and the groups whose checkpointed training in ``work``
-    was resumed or reused (their training time is not in this invocation's wall clock). The groups in ``groups`` are trained (or their finished
-    training in ``work`` reused) and evaluated, and saved to ``store``; the others are
-    loaded from ``store``."""
-    out, records, train_s, missing, resumed = {}, [], 0.0, [], []
-    for prog_method, members in GROUPS:
-        cfg, runs = group_runs(prog_method, members, sz)
-        tr = None
-        if prog_method in groups:
-            tr = C.train_group(cfg, runs, os.path.join(work, prog_method))
-            resumed += [prog_method] if tr.resumed else []
-            lqr_on = [float(r.method in ("sac_lqr", "ddpg_lqr", "hybrid_lmc")) for r in runs]
-            cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, lqr_on,
-                                    C.TASKS, trials=sz.trials)
-            got = cells, tr.records, tr.train_s
-            if store:
-                save_group(store, prog_method, sz, quick, runs, *got)
-        else:
-            got = load_group(store, prog_method, sz, quick, runs) if store else None
-            if got is None:
+    was resumed or reused (their training time is not in this invocation's wall clock).
+    The groups in ``groups`` are trained (or their finished training in ``work`` reused)
+    and evaluated, and saved to ``store``; the others are loaded from ``store``. The
+    evaluations (the LQR's first) run on a background thread, each beside the next
+    group's training; the cells are those of evaluating after every training."""
+    done, resumed, missing = {}, [], []
+    with C.Background() as bg:
+        lqr = bg.submit(_lqr_cells, sz)
+        for prog_method, members in GROUPS:
+            cfg, runs = group_runs(prog_method, members, sz)
+            if prog_method in groups:
+                tr = C.train_group(cfg, runs, os.path.join(work, prog_method))
+                resumed += [prog_method] if tr.resumed else []
+                done[prog_method] = runs, tr, bg.submit(_evaluate_group, tr, runs, sz, store,
+                                                        prog_method, quick)
+            elif (got := load_group(store, prog_method, sz, quick, runs) if store else None):
+                done[prog_method] = runs, None, got
+            else:
                 missing.append(prog_method)
-                continue
-        cells, recs, secs = got
+        out, records, train_s = _assemble(done)
+        out["lqr"] = {"idx": [0], "train_task": [None], "cells": lqr.result()}
+    return out, records, train_s, missing, resumed
+
+
+def _assemble(done: dict):
+    """``out`` of :func:`train_and_evaluate` (less the LQR), its curves and seconds, from
+    {group: (runs, Trained or None, (cells, records, seconds) or its Future)}."""
+    out, records, train_s = {}, [], 0.0
+    for runs, tr, got in done.values():
+        cells, recs, secs = got.result() if tr is not None else got
         records += recs
         train_s += secs
         for i, r in enumerate(runs):
@@ -145,11 +172,7 @@ def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False):
             d["idx"].append(i)
             d["train_task"].append(r.task)
             d["runs"].append(r)
-    cfg = C.train_config("sac", C.TASKS, sz)
-    lqr = C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
-                          lqr_only=True)
-    out["lqr"] = {"idx": [0], "train_task": [None], "cells": lqr}
-    return out, records, train_s, missing, resumed
+    return out, records, train_s
 
 
 def cell_values(res, method, task, case):

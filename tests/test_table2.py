@@ -54,6 +54,34 @@ def test_table2_quick_writes_results(tmp_path):
                                        True, []) is None
 
 
+def test_background_runs_calls_in_order_on_its_own_thread_and_reraises():
+    """common.Background, which runs Table II's evaluations beside the next training:
+    calls in submission order on one other (daemon) thread, results and errors through
+    the Futures, and the thread ends when the block is left."""
+    import threading
+
+    import common as C
+
+    seen = []
+
+    def call(i):
+        seen.append((i, threading.current_thread()))
+        if i == 2:
+            raise ValueError("call 2 failed")
+        return i * 10
+
+    with C.Background() as bg:
+        futs = [bg.submit(call, i) for i in range(4)]
+        assert [f.result(timeout=30) for f in (futs[0], futs[1], futs[3])] == [0, 10, 30]
+        with pytest.raises(ValueError, match="call 2 failed"):
+            futs[2].result(timeout=30)
+    assert [i for i, _ in seen] == [0, 1, 2, 3]
+    (worker,) = {t for _, t in seen}
+    assert worker is not threading.current_thread() and worker.daemon
+    worker.join(timeout=30)
+    assert not worker.is_alive()
+
+
 def test_table2_unreadable_group_file_is_ignored(capsys, tmp_path):
     import table2_benchmark as T2
 
