@@ -38,8 +38,8 @@
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 3
 # Issue 28's goal 3, Table II in one command, with nothing to resume and no compilation
 # cache (a host keeps /tmp between calls, so the command empties them first); as
-# measured (585 s and still evaluating, results/gpu_h200/table2/) it does not fit one
-# 600 s call until the evaluation after the trainings is cheaper:
+# measured before the evaluations ran beside the trainings (9380c91; 585 s and still
+# evaluating, results/gpu_h200/table2/) it did not fit one 600 s call; this measures them:
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
 #     table2 --eval-in-chunk --export-hybrid /tmp/res/best_hybrid.npz
 # Issue 28's physics candidates and flat optimizer buffers on the card (a few candidates a
