@@ -64,13 +64,15 @@ DEADLINE=${DEADLINE:-560}; START=$(date +%s)
 pack() {
   mkdir -p $RES/work && (cd /tmp/work 2>/dev/null && find . \( -name metrics.jsonl -o -name config.json \) \
     -exec cp --parents {} $RES/work/ \; 2>/dev/null)
-  local part="$OUT/.results.$BASHPID" f
+  local part="$OUT/.results.$BASHPID" f dst
   # the .npz files (Table II's group files, 21 MB together; an exported policy) travel
   # beside the archive, each its own file (a file comes back only under 16 MiB), named
-  # by their path under $RES (table2/table2_groups/sac.npz -> table2_table2_groups_sac.npz)
+  # by their path under $RES (table2/table2_groups/sac.npz -> table2_table2_groups_sac.npz),
+  # copied again only when changed since the last pack
   tar czf "$part" --exclude='*.npz' -C $RES . && mv "$part" "$OUT/results.tgz"
   for f in $(cd $RES && find . -name '*.npz' | sort | head -n 7); do
-    f=${f#./}; cp "$RES/$f" "$part" && mv "$part" "$OUT/${f//\//_}"
+    f=${f#./}; dst="$OUT/${f//\//_}"
+    [ "$dst" -nt "$RES/$f" ] || { cp "$RES/$f" "$part" && mv "$part" "$dst"; }
   done
 }
 ( while sleep 60; do pack; done ) & PACKER=$!
