@@ -30,18 +30,17 @@
 # results name that commit (provenance.py reads it before git).
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
-# The open GPU work, one ~10-minute call each (issue 25: Tables III, IV and the
-# human-command test again with Hybrid LMC's default prior units, torque_limit, then
-# bench section 3 with them; Table II with them is in experiments/results/gpu_h200/table2/):
+# The open GPU work: issue 28's goal 3 on the card it names, one H100: Table II in one
+# command with nothing to resume and no compilation cache
+# (a host keeps /tmp between calls, so the command empties them first; one H200 at 627cf6a:
+# 493 s, results/gpu_h200/table2_627cf6a/):
+#   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
+#     table2 --eval-in-chunk --export-hybrid /tmp/res/best_hybrid.npz
+# Issue 25's Tables III, IV, the human-command test and bench section 3 with the default
+# prior units ran at 627cf6a (results/gpu_h200/); the same calls, should they be rerun:
 #   DEADLINE=540 bash experiments/gpu_session.sh exp table4_lqr_gains ';;' exp \
 #     human_commands ';;' exp table3_ablation
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 3
-# Issue 28's goal 3, Table II in one command, with nothing to resume and no compilation
-# cache (a host keeps /tmp between calls, so the command empties them first); as
-# measured before the evaluations ran beside the trainings (9380c91; 585 s and still
-# evaluating, results/gpu_h200/table2/) it did not fit one 600 s call; this measures them:
-#   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
-#     table2 --eval-in-chunk --export-hybrid /tmp/res/best_hybrid.npz
 # Issue 28's physics candidates and flat optimizer buffers on the card (a few candidates a
 # call: the timings come at the end of a physics_options run, after every compile):
 #   bash experiments/gpu_session.sh exp physics_options --envs 512 --candidates \
