@@ -27,16 +27,23 @@ last one writes the table):
     python experiments/table2_benchmark.py --groups bcf
     python experiments/table2_benchmark.py --groups sac
     python experiments/table2_benchmark.py --groups ddpg    # writes the table
+
+A saved evaluation is also what an invocation run again uses: a group whose finished
+training it reuses from the work dir, with the same selected parameters (their key,
+with the commit's, is in the group file), and the LQR with the same env and size, are loaded
+instead of evaluated again; the JSON's ``evaluations_loaded`` names them.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
 import sys
 import time
 import zipfile
+from concurrent.futures import Future
 
 import jax
 import numpy as np
@@ -75,13 +82,31 @@ def _size_key(sz, quick: bool) -> list:
     return [sz.seeds, sz.steps, sz.trials, sz.episode_time, bool(quick)]
 
 
-def save_group(store: str, name: str, sz, quick: bool, runs, cells, records, train_s) -> str:
+def evaluation_key(what) -> str | None:
+    """A digest of what an evaluation was made of (a pytree's arrays: dtype, shape,
+    bytes; or a config's repr) and of the code's commit, so that a saved evaluation is
+    reused only for the same of both; None (nothing reused) where the commit is unknown
+    or the tree has uncommitted changes."""
+    commit = C.git_commit()
+    if commit == "unknown" or commit.endswith("+dirty"):
+        return None
+    h = hashlib.sha256(commit.encode())
+    for leaf in jax.tree_util.tree_leaves(what):
+        a = np.asarray(leaf)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:20]
+
+
+def save_group(store: str, name: str, sz, quick: bool, runs, cells, records, train_s,
+               made_of: str | None = None) -> str:
     """One trained and evaluated group of Table II as ``store/<name>.npz`` (its cells, the
     first trials' trajectories, its curves and training seconds), so the table can be
-    assembled from groups trained by separate invocations (e.g. separate GPU jobs)."""
+    assembled from groups trained by separate invocations (e.g. separate GPU jobs).
+    ``made_of``: the :func:`evaluation_key` of what was evaluated."""
     meta = {"size": _size_key(sz, quick), "runs": [[r.method, r.task, r.seed] for r in runs],
             "train_s": train_s, "records": records, "commit": C.git_commit(),
-            "device": jax.devices()[0].device_kind}
+            "device": jax.devices()[0].device_kind, "made_of": made_of}
     arrays = {"rmse": cells.rmse, "fell": cells.fell, "lasted": cells.lasted,
               "ret": cells.ret, "dt": np.float64(cells.dt),
               **{f"traj_{k}": v for k, v in cells.traj.items()}}
@@ -91,9 +116,10 @@ def save_group(store: str, name: str, sz, quick: bool, runs, cells, records, tra
     return atomic_write_bytes(os.path.join(store, name + ".npz"), buf.getvalue())
 
 
-def load_group(store: str, name: str, sz, quick: bool, runs):
-    """(cells, records, train_s) of a saved group of the same size and runs, else None
-    (with the reason printed)."""
+def load_group(store: str, name: str, sz, quick: bool, runs, made_of: str | None = None):
+    """(cells, records, train_s) of a saved group of the same size and runs (and, given
+    ``made_of``, evaluated from what has that :func:`evaluation_key`), else None (with the reason
+    printed when a file is there)."""
     path = os.path.join(store, name + ".npz")
     if not os.path.isfile(path):
         return None
@@ -105,12 +131,15 @@ def load_group(store: str, name: str, sz, quick: bool, runs):
                 print(f"table2: ignoring {path}: it was made for another size or runs "
                       f"(size {meta['size']}, this run {_size_key(sz, quick)})")
                 return None
+            if made_of is not None and meta.get("made_of") != made_of:
+                print(f"table2: {path} was evaluated from other parameters: evaluating again")
+                return None
             traj = {k[5:]: z[k] for k in z.files if k.startswith("traj_")}
             cells = C.Cells(z["rmse"], z["fell"], z["lasted"], z["ret"], traj, float(z["dt"]))
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
         print(f"table2: ignoring {path}: unreadable ({type(e).__name__}: {e})")
         return None
-    print(f"table2: group {name} from {path} (trained at {meta['commit']} on {meta['device']})")
+    print(f"table2: group {name} from {path} (saved at {meta['commit']} on {meta['device']})")
     return cells, meta["records"], float(meta["train_s"])
 
 
@@ -120,14 +149,33 @@ def _evaluate_group(tr, runs, sz, store, name, quick):
     cells = C.evaluate_grid(tr.env_config, tr.spec, tr.actor_params, lqr_on, C.TASKS,
                             trials=sz.trials)
     if store:
-        save_group(store, name, sz, quick, runs, cells, tr.records, tr.train_s)
+        save_group(store, name, sz, quick, runs, cells, tr.records, tr.train_s,
+                   evaluation_key(tr.actor_params))
     return cells, tr.records, tr.train_s
 
 
-def _lqr_cells(sz):
+def _lqr_cells(sz, store=None, quick=False):
+    """(the LQR's cells, [], 0), as a group's; saved to ``store`` as lqr.npz (keyed by its
+    env config)."""
     cfg = C.train_config("sac", C.TASKS, sz)
-    return C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
-                           lqr_only=True)
+    cells = C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
+                            lqr_only=True)
+    if store:
+        save_group(store, "lqr", sz, quick, [], cells, [], 0.0, evaluation_key(repr(cfg.env)))
+    return cells, [], 0.0
+
+
+def _saved_evaluation(store, name, sz, quick, runs, made_of, check=True):
+    """A saved evaluation of the same size and runs (and ``check``: of the same
+    :func:`evaluation_key` ``made_of``, never when it is None), as a done Future."""
+    if not store or (check and made_of is None):
+        return None
+    got = load_group(store, name, sz, quick, runs, made_of if check else None)
+    if got is None:
+        return None
+    fut = Future()
+    fut.set_result(got)
+    return fut
 
 
 def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False):
@@ -138,32 +186,41 @@ def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False):
     The groups in ``groups`` are trained (or their finished training in ``work`` reused)
     and evaluated, and saved to ``store``; the others are loaded from ``store``. The
     evaluations (the LQR's first) run on a background thread, each beside the next
-    group's training; the cells are those of evaluating after every training."""
-    done, resumed, missing = {}, [], []
+    group's training; the cells are those of evaluating after every training. A finished
+    training reused from ``work`` whose evaluation of the same parameters is in ``store``
+    (and the LQR's of the same env) is loaded, not evaluated again: those are the last
+    list returned."""
+    done, resumed, missing, loaded = {}, [], [], []
     with C.Background() as bg:
-        lqr = bg.submit(_lqr_cells, sz)
+        env_key = evaluation_key(repr(C.train_config("sac", C.TASKS, sz).env))
+        lqr = _saved_evaluation(store, "lqr", sz, quick, [], env_key)
+        loaded += ["lqr"] if lqr else []
+        lqr = lqr or bg.submit(_lqr_cells, sz, store, quick)
         for prog_method, members in GROUPS:
             cfg, runs = group_runs(prog_method, members, sz)
             if prog_method in groups:
                 tr = C.train_group(cfg, runs, os.path.join(work, prog_method))
                 resumed += [prog_method] if tr.resumed else []
-                done[prog_method] = runs, tr, bg.submit(_evaluate_group, tr, runs, sz, store,
-                                                        prog_method, quick)
-            elif (got := load_group(store, prog_method, sz, quick, runs) if store else None):
+                got = tr.resumed and _saved_evaluation(store, prog_method, sz, quick, runs,
+                                                       evaluation_key(tr.actor_params))
+                loaded += [prog_method] if got else []
+                done[prog_method] = runs, tr, got or bg.submit(
+                    _evaluate_group, tr, runs, sz, store, prog_method, quick)
+            elif (got := _saved_evaluation(store, prog_method, sz, quick, runs, None, False)):
                 done[prog_method] = runs, None, got
             else:
                 missing.append(prog_method)
         out, records, train_s = _assemble(done)
-        out["lqr"] = {"idx": [0], "train_task": [None], "cells": lqr.result()}
-    return out, records, train_s, missing, resumed
+        out["lqr"] = {"idx": [0], "train_task": [None], "cells": lqr.result()[0]}
+    return out, records, train_s, missing, resumed, loaded
 
 
 def _assemble(done: dict):
     """``out`` of :func:`train_and_evaluate` (less the LQR), its curves and seconds, from
-    {group: (runs, Trained or None, (cells, records, seconds) or its Future)}."""
+    {group: (runs, Trained or None, Future of (cells, records, seconds))}."""
     out, records, train_s = {}, [], 0.0
     for runs, tr, got in done.values():
-        cells, recs, secs = got.result() if tr is not None else got
+        cells, recs, secs = got.result()
         records += recs
         train_s += secs
         for i, r in enumerate(runs):
@@ -410,7 +467,8 @@ def main(argv=None) -> int:
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table2")
     store = os.path.join(a.out_dir, "table2_groups")
     t0 = time.monotonic()
-    res, records, train_s, missing, resumed = train_and_evaluate(sz, work, groups, store, a.quick)
+    res, records, train_s, missing, resumed, loaded = train_and_evaluate(sz, work, groups,
+                                                                         store, a.quick)
     if a.export_hybrid:
         print(f"wrote {export_best_hybrid(res, a.export_hybrid)}")
     if missing:
@@ -439,6 +497,9 @@ def main(argv=None) -> int:
         parts.append(f"Trainings resumed from the checkpoints of an earlier invocation: "
                      f"{', '.join(resumed)} (this invocation's wall clock leaves out their "
                      f"training; the header's chunk total has it).\n")
+    if loaded:
+        parts.append(f"Evaluations loaded from table2_groups/ (the same parameters, env and "
+                     f"size, evaluated by an earlier invocation): {', '.join(loaded)}.\n")
     for i, task in enumerate(C.TASKS):
         parts.append(f"## Task {i + 1}: {task}\n\n{markdown_table(table, task)}\n")
     parts += ["## Summary\n\n" + facts(table),
@@ -449,7 +510,7 @@ def main(argv=None) -> int:
     C.write(a.out_dir, "table2_benchmark.json", json.dumps(
         {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
          "train_s": train_s, "groups_here": list(groups),
-         "groups_resumed": resumed, "plant": C.EnvConfig().plant,
+         "groups_resumed": resumed, "evaluations_loaded": loaded, "plant": C.EnvConfig().plant,
          "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick,
          "measured": C.provenance()},
         indent=1) + "\n")

@@ -309,9 +309,10 @@ def test_iteration_target_needs_a_before_and_an_after_on_one_card_and_plant():
 
 
 def _table2(path, wall, card="NVIDIA H100 80GB HBM3", groups=None, train_s=None, seeds=5,
-            steps=1_000_000, date="2026-12-12 18:14 UTC", resumed=None):
+            steps=1_000_000, date="2026-12-12 18:14 UTC", resumed=None, loaded=None):
     doc = {"wall_s": wall, "train_s": train_s, "groups_here": groups, "seeds": seeds,
-           "steps": steps, "quick": False, "groups_resumed": resumed}
+           "steps": steps, "quick": False, "groups_resumed": resumed,
+           "evaluations_loaded": loaded}
     return {"path": path, "doc": doc, "header": {"card": card, "device_count": 1,
                                                  "commit": "d85b958", "date": date}}
 
@@ -351,6 +352,17 @@ def test_table2_target_is_not_one_command_when_it_resumed_earlier_trainings():
                                          resumed=["bcf"])]})["28.3"]
     assert part["pass"] is False and "this command trained sac, ddpg, hybrid_lmc and " \
         "resumed the finished trainings of bcf" in part["note"]
+
+
+def test_table2_target_is_not_one_command_when_it_loaded_saved_evaluations():
+    """Every group trained here, but the LQR's evaluation taken from an earlier command's
+    group files: its 450 s lack that evaluation, so no PASS."""
+    p = "experiments/results/x/table2_benchmark.json"
+    g = list(T.TABLE2_GROUPS)
+    t = _rows({}, {"table2": [_table2(p, 450.0, groups=g, train_s=351.0,
+                                      loaded=["lqr"])]})["28.3"]
+    assert t["pass"] is None and "not measured in one command" in t["note"]
+    assert "loaded the evaluations of lqr saved by an earlier command" in t["note"]
 
 
 def test_result_files_read_the_tree_and_the_markdown_header(tmp_path):

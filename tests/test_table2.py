@@ -15,9 +15,11 @@ sys.path.insert(0, os.path.join(ROOT, "experiments"))
 
 
 @pytest.mark.slow
-def test_table2_quick_writes_results(tmp_path):
+def test_table2_quick_writes_results(tmp_path, monkeypatch, capsys):
     import table2_benchmark
 
+    # a clean tree's commit (saved evaluations are reused only at a known, clean commit)
+    monkeypatch.setenv("HLMC_COMMIT", "0123abc")
     out = str(tmp_path)
     # one evaluation trial a cell (quick: 2): nothing below depends on the trials
     argv = ["--quick", "--steps", "800", "--trials", "1", "--out-dir", out]
@@ -30,19 +32,35 @@ def test_table2_quick_writes_results(tmp_path):
     cell = data["table"]["velocity"]["case1"]["position"]
     assert set(cell) == {"lqr", "ddpg", "sac", "ddpg_lqr", "sac_lqr", "bcf", "hybrid_lmc"}
     assert all(v["mean"] > 0 for v in cell.values())
-    assert data["groups_resumed"] == []  # every group trained from scratch here
+    assert data["groups_resumed"] == [] and data["evaluations_loaded"] == []  # all fresh
     for png in ("fig5_tracking.png", "fig6ab_learning_curves.png"):
         assert open(os.path.join(out, png), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     # every group is saved; a later invocation assembles the same table from them
     store = os.path.join(out, "table2_groups")
-    assert sorted(os.listdir(store)) == ["bcf.npz", "ddpg.npz", "hybrid_lmc.npz", "sac.npz"]
+    assert sorted(os.listdir(store)) == ["bcf.npz", "ddpg.npz", "hybrid_lmc.npz", "lqr.npz",
+                                         "sac.npz"]
     os.remove(os.path.join(out, "table2_benchmark.json"))
-    assert table2_benchmark.main(argv + ["--groups", "sac"]) == 0  # sac's training reused
+    capsys.readouterr()
+    # sac's finished training reused: its saved evaluation (same parameters) and the
+    # LQR's are loaded, not evaluated again
+    assert table2_benchmark.main(argv + ["--groups", "sac"]) == 0
     again = json.load(open(os.path.join(out, "table2_benchmark.json")))
     assert again["table"] == data["table"] and again["groups_here"] == ["sac"]
-    assert again["groups_resumed"] == ["sac"]
-    assert "Trainings resumed from the checkpoints of an earlier invocation: sac" in open(
-        os.path.join(out, "table2_benchmark.md")).read()
+    assert again["groups_resumed"] == ["sac"] and again["evaluations_loaded"] == ["lqr", "sac"]
+    md = open(os.path.join(out, "table2_benchmark.md")).read()
+    assert "Trainings resumed from the checkpoints of an earlier invocation: sac" in md
+    assert "Evaluations loaded from table2_groups/ (the same parameters" in md
+    assert "evaluated from other parameters" not in capsys.readouterr().out
+    # a saved evaluation of other parameters, or at another commit, is not taken
+    key = table2_benchmark.evaluation_key([np.ones(3)])
+    assert key is not None and table2_benchmark.evaluation_key([np.zeros(3)]) != key
+    sz = table2_benchmark.C.size_of(table2_benchmark.C.parse_args("t", argv, trains=True))
+    runs = table2_benchmark.group_runs("sac", table2_benchmark.GROUPS[0][1], sz)[1]
+    assert table2_benchmark.load_group(store, "sac", sz, True, runs) is not None
+    assert table2_benchmark.load_group(store, "sac", sz, True, runs, key) is None
+    assert "evaluated from other parameters" in capsys.readouterr().out
+    monkeypatch.setenv("HLMC_COMMIT", "4567def")
+    assert table2_benchmark.evaluation_key([np.ones(3)]) != key
     # a missing group: the trained ones are saved, no table is written (bcf: the group
     # of fewest runs to evaluate again)
     os.remove(os.path.join(out, "table2_benchmark.json"))

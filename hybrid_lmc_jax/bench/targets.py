@@ -394,16 +394,19 @@ def _table2_entry(rec: dict) -> dict | None:
             "wall_s": float(doc["wall_s"]), "train_s": doc.get("train_s"),
             "groups_here": doc.get("groups_here"), "seeds": doc.get("seeds"),
             "groups_resumed": doc.get("groups_resumed") or [],
+            "loaded": doc.get("evaluations_loaded") or [],
             "steps": doc.get("steps")}
 
 
-def _table2_split(groups, resumed, wall: float) -> str:
+def _table2_split(groups, resumed, wall: float, loaded=()) -> str:
     """How a Table II file's command shared its work with earlier commands."""
     fresh = [g for g in groups if g not in resumed]
     others = [g for g in TABLE2_GROUPS if g not in groups]
     done = [f"trained {', '.join(fresh)}"] if fresh else []
     done += [f"resumed the finished trainings of {', '.join(resumed)} from an earlier "
              f"command's checkpoints"] if resumed else []
+    done += [f"loaded the evaluations of {', '.join(loaded)} saved by an earlier "
+             f"command"] if loaded else []
     split = f"this command {' and '.join(done)} in {wall:.0f} s"
     return split + (f" and loaded {', '.join(others)} from the group files (--groups) of "
                     f"earlier commands" if others else "")
@@ -424,7 +427,8 @@ def table2_target(files: dict | None) -> dict:
     card, wall = e["card"], e["wall_s"]
     t.update(source=_file_source(e) + f", plant {e['plant']}", card=card)
     groups, resumed = e["groups_here"], e["groups_resumed"]
-    one_command = (groups is None or set(groups) >= set(TABLE2_GROUPS)) and not resumed
+    one_command = ((groups is None or set(groups) >= set(TABLE2_GROUPS)) and not resumed
+                   and not e["loaded"])
     one_h100 = bool(card) and "H100" in card and e.get("device_count") in (1, None)
     where = "" if one_h100 else f"; measured on {e.get('device_count')} x {card}, not one H100"
     if one_command:
@@ -434,7 +438,7 @@ def table2_target(files: dict | None) -> dict:
                      f" by {abs(TABLE2_GOAL_S - wall):.0f} s){where}")
         return t
     train_s = e["train_s"]
-    split = _table2_split(groups or TABLE2_GROUPS, resumed, wall)
+    split = _table2_split(groups or TABLE2_GROUPS, resumed, wall, e["loaded"])
     if train_s is not None and train_s > TABLE2_GOAL_S:
         t.update(value=train_s, figure=f">= {train_s:.0f} s")
         t["pass"] = False if one_h100 else None
