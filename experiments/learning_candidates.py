@@ -155,6 +155,16 @@ CANDIDATES.update({
         "correction earns +8 from the tracking term and a blind U(-1, 1) residual +87 from "
         "the indicator, so this asks whether the learner takes the correction once the "
         "tracking term outweighs chattering", _reward_k(1.0), inside=False),
+    "prior_torque_units+sigma_h2_4": Candidate(
+        "mu_H = tau_LQR / 8 N m (the default) and eq. (3)'s prior variance sigma_H^2 = 4 "
+        "instead of 0.4, in training and execution: w = sigma_H^2 / (sigma_H^2 + var_Pi) "
+        "near 0.9 instead of 0.4-0.7",
+        "eq. (3) gives sigma_H^2 = 0.4; results/execution_rules.md measures that the "
+        "shipped policy's members track at 0.63 x the LQR as their plain mean and at 0.76 x "
+        "through eq. (3)'s fusion (0.65 x executed at sigma_H^2 = 4), so this asks what a "
+        "training with the weaker prior learns",
+        lambda c: dataclasses.replace(c, prior_units="torque_limit", sigma_h2=4.0),
+        inside=False),
 })
 
 
