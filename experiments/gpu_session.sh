@@ -36,6 +36,10 @@
 # 493 s, results/gpu_h200/table2_627cf6a/):
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
 #     table2 --eval-in-chunk --export-hybrid /tmp/res/best_hybrid.npz
+# Eq. (3)'s fusion at another sigma_H^2 in training (outside the paper: results/
+# execution_rules.md found the members' mean at 0.63 x the LQR, the fused rule at 0.76 x),
+# 5 seeds x 1M env steps on Task 2 case 1 beside the full-size candidates:
+#   exp learning_candidates:sigma4 --candidates prior_torque_units+sigma_h2_4
 # Issue 25's Tables III, IV, the human-command test and bench section 3 with the default
 # prior units ran at 627cf6a (results/gpu_h200/); the same calls, should they be rerun:
 #   DEADLINE=540 bash experiments/gpu_session.sh exp table4_lqr_gains ';;' exp \
