@@ -36,14 +36,11 @@ instead of evaluated again; the JSON's ``evaluations_loaded`` names them.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
 import sys
 import time
-import zipfile
-from concurrent.futures import Future
 
 import jax
 import numpy as np
@@ -52,11 +49,14 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common as C  # noqa: E402
 from paper_values import METHOD_ORDER, TABLE2  # noqa: E402
-
-from hybrid_lmc_jax.fileio import (
-    atomic_write_bytes,  # noqa: E402
-    clean_json,  # noqa: E402
+from table2_store import (  # noqa: E402, F401 (load_group: the group files' reader, used here by tests)
+    evaluation_key,
+    load_group,
+    save_group,
+    saved_evaluation,
 )
+
+from hybrid_lmc_jax.fileio import atomic_write_bytes  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
 
 NAMES = {"lqr": "LQR", "ddpg": "DDPG", "sac": "SAC", "ddpg_lqr": "DDPG+LQR",
@@ -76,71 +76,6 @@ def group_runs(prog_method: str, members, sz):
     cfg = C.train_config(prog_method, C.TASKS, sz)
     return cfg, [r for m, tasks in members for r in loop.make_runs(cfg, sz.seeds, tasks=tasks,
                                                                    methods=(m,))]
-
-
-def _size_key(sz, quick: bool) -> list:
-    return [sz.seeds, sz.steps, sz.trials, sz.episode_time, bool(quick)]
-
-
-def evaluation_key(what) -> str | None:
-    """A digest of what an evaluation was made of (a pytree's arrays: dtype, shape,
-    bytes; or a config's repr) and of the code's commit, so that a saved evaluation is
-    reused only for the same of both; None (nothing reused) where the commit is unknown
-    or the tree has uncommitted changes."""
-    commit = C.git_commit()
-    if commit == "unknown" or commit.endswith("+dirty"):
-        return None
-    h = hashlib.sha256(commit.encode())
-    for leaf in jax.tree_util.tree_leaves(what):
-        a = np.asarray(leaf)
-        h.update(f"{a.dtype}{a.shape}".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()[:20]
-
-
-def save_group(store: str, name: str, sz, quick: bool, runs, cells, records, train_s,
-               made_of: str | None = None) -> str:
-    """One trained and evaluated group of Table II as ``store/<name>.npz`` (its cells, the
-    first trials' trajectories, its curves and training seconds), so the table can be
-    assembled from groups trained by separate invocations (e.g. separate GPU jobs).
-    ``made_of``: the :func:`evaluation_key` of what was evaluated."""
-    meta = {"size": _size_key(sz, quick), "runs": [[r.method, r.task, r.seed] for r in runs],
-            "train_s": train_s, "records": records, "commit": C.git_commit(),
-            "device": jax.devices()[0].device_kind, "made_of": made_of}
-    arrays = {"rmse": cells.rmse, "fell": cells.fell, "lasted": cells.lasted,
-              "ret": cells.ret, "dt": np.float64(cells.dt),
-              **{f"traj_{k}": v for k, v in cells.traj.items()}}
-    buf = io.BytesIO()
-    np.savez_compressed(buf, meta=np.asarray(json.dumps(clean_json(meta))), **arrays)
-    os.makedirs(store, exist_ok=True)
-    return atomic_write_bytes(os.path.join(store, name + ".npz"), buf.getvalue())
-
-
-def load_group(store: str, name: str, sz, quick: bool, runs, made_of: str | None = None):
-    """(cells, records, train_s) of a saved group of the same size and runs (and, given
-    ``made_of``, evaluated from what has that :func:`evaluation_key`), else None (with the reason
-    printed when a file is there)."""
-    path = os.path.join(store, name + ".npz")
-    if not os.path.isfile(path):
-        return None
-    try:
-        with np.load(path) as z:
-            meta = json.loads(str(z["meta"]))
-            want = [[r.method, r.task, r.seed] for r in runs]
-            if meta["size"] != _size_key(sz, quick) or meta["runs"] != want:
-                print(f"table2: ignoring {path}: it was made for another size or runs "
-                      f"(size {meta['size']}, this run {_size_key(sz, quick)})")
-                return None
-            if made_of is not None and meta.get("made_of") != made_of:
-                print(f"table2: {path} was evaluated from other parameters: evaluating again")
-                return None
-            traj = {k[5:]: z[k] for k in z.files if k.startswith("traj_")}
-            cells = C.Cells(z["rmse"], z["fell"], z["lasted"], z["ret"], traj, float(z["dt"]))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
-        print(f"table2: ignoring {path}: unreadable ({type(e).__name__}: {e})")
-        return None
-    print(f"table2: group {name} from {path} (saved at {meta['commit']} on {meta['device']})")
-    return cells, meta["records"], float(meta["train_s"])
 
 
 def _evaluate_group(tr, runs, sz, store, name, quick):
@@ -165,20 +100,22 @@ def _lqr_cells(sz, store=None, quick=False):
     return cells, [], 0.0
 
 
-def _saved_evaluation(store, name, sz, quick, runs, made_of, check=True):
-    """A saved evaluation of the same size and runs (and ``check``: of the same
-    :func:`evaluation_key` ``made_of``, never when it is None), as a done Future."""
-    if not store or (check and made_of is None):
-        return None
-    got = load_group(store, name, sz, quick, runs, made_of if check else None)
-    if got is None:
-        return None
-    fut = Future()
-    fut.set_result(got)
-    return fut
+def _prefetch_next(pre, todo: list, i: int, groups, work: str):
+    """On ``pre`` (a Background), start compiling the init and chunk of the first group
+    after ``todo[i]`` that trains here and has no finished training of the same config in
+    ``work`` (loop.prefetch_training); its Future, or None."""
+    for prog_method, cfg, runs in todo[i + 1:]:
+        if prog_method not in groups:
+            continue
+        d = os.path.join(work, prog_method)
+        if loop.has_training(d) and loop.same_config(d, cfg, runs):
+            return None  # reused: nothing to compile for its chunks
+        return pre.submit(loop.prefetch_training, cfg, runs)
+    return None
 
 
-def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False):
+def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False,
+                       compile_next=True):
     """{method: {"train_task": [...], "cells": Cells (policy, task, case, trial)}}, the
     curves, the trainings' seconds over all invocations, the groups neither trained
     here nor found in ``store``, and the groups whose checkpointed training in ``work``
@@ -189,24 +126,29 @@ def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False):
     group's training; the cells are those of evaluating after every training. A finished
     training reused from ``work`` whose evaluation of the same parameters is in ``store``
     (and the LQR's of the same env) is loaded, not evaluated again: those are the last
-    list returned."""
+    list returned. ``compile_next``: while a group trains, the next one's init and chunk
+    compile in the background (loop.prefetch_training)."""
     done, resumed, missing, loaded = {}, [], [], []
-    with C.Background() as bg:
+    with C.Background() as bg, C.Background() as pre:  # evaluations; the next compiles
         env_key = evaluation_key(repr(C.train_config("sac", C.TASKS, sz).env))
-        lqr = _saved_evaluation(store, "lqr", sz, quick, [], env_key)
+        lqr = saved_evaluation(store, "lqr", sz, quick, [], env_key)
         loaded += ["lqr"] if lqr else []
         lqr = lqr or bg.submit(_lqr_cells, sz, store, quick)
-        for prog_method, members in GROUPS:
-            cfg, runs = group_runs(prog_method, members, sz)
+        todo = [(pm, *group_runs(pm, members, sz)) for pm, members in GROUPS]
+        pending = None
+        for i, (prog_method, cfg, runs) in enumerate(todo):
             if prog_method in groups:
+                if pending is not None:  # its program is built: the loop finds its compiles
+                    pending.result()
+                pending = _prefetch_next(pre, todo, i, groups, work) if compile_next else None
                 tr = C.train_group(cfg, runs, os.path.join(work, prog_method))
                 resumed += [prog_method] if tr.resumed else []
-                got = tr.resumed and _saved_evaluation(store, prog_method, sz, quick, runs,
+                got = tr.resumed and saved_evaluation(store, prog_method, sz, quick, runs,
                                                        evaluation_key(tr.actor_params))
                 loaded += [prog_method] if got else []
                 done[prog_method] = runs, tr, got or bg.submit(
                     _evaluate_group, tr, runs, sz, store, prog_method, quick)
-            elif (got := _saved_evaluation(store, prog_method, sz, quick, runs, None, False)):
+            elif (got := saved_evaluation(store, prog_method, sz, quick, runs, None, False)):
                 done[prog_method] = runs, None, got
             else:
                 missing.append(prog_method)
@@ -450,6 +392,9 @@ def main(argv=None) -> int:
     a = C.parse_args(__doc__.splitlines()[0], argv, extra=[
         ("--export-hybrid", dict(default=None, metavar="NPZ",
                                  help="export the best Hybrid LMC seed's policy here")),
+        ("--no-compile-next", dict(action="store_true", help="compile each group's "
+                                   "programs when it starts, not while the one before "
+                                   "it trains")),
         ("--groups", dict(default=",".join(GROUP_NAMES), metavar="LIST",
                           help="programs to train and evaluate here (default: all); the "
                                "others are loaded from OUT/table2_groups/, where every "
@@ -467,8 +412,8 @@ def main(argv=None) -> int:
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table2")
     store = os.path.join(a.out_dir, "table2_groups")
     t0 = time.monotonic()
-    res, records, train_s, missing, resumed, loaded = train_and_evaluate(sz, work, groups,
-                                                                         store, a.quick)
+    res, records, train_s, missing, resumed, loaded = train_and_evaluate(
+        sz, work, groups, store, a.quick, compile_next=not a.no_compile_next)
     if a.export_hybrid:
         print(f"wrote {export_best_hybrid(res, a.export_hybrid)}")
     if missing:
@@ -510,7 +455,8 @@ def main(argv=None) -> int:
     C.write(a.out_dir, "table2_benchmark.json", json.dumps(
         {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
          "train_s": train_s, "groups_here": list(groups),
-         "groups_resumed": resumed, "evaluations_loaded": loaded, "plant": C.EnvConfig().plant,
+         "groups_resumed": resumed, "evaluations_loaded": loaded,
+         "compile_next": not a.no_compile_next, "plant": C.EnvConfig().plant,
          "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick,
          "measured": C.provenance()},
         indent=1) + "\n")

@@ -479,6 +479,25 @@ def test_compile_ahead_gives_the_same_training_and_can_be_turned_off(tmp_path, m
     for a, b in zip(ahead, plain, strict=True):
         for k in ("reward", "critic_loss", "eval_return", "eval_rmse_position"):
             np.testing.assert_allclose(b[k], a[k], rtol=1e-6, err_msg=k)
+    # prefetched (loop.prefetch_training, as Table II's next group while one trains): the
+    # loop takes the init and chunk compiled ahead, compiles only its evaluation, and the
+    # records are the same again
+    from hybrid_lmc_jax.training import compile_ahead as CA
+
+    monkeypatch.setenv("HLMC_COMPILE_AHEAD", "1")
+    monkeypatch.setattr(CA, "Ahead", Counted)
+    made.clear()
+    loop.prefetch_training(TINY, runs)
+    assert made == ["init", "chunk"]
+    pre = train("prefetched")
+    assert made == ["init", "chunk", "evaluate"]  # its chunk was not compiled again
+    assert CA.take(loop.build_program(TINY, runs), "chunk") is None  # taken, once
+    for a, b in zip(ahead, pre, strict=True):
+        for k in ("reward", "critic_loss", "eval_return", "eval_rmse_position"):
+            np.testing.assert_allclose(b[k], a[k], rtol=1e-6, err_msg=k)
+    monkeypatch.setenv("HLMC_COMPILE_AHEAD", "0")
+    loop.prefetch_training(TINY, runs)  # off: nothing compiled ahead
+    assert made == ["init", "chunk", "evaluate"]
     monkeypatch.setenv("HLMC_COMPILE_AHEAD", "yes")
     with pytest.raises(ValueError, match="^HLMC_COMPILE_AHEAD: 'yes' is not 0 or 1$"):
         train("bad")

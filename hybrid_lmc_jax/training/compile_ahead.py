@@ -1,7 +1,8 @@
 """Programs compiled ahead of time, in background threads (:class:`Ahead`), while the
 host initializes, trains or waits: the host loop's chunk and evaluation
-(``HLMC_COMPILE_AHEAD``, :func:`hybrid_lmc_jax.xla_options.compile_ahead`), and bench's
-and the experiments' compile timings (:func:`compile_programs`)."""
+(``HLMC_COMPILE_AHEAD``, :func:`hybrid_lmc_jax.xla_options.compile_ahead`), the next
+training's init and chunk while this one trains (:func:`prefetch`, :func:`take`), and
+bench's and the experiments' compile timings (:func:`compile_programs`)."""
 
 from __future__ import annotations
 
@@ -99,3 +100,30 @@ class Ahead:
                 return
             except KeyboardInterrupt:
                 continue
+
+
+# Programs of a training still to come, compiling now (prefetch) until its loop takes
+# them (take): keyed by the jitted function, which the program cache (build_program)
+# hands to both; the function is kept beside its Ahead, so its id stays its own.
+_PREFETCHED: dict[int, tuple[object, Ahead]] = {}
+_PREFETCH_LOCK = threading.Lock()
+
+
+def prefetch(prog: Program, names: tuple[str, ...] = ("init", "chunk")) -> None:
+    """Start compiling ``prog``'s ``names`` now, each in its own thread, for a training
+    of the same program started later (Table II's next group while this one trains):
+    its loop takes them (:func:`take`) instead of compiling them again."""
+    for name in names:
+        fn = getattr(prog, name)
+        with _PREFETCH_LOCK:
+            if id(fn) not in _PREFETCHED:
+                _PREFETCHED[id(fn)] = (fn, Ahead(fn, program_args(prog, name), name))
+
+
+def take(prog: Program, name: str) -> Ahead | None:
+    """The compile :func:`prefetch` started of ``prog``'s ``name`` (removed from the
+    prefetched ones), or None."""
+    fn = getattr(prog, name)
+    with _PREFETCH_LOCK:
+        got = _PREFETCHED.pop(id(fn), None)
+    return got[1] if got is not None and got[0] is fn else None

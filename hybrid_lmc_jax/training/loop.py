@@ -36,7 +36,13 @@ import numpy as np
 from hybrid_lmc_jax import xla_options
 from hybrid_lmc_jax.distributed import host_value, is_primary
 from hybrid_lmc_jax.training.checkpoint import CheckpointManager
-from hybrid_lmc_jax.training.compile_ahead import Ahead, compile_programs, program_args
+from hybrid_lmc_jax.training.compile_ahead import (
+    Ahead,
+    compile_programs,
+    prefetch,
+    program_args,
+    take,
+)
 from hybrid_lmc_jax.training.configio import (
     config_doc,
     has_training,
@@ -66,7 +72,7 @@ __all__ = [
     "LAYOUTS", "Ahead", "PendingEvals", "Program", "Progress", "Run", "TensorBoardLogger",
     "TrainResult", "TrainingStopped", "build_program", "check_runs", "compile_programs",
     "config_doc", "eval_records", "has_training", "layout_of", "load_config", "make_runs",
-    "memory_plan", "program_args", "resolve_devices", "run_arrays", "run_state",
+    "memory_plan", "prefetch_training", "program_args", "resolve_devices", "run_arrays", "run_state",
     "same_config", "save_config", "state_sharding", "state_spec", "train_loop",
 ]
 
@@ -165,7 +171,7 @@ def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, 
     t0, interrupted = time.monotonic(), False
     started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
     if on and todo > 0 and "chunk" not in ahead:
-        ahead["chunk"] = Ahead(prog.chunk, (state_spec(prog),), "chunk")
+        ahead["chunk"] = take(prog, "chunk") or Ahead(prog.chunk, (state_spec(prog),), "chunk")
     chunks = range(done_chunks, done_chunks + todo)
     if on and any(_eval_due(c, cfg) for c in chunks):
         ahead["evaluate"] = Ahead.evaluation(prog, ts, cfg.eval_batch)  # a drain waits
@@ -260,6 +266,16 @@ def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, 
     return TrainResult(ts, prog, interrupted, records)
 
 
+def prefetch_training(cfg: TrainConfig, runs: list[Run], devices: int | None = None,
+                      layout: str = "auto") -> None:
+    """Start compiling the init and chunk of a training of ``cfg`` and ``runs`` now, in
+    background threads, for a :func:`train_loop` of them started later, which takes them
+    instead of compiling (e.g. the next of several trainings, while this one runs);
+    nothing with compile-ahead off (``HLMC_COMPILE_AHEAD=0``)."""
+    if xla_options.compile_ahead():
+        prefetch(build_program(cfg, runs, devices, layout), ("init", "chunk"))
+
+
 def _start(cfg, runs, out_dir, resume, log, devices, layout, ahead: dict | None):
     """(program, checkpoint manager, state, the checkpoint's metadata or {}): the state
     initialized, or restored from ``out_dir``'s checkpoints when resuming; a new training's
@@ -279,8 +295,9 @@ def _start(cfg, runs, out_dir, resume, log, devices, layout, ahead: dict | None)
     ckpt = CheckpointManager(os.path.join(out_dir, "checkpoints"), keep=3,
                              exclude=() if cfg.checkpoint_buffer else ("buffer",))
     if ahead is not None and not resume:
-        ahead["chunk"] = Ahead(prog.chunk, (state_spec(prog),), "chunk")
-    ts, meta = prog.init(), {}
+        ahead["chunk"] = take(prog, "chunk") or Ahead(prog.chunk, (state_spec(prog),), "chunk")
+    # a prefetched init (prefetch_training) is compiled already; else the jitted one
+    ts, meta = ((take(prog, "init") if ahead is not None else None) or prog.init)(), {}
     if resume:
         restored = ckpt.restore(ts)
         if restored is None:
