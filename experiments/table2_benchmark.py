@@ -36,6 +36,7 @@ instead of evaluated again; the JSON's ``evaluations_loaded`` names them.
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import os
@@ -392,9 +393,11 @@ def main(argv=None) -> int:
     a = C.parse_args(__doc__.splitlines()[0], argv, extra=[
         ("--export-hybrid", dict(default=None, metavar="NPZ",
                                  help="export the best Hybrid LMC seed's policy here")),
-        ("--no-compile-next", dict(action="store_true", help="compile each group's "
-                                   "programs when it starts, not while the one before "
-                                   "it trains")),
+        ("--compile-next", dict(action=argparse.BooleanOptionalAction, default=None,
+                                help="compile the next group's programs while one trains "
+                                     "(default: on an accelerator, whose host cores are "
+                                     "idle meanwhile; off on a CPU backend, where they "
+                                     "train)")),
         ("--groups", dict(default=",".join(GROUP_NAMES), metavar="LIST",
                           help="programs to train and evaluate here (default: all); the "
                                "others are loaded from OUT/table2_groups/, where every "
@@ -412,8 +415,10 @@ def main(argv=None) -> int:
     work = a.work_dir or os.path.join(a.out_dir, "runs", "table2")
     store = os.path.join(a.out_dir, "table2_groups")
     t0 = time.monotonic()
+    compile_next = (jax.default_backend() != "cpu" if a.compile_next is None
+                    else a.compile_next)
     res, records, train_s, missing, resumed, loaded = train_and_evaluate(
-        sz, work, groups, store, a.quick, compile_next=not a.no_compile_next)
+        sz, work, groups, store, a.quick, compile_next=compile_next)
     if a.export_hybrid:
         print(f"wrote {export_best_hybrid(res, a.export_hybrid)}")
     if missing:
@@ -456,7 +461,7 @@ def main(argv=None) -> int:
         {"table": table, "position_cut_vs_lqr": position_cuts(table), "wall_s": wall,
          "train_s": train_s, "groups_here": list(groups),
          "groups_resumed": resumed, "evaluations_loaded": loaded,
-         "compile_next": not a.no_compile_next, "plant": C.EnvConfig().plant,
+         "compile_next": compile_next, "plant": C.EnvConfig().plant,
          "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick,
          "measured": C.provenance()},
         indent=1) + "\n")

@@ -23,7 +23,8 @@ def test_table2_quick_writes_results(tmp_path, monkeypatch, capsys):
     out = str(tmp_path)
     # one evaluation trial a cell (quick: 2): nothing below depends on the trials
     argv = ["--quick", "--steps", "800", "--trials", "1", "--out-dir", out]
-    assert table2_benchmark.main(argv) == 0
+    # the next group's programs compiled while one trains (off by default on a CPU)
+    assert table2_benchmark.main(argv + ["--compile-next"]) == 0
     md = open(os.path.join(out, "table2_benchmark.md")).read()
     for task in ("Task 1: balance", "Task 2: velocity", "Task 3: position"):
         assert task in md
@@ -33,6 +34,7 @@ def test_table2_quick_writes_results(tmp_path, monkeypatch, capsys):
     assert set(cell) == {"lqr", "ddpg", "sac", "ddpg_lqr", "sac_lqr", "bcf", "hybrid_lmc"}
     assert all(v["mean"] > 0 for v in cell.values())
     assert data["groups_resumed"] == [] and data["evaluations_loaded"] == []  # all fresh
+    assert data["compile_next"] is True
     for png in ("fig5_tracking.png", "fig6ab_learning_curves.png"):
         assert open(os.path.join(out, png), "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     # every group is saved; a later invocation assembles the same table from them
