@@ -2,6 +2,7 @@
 observation entries by hand, the masks, eq. (6) by hand, no retracing on resets with new
 physical parameters and references, and brax's own SAC training on the env."""
 
+import dataclasses
 import functools
 
 import jax
@@ -19,8 +20,8 @@ TASKS = ("balance", "velocity", "position", "human")
 
 
 def _rollout_fn(env, n_steps):
-    def run(keys, phys):
-        st = jax.vmap(env.reset_with)(keys, phys)
+    def run(keys, phys, task_ids):
+        st = jax.vmap(lambda k, p, i: env.reset_with(k, p, task_id=i))(keys, phys, task_ids)
 
         def body(s, k):
             a = jax.random.uniform(k, (keys.shape[0], 1), minval=-1.2, maxval=1.2)
@@ -42,14 +43,35 @@ def csv_task(tmp_path_factory):
     return f"file:{path}"
 
 
-@pytest.mark.parametrize("task", TASKS + ("csv",))
-def test_every_task_and_case_reset_and_200_steps(task, csv_task):
-    name = csv_task if task == "csv" else task
-    env = SatyrrEnv(task=name, episode_time=2.0)
+@pytest.fixture(scope="module")
+def every_task_rollout(csv_task):
+    """200 ticks of the 3 cases on each task (TASKS, then the CSV commands), in one env
+    that holds all five (each robot runs its task's reference: a task's references do not
+    depend on the env's other tasks, see the last test), so that one program, compiled
+    once, rolls out the 15 robots: {task: its 3 robots' (obs, reward, done, metrics,
+    action, prev_tau)}."""
+    names = TASKS + (csv_task,)
+    env = SatyrrEnv(task="balance", tasks=names, episode_time=2.0)
     cases = [CASES[c] for c in ("case1", "case2", "case3")]
-    phys = env.phys_batch(cases)
-    keys = jax.random.split(jax.random.PRNGKey(1), 3)
-    obs, rew, done, metrics, a, prev_tau = _rollout_fn(env, 200)(keys, phys)
+    phys = env.phys_batch(cases * len(names))
+    keys = jnp.tile(jax.random.split(jax.random.PRNGKey(1), 3), (len(names), 1))
+    task_ids = jnp.repeat(jnp.arange(len(names), dtype=jnp.int32), 3)
+    out = _rollout_fn(env, 200)(keys, phys, task_ids)
+    assert out[0].shape == (200, 3 * len(names), 15)
+    return {task: jax.tree_util.tree_map(lambda x, i=i: x[:, 3 * i:3 * i + 3], out)
+            for i, task in enumerate(TASKS + ("csv",))}
+
+
+@pytest.mark.parametrize("task", TASKS + ("csv",))
+def test_every_task_and_case_reset_and_200_steps(task, csv_task, every_task_rollout):
+    obs, rew, done, metrics, a, prev_tau = every_task_rollout[task]
+    # each robot ran its own task: its x_des is that of a one-task env of that task
+    one = SatyrrEnv(task=csv_task if task == "csv" else task, episode_time=2.0)
+    ticks = jnp.arange(1, 201) * one.dt
+    for j, key in enumerate(jax.random.split(jax.random.PRNGKey(1), 3)):
+        ref = one.sample_refs(jax.random.split(key)[0])
+        des = jax.vmap(lambda t, ref=ref: one.reference(ref, 0, t))(ticks)
+        np.testing.assert_allclose(metrics["x_des"][:, j], des.x, rtol=1e-6, atol=1e-6)
     assert obs.shape == (200, 3, 15) and rew.shape == (200, 3) and done.shape == (200, 3)
     assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
     # eq. (6)'s three terms, in the step's metrics, sum to its reward on every tick
@@ -200,21 +222,28 @@ def test_new_params_and_references_do_not_retrace():
 
 
 def test_fall_terminates_and_time_limit_truncates():
-    env = SatyrrEnv(task="balance", episode_time=0.05, lqr_in_loop=False, init_pitch=0.0)
-    st = env.reset(jax.random.PRNGKey(0))
+    """One env config steps both episodes (one compiled step): an upright robot reset 5
+    ticks before the time limit (start_tick) is truncated after 5 steps, not done; a robot
+    reset leaning 0.3 rad (a reset of the same config but for init_pitch, which only the
+    reset reads) falls: done, not truncated."""
+    env = SatyrrEnv(task="balance", lqr_in_loop=False, init_pitch=0.0)
     step = jax.jit(env.step)
-    for _ in range(5):
+    phys = tuple(jnp.float32(v) for v in CASES["case1"].as_tuple())
+    st = env.reset_with(jax.random.PRNGKey(0), phys, start_tick=env.episode_steps - 5)
+    for _ in range(4):
         st = step(st, jnp.zeros(1))
+    assert float(st.info["truncation"]) == 0.0 and float(st.done) == 0.0
+    st = step(st, jnp.zeros(1))
     assert float(st.info["truncation"]) == 1.0 and float(st.done) == 0.0
-    fall = SatyrrEnv(task="balance", lqr_in_loop=False, init_pitch=0.3)
+    fall = SatyrrEnv(dataclasses.replace(env.config, init_pitch=0.3))
     st = fall.reset(jax.random.PRNGKey(2))
-    fstep = jax.jit(fall.step)
     for _ in range(100):
-        st = fstep(st, jnp.zeros(1))
+        st = step(st, jnp.zeros(1))
         if float(st.done):
             break
     assert float(st.done) == 1.0 and float(st.info["truncation"]) == 0.0
     assert abs(float(st.metrics["theta"])) > fall.config.fall_pitch
+    assert int(st.info["t"]) < env.episode_steps  # it fell within the episode
 
 
 def test_brax_sac_trains_on_the_env():

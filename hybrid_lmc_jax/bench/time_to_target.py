@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
+from types import SimpleNamespace
 
 import jax
 import numpy as np
@@ -32,10 +33,18 @@ from hybrid_lmc_jax.training.train_config import for_method
 
 
 def lqr_evaluation(cfg, devices: int = 1) -> dict:
-    """The LQR on the trainer's own evaluation: an ``lqr`` Program of ``loop.build_program``
-    with the same env settings, seed, case and eval_trials as ``cfg`` (so the same eval keys
-    and trials as ``cfg``'s Program)."""
-    return lqr_evaluations(cfg, loop.make_runs(cfg), devices)[0]
+    """The LQR on the trainer's own evaluation of ``cfg``'s first run (the same env
+    settings, seed, case and eval_trials, so the same eval keys and trials as ``cfg``'s
+    Program), through ``logs.lqr_baseline``: one compiled rollout of ``eval_trials``
+    robots on one device, no Program to build and initialize (the numbers of
+    :func:`lqr_evaluations`, tests/test_render.py; ``devices`` is not needed for that).
+    "seconds": the evaluation's, compilation included."""
+    from hybrid_lmc_jax.training.logs import lqr_baseline
+
+    t = time.perf_counter()
+    rec = lqr_baseline(SimpleNamespace(trainer=SimpleNamespace(config=cfg),
+                                       runs=loop.make_runs(cfg)))[0]
+    return {**rec, "seconds": time.perf_counter() - t}
 
 
 def lqr_evaluations(cfg, runs, devices: int = 1) -> list[dict]:
