@@ -36,6 +36,8 @@
 # 493 s, results/gpu_h200/table2_627cf6a/):
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
 #     table2 --eval-in-chunk --export-hybrid /tmp/res/best_hybrid.npz
+# (--compile-next, the next group compiled while one trains, is on by default on a GPU since
+# ce9d9cf; the same command with --no-compile-next is its before on the same card)
 # Eq. (3)'s fusion at another sigma_H^2 in training (outside the paper: results/
 # execution_rules.md found the members' mean at 0.63 x the LQR, the fused rule at 0.76 x),
 # 5 seeds x 1M env steps on Task 2 case 1 beside the full-size candidates:
