@@ -201,6 +201,12 @@ class Background:
         self._jobs.put(None)
 
 
+def reusable(work_dir: str, cfg, runs: list) -> bool:
+    """Whether ``work_dir`` holds a checkpointed training of the same config and runs
+    (which :func:`train_group` resumes, or reuses when it is finished)."""
+    return loop.has_training(work_dir) and loop.same_config(work_dir, cfg, runs)
+
+
 def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
     """One batched program for ``runs`` (methods sharing a learner x tasks x seeds).
 
@@ -209,7 +215,7 @@ def train_group(cfg, runs: list, work_dir: str, log=print) -> Trained:
     human_commands.py share one Hybrid LMC training this way. Its records then come from
     its metrics.jsonl."""
     t0 = time.monotonic()
-    reuse = loop.has_training(work_dir) and loop.same_config(work_dir, cfg, runs)
+    reuse = reusable(work_dir, cfg, runs)
     if reuse:
         log(f"reusing the training in {work_dir} (same config and runs)")
     elif os.path.isdir(work_dir):  # an older training of another config: retrain from scratch

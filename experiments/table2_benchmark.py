@@ -50,7 +50,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import common as C  # noqa: E402
 from paper_values import METHOD_ORDER, TABLE2  # noqa: E402
-from table2_store import (  # noqa: E402, F401 (load_group: the group files' reader, used here by tests)
+from table2_store import (  # noqa: E402
+    done,
     evaluation_key,
     load_group,
     save_group,
@@ -90,14 +91,13 @@ def _evaluate_group(tr, runs, sz, store, name, quick):
     return cells, tr.records, tr.train_s
 
 
-def _lqr_cells(sz, store=None, quick=False):
-    """(the LQR's cells, [], 0), as a group's; saved to ``store`` as lqr.npz (keyed by its
-    env config)."""
-    cfg = C.train_config("sac", C.TASKS, sz)
-    cells = C.evaluate_grid(cfg.env, None, np.zeros((1,)), [1.0], C.TASKS, trials=sz.trials,
-                            lqr_only=True)
+def _lqr_cells(env_config, sz, store=None, quick=False, key=None):
+    """(the LQR's cells, [], 0), as a group's; saved to ``store`` as lqr.npz with ``key``
+    (its env config's evaluation_key)."""
+    cells = C.evaluate_grid(env_config, None, np.zeros((1,)), [1.0], C.TASKS,
+                            trials=sz.trials, lqr_only=True)
     if store:
-        save_group(store, "lqr", sz, quick, [], cells, [], 0.0, evaluation_key(repr(cfg.env)))
+        save_group(store, "lqr", sz, quick, [], cells, [], 0.0, key)
     return cells, [], 0.0
 
 
@@ -108,8 +108,7 @@ def _prefetch_next(pre, todo: list, i: int, groups, work: str):
     for prog_method, cfg, runs in todo[i + 1:]:
         if prog_method not in groups:
             continue
-        d = os.path.join(work, prog_method)
-        if loop.has_training(d) and loop.same_config(d, cfg, runs):
+        if C.reusable(os.path.join(work, prog_method), cfg, runs):
             return None  # reused: nothing to compile for its chunks
         return pre.submit(loop.prefetch_training, cfg, runs)
     return None
@@ -129,12 +128,13 @@ def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False,
     (and the LQR's of the same env) is loaded, not evaluated again: those are the last
     list returned. ``compile_next``: while a group trains, the next one's init and chunk
     compile in the background (loop.prefetch_training)."""
-    done, resumed, missing, loaded = {}, [], [], []
+    groups_done, resumed, missing, loaded = {}, [], [], []
     with C.Background() as bg, C.Background() as pre:  # evaluations; the next compiles
-        env_key = evaluation_key(repr(C.train_config("sac", C.TASKS, sz).env))
+        env = C.train_config("sac", C.TASKS, sz).env
+        env_key = evaluation_key(repr(env))
         lqr = saved_evaluation(store, "lqr", sz, quick, [], env_key)
         loaded += ["lqr"] if lqr else []
-        lqr = lqr or bg.submit(_lqr_cells, sz, store, quick)
+        lqr = lqr or bg.submit(_lqr_cells, env, sz, store, quick, env_key)
         todo = [(pm, *group_runs(pm, members, sz)) for pm, members in GROUPS]
         pending = None
         for i, (prog_method, cfg, runs) in enumerate(todo):
@@ -147,22 +147,22 @@ def train_and_evaluate(sz, work, groups=GROUP_NAMES, store=None, quick=False,
                 got = tr.resumed and saved_evaluation(store, prog_method, sz, quick, runs,
                                                        evaluation_key(tr.actor_params))
                 loaded += [prog_method] if got else []
-                done[prog_method] = runs, tr, got or bg.submit(
+                groups_done[prog_method] = runs, tr, got or bg.submit(
                     _evaluate_group, tr, runs, sz, store, prog_method, quick)
-            elif (got := saved_evaluation(store, prog_method, sz, quick, runs, None, False)):
-                done[prog_method] = runs, None, got
+            elif store and (got := load_group(store, prog_method, sz, quick, runs)):
+                groups_done[prog_method] = runs, None, done(got)
             else:
                 missing.append(prog_method)
-        out, records, train_s = _assemble(done)
+        out, records, train_s = _assemble(groups_done)
         out["lqr"] = {"idx": [0], "train_task": [None], "cells": lqr.result()[0]}
     return out, records, train_s, missing, resumed, loaded
 
 
-def _assemble(done: dict):
+def _assemble(groups_done: dict):
     """``out`` of :func:`train_and_evaluate` (less the LQR), its curves and seconds, from
     {group: (runs, Trained or None, Future of (cells, records, seconds))}."""
     out, records, train_s = {}, [], 0.0
-    for runs, tr, got in done.values():
+    for runs, tr, got in groups_done.values():
         cells, recs, secs = got.result()
         records += recs
         train_s += secs
@@ -286,13 +286,11 @@ def lqr_curve_baseline(sz, tasks=("velocity", "balance")) -> list[dict]:
     ``task`` and ``seed``: the trials every method's curve of that task and seed was
     evaluated on (the table's cells use other trials). No training: the runs only name
     the trials."""
-    from types import SimpleNamespace
-
     from hybrid_lmc_jax.training.logs import lqr_baseline
 
     cfg = C.train_config("sac", C.TASKS, sz)
     runs = loop.make_runs(cfg, sz.seeds, tasks=tuple(tasks), methods=("sac",))
-    base = lqr_baseline(SimpleNamespace(trainer=SimpleNamespace(config=cfg), runs=runs))
+    base = lqr_baseline(cfg, runs)
     return [{**b, "task": r.task, "seed": r.seed} for r, b in zip(runs, base, strict=True)]
 
 

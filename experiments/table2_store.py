@@ -85,14 +85,15 @@ def load_group(store: str, name: str, sz, quick: bool, runs, made_of: str | None
     return cells, meta["records"], float(meta["train_s"])
 
 
-def saved_evaluation(store, name, sz, quick, runs, made_of, check=True):
-    """A saved evaluation of the same size and runs (and ``check``: of the same
-    :func:`evaluation_key` ``made_of``, never when it is None), as a done Future."""
-    if not store or (check and made_of is None):
-        return None
-    got = load_group(store, name, sz, quick, runs, made_of if check else None)
-    if got is None:
-        return None
+def done(value) -> Future:
+    """``value`` as a Future that has it (beside the Futures of evaluations running)."""
     fut = Future()
-    fut.set_result(got)
+    fut.set_result(value)
     return fut
+
+
+def saved_evaluation(store, name, sz, quick, runs, made_of: str | None):
+    """A saved evaluation of the same size, runs and :func:`evaluation_key` ``made_of``
+    (none where the key is None), as a done Future; else None."""
+    got = load_group(store, name, sz, quick, runs, made_of) if store and made_of else None
+    return None if got is None else done(got)

@@ -86,8 +86,8 @@ def curve_baseline(tr) -> list[dict]:
     use other trials)."""
     from hybrid_lmc_jax.training.logs import lqr_baseline
 
-    return [{**b, "seed": r.seed} for r, b in zip(tr.runs, lqr_baseline(tr.program),
-                                                  strict=True)]
+    base = lqr_baseline(tr.program.trainer.config, tr.runs)
+    return [{**b, "seed": r.seed} for r, b in zip(tr.runs, base, strict=True)]
 
 
 def figure(records, baseline=None):

@@ -177,7 +177,7 @@ def finish_outputs(result, out: str, video: bool | None = None) -> list[str]:
     metrics = os.path.join(out, "metrics.jsonl")
     if os.path.exists(metrics) and os.path.getsize(metrics) > 0:
         try:  # a finished training is not failed for its baseline or its clip
-            base = lqr_baseline(prog)
+            base = lqr_baseline(prog.trainer.config, prog.runs)
         except (RuntimeError, ValueError) as e:
             base = None
             print(f"learning curve without the LQR: {' '.join(str(e).split())[:200]}")

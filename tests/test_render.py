@@ -294,13 +294,13 @@ def test_lqr_baseline_is_bench_lqr_evaluation_on_the_same_trials():
     from hybrid_lmc_jax.bench import lqr_evaluations
     from hybrid_lmc_jax.envs import EnvConfig
     from hybrid_lmc_jax.training.logs import lqr_baseline
-    from hybrid_lmc_jax.training.loop import build_program, make_runs
+    from hybrid_lmc_jax.training.loop import make_runs
     from hybrid_lmc_jax.training.presets import preset
 
     cfg = preset("fast", method="sac_lqr", env=EnvConfig(task="balance", episode_time=0.3),
                  num_envs=4, total_steps=400, batch_size=16, buffer_size=1000, eval_trials=3)
     runs = make_runs(cfg, 2)
-    got = lqr_baseline(build_program(cfg, runs))
+    got = lqr_baseline(cfg, runs)
     want = lqr_evaluations(cfg, runs)
     assert [g["run"] for g in got] == [r.name for r in runs]
     for g, w in zip(got, want, strict=True):

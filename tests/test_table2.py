@@ -198,9 +198,9 @@ def test_table2_lqr_curve_baseline_names_each_runs_task_and_seed(monkeypatch):
 
     seen = {}
 
-    def fake(program):
-        seen["runs"] = program.runs
-        return [{"run": r.name, "eval_return": float(i)} for i, r in enumerate(program.runs)]
+    def fake(cfg, runs):
+        seen["runs"] = runs
+        return [{"run": r.name, "eval_return": float(i)} for i, r in enumerate(runs)]
 
     monkeypatch.setattr(logs, "lqr_baseline", fake)
     base = T2.lqr_curve_baseline(C.size(True, 2, 800, 2))

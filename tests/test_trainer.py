@@ -139,7 +139,7 @@ def test_evaluations_log_the_learning_signals(tmp_path, monkeypatch):
         assert 0.4 / (0.4 + r["eval_var_pi"]) * (1 - 1e-5) <= r["eval_w"] < 1.0
         assert abs(r["eval_tau_phi_mean"]) <= 1.0 and 0.0 < r["eval_tau_phi_std"] <= 1.0
         assert r["alpha"] > 0 and r["learning"] == 1.0
-    base = lqr_baseline(SimpleNamespace(trainer=SimpleNamespace(config=TINY), runs=runs))
+    base = lqr_baseline(TINY, runs)
     assert not any(k in base[0] for k in FUSION_ONLY)  # absent, not 0
     assert base[0]["eval_tau_phi_mean"] == base[0]["eval_tau_phi_std"] == 0.0
     assert base[0]["eval_reward_in_band"] > 0

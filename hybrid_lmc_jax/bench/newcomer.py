@@ -51,7 +51,6 @@ import sys
 import tempfile
 import threading
 import time
-import types
 
 from hybrid_lmc_jax.bench.plan import Plan
 from hybrid_lmc_jax.bench.timing import Budget, log
@@ -270,8 +269,7 @@ def lqr_on_training_trials(out_dir: str) -> dict:
     from hybrid_lmc_jax.training.logs import lqr_baseline
 
     cfg, runs = load_config(out_dir)
-    prog = types.SimpleNamespace(trainer=types.SimpleNamespace(config=cfg), runs=runs)
-    return lqr_baseline(prog)[0]
+    return lqr_baseline(cfg, runs)[0]
 
 
 def heldout_scores(policy_path: str, trials: int = HELDOUT_TRIALS,

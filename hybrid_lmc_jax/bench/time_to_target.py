@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
-from types import SimpleNamespace
 
 import jax
 import numpy as np
@@ -32,18 +31,17 @@ from hybrid_lmc_jax.training.selection import eval_summary
 from hybrid_lmc_jax.training.train_config import for_method
 
 
-def lqr_evaluation(cfg, devices: int = 1) -> dict:
+def lqr_evaluation(cfg) -> dict:
     """The LQR on the trainer's own evaluation of ``cfg``'s first run (the same env
     settings, seed, case and eval_trials, so the same eval keys and trials as ``cfg``'s
     Program), through ``logs.lqr_baseline``: one compiled rollout of ``eval_trials``
     robots on one device, no Program to build and initialize (the numbers of
-    :func:`lqr_evaluations`, tests/test_render.py; ``devices`` is not needed for that).
+    :func:`lqr_evaluations`, tests/test_render.py).
     "seconds": the evaluation's, compilation included."""
     from hybrid_lmc_jax.training.logs import lqr_baseline
 
     t = time.perf_counter()
-    rec = lqr_baseline(SimpleNamespace(trainer=SimpleNamespace(config=cfg),
-                                       runs=loop.make_runs(cfg)))[0]
+    rec = lqr_baseline(cfg, loop.make_runs(cfg))[0]
     return {**rec, "seconds": time.perf_counter() - t}
 
 
@@ -187,7 +185,7 @@ def _why_stop(env_steps: int, steps_budget: int, wall_s: float, seconds_budget: 
 def section_time_to_target(plan: Plan, budget: Budget) -> dict:
     cfg = train_config(plan, "hybrid_lmc")
     runs = loop.make_runs(cfg)
-    lqr = lqr_evaluation(cfg, plan.devices)
+    lqr = lqr_evaluation(cfg)
     target = TARGET_RMSE_FACTOR * lqr["eval_rmse_position"]
     log(f"3 time to target: LQR rmse_x {lqr['eval_rmse_position']:.4f} -> target "
         f"{target:.4f} ({lqr['seconds']:.1f} s to evaluate, compilation included)")

@@ -286,8 +286,9 @@ class Progress:
         self.close()
 
 
-def lqr_baseline(program) -> list[dict]:
-    """The LQR on each run's own evaluation trials, one record per run: ``{"run",
+def lqr_baseline(cfg, runs) -> list[dict]:
+    """The LQR on the evaluation trials of each of ``runs`` (trained with TrainConfig
+    ``cfg``), one record per run: ``{"run",
     "eval_return", "eval_rmse_position", ...}``. The trials are the training's: the eval
     keys ``PRNGKey(10_000 + seed)`` of ``program._build_program``, the run's case range,
     task and mask, through the trainer's own ``evaluate`` of an ``lqr`` config (the
@@ -301,9 +302,8 @@ def lqr_baseline(program) -> list[dict]:
     from hybrid_lmc_jax.training.train_config import for_method
     from hybrid_lmc_jax.training.trainer import make_train
 
-    cfg = program.trainer.config
     lcfg = for_method(cfg, "lqr")
-    runs = [r._replace(method="lqr") for r in program.runs]
+    runs = [r._replace(method="lqr") for r in runs]
     tr = make_train(lcfg)
     keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
     lo, hi = (jnp.asarray([getattr(r, k) for r in runs], jnp.float32)

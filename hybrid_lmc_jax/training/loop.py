@@ -297,7 +297,8 @@ def _start(cfg, runs, out_dir, resume, log, devices, layout, ahead: dict | None)
     if ahead is not None and not resume:
         ahead["chunk"] = take(prog, "chunk") or Ahead(prog.chunk, (state_spec(prog),), "chunk")
     # a prefetched init (prefetch_training) is compiled already; else the jitted one
-    ts, meta = ((take(prog, "init") if ahead is not None else None) or prog.init)(), {}
+    init = (take(prog, "init") if ahead is not None else None) or prog.init
+    ts, meta = init(), {}
     if resume:
         restored = ckpt.restore(ts)
         if restored is None:
