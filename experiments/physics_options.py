@@ -60,6 +60,7 @@ CANDIDATES: dict[str, tuple[dict, str]] = {
     "ls_iterations_2": ({"ls_iterations": 2}, "2 line-search iterations"),
     "ls_iterations_1": ({"ls_iterations": 1}, "1 line-search iteration"),
     "iterations_2_ls_4": ({"iterations": 2, "ls_iterations": 4}, "2 Newton, 4 line-search"),
+    "iterations_2_ls_2": ({"iterations": 2, "ls_iterations": 2}, "2 Newton, 2 line-search"),
     "cg": ({"solver": "CG"}, "conjugate gradient instead of Newton"),
     "no_warmstart": ({"disable": ("warmstart",)}, "no solver warm start"),
     "unused_off": ({"disable": ("equality", "frictionloss", "limit", "filterparent",
