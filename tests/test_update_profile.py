@@ -103,3 +103,13 @@ def test_quick_flat_updates_profile_writes_its_own_files(tmp_path):
     assert doc["params"]["flat_updates"] is True
     assert doc["rows"][0]["hlo"]["fusions"] > 0
     assert "Adam / Polyak flat" in (tmp_path / "update_profile_quick_flat.md").read_text()
+
+
+def test_update_program_takes_the_trainers_xla_options(monkeypatch):
+    """Section 2's and update_profile's program compiles with HLMC_XLA_OPTIONS as the
+    trainer's programs do: a bad option is refused before anything is traced."""
+    from hybrid_lmc_jax.bench.updates import update_program
+
+    monkeypatch.setenv("HLMC_XLA_OPTIONS", "--xla_not_an_option=1")
+    with pytest.raises(ValueError, match="HLMC_XLA_OPTIONS: "):
+        update_program(1, 8, (8,), 2, 64)

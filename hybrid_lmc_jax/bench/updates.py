@@ -11,6 +11,7 @@ import gc
 import jax
 import jax.numpy as jnp
 
+from hybrid_lmc_jax import xla_options
 from hybrid_lmc_jax.agents import SACConfig, ensemble_init, sac_init
 from hybrid_lmc_jax.agents.sac import Transition
 from hybrid_lmc_jax.bench.plan import Plan
@@ -57,9 +58,11 @@ def update_program(members: int, batch: int, hidden, updates: int, buffer_size: 
                       sac=SACConfig(hidden=tuple(hidden), critic_dtype=critic_dtype,
                                     flat_updates=flat_updates))
     sz = Sizes(members, 1, 1, 1, 15, 1)
+    opts = xla_options.checked()  # the trainer's options (HLMC_XLA_OPTIONS), as its programs
     init = jax.jit(lambda key: ensemble_init(
-        functools.partial(sac_init, cfg.sac, obs_dim=15, act_dim=1), key, members))
-    step = jax.jit(functools.partial(update_phase, cfg, sz))
+        functools.partial(sac_init, cfg.sac, obs_dim=15, act_dim=1), key, members),
+        compiler_options=opts)
+    step = jax.jit(functools.partial(update_phase, cfg, sz), compiler_options=opts)
     return init, step
 
 
