@@ -39,7 +39,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import common as C  # noqa: E402
 from update_profile import summarize, traced_calls, write_profile  # noqa: E402
 
-from hybrid_lmc_jax import bench  # noqa: E402
+from hybrid_lmc_jax import bench, xla_options  # noqa: E402
 from hybrid_lmc_jax.methods import TRAINED_METHODS  # noqa: E402
 from hybrid_lmc_jax.provenance import device_info, environment_record  # noqa: E402
 
@@ -94,7 +94,8 @@ def _programs(cfg, iters: int):
            "collect": functools.partial(collect, True),
            "iteration, no update": functools.partial(chunk, warm),
            "iteration": functools.partial(chunk, learn), "update phase": updates}
-    return {k: jax.jit(v) for k, v in fns.items()}, ts
+    opts = xla_options.checked()  # the trainer's options (HLMC_XLA_OPTIONS)
+    return {k: jax.jit(v, compiler_options=opts) for k, v in fns.items()}, ts
 
 
 def profile_piece(name, compiled, compile_s: float, ts, iters: int, reps: int,
@@ -140,7 +141,8 @@ def _us(x):
 def report(results: dict, env: dict, params: dict) -> str:
     lines = ["# Where a training iteration's time goes (trainer.chunk, piece by piece)\n",
              f"- device: {env['card']} ({env['platform']}); commit {env['git_commit'][:7]}; "
-             f"{env['date']}; jax {env['versions'].get('jax')}",
+             f"{env['date']}; jax {env['versions'].get('jax')}; "
+             f"{env.get('trainer_xla_options') or 'XLA options not recorded'}",
              f"- {params['iters']} iterations per call, {params['reps']} traced calls; "
              f"MuJoCo solver iterations {params.get('solver_iterations')}, line search "
              f"{params.get('ls_iterations')}; plant {params.get('plant', 'not recorded')}",
