@@ -47,14 +47,21 @@
 #   DEADLINE=540 bash experiments/gpu_session.sh exp table4_lqr_gains ';;' exp \
 #     human_commands ';;' exp table3_ablation
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 3
-# Issue 28's physics candidates and flat optimizer buffers on the card (a few candidates a
-# call: the timings come at the end of a physics_options run, after every compile):
-#   bash experiments/gpu_session.sh exp physics_options --envs 512 --candidates \
-#     default,iterations_2,iterations_1,ls_iterations_4 ';;' exp update_profile ';;' \
-#     exp update_profile --flat-updates
-# The environment passes through, e.g. the trainer's XLA options for every stage:
+# Issue 28's goal 2 (kernels per training tick) on the satyrr plant: the default, the lean
+# physics (results/physics_options_lean/: keeps the plant, 0.16 %) and command buffers,
+# one card; goal 1's flat optimizer buffers and cuBLAS instead of Triton GEMMs (both
+# profilers compile with HLMC_XLA_OPTIONS); goal 4, bench section 4, on this plant:
+#   DEADLINE=330 bash experiments/gpu_session.sh exp iteration_profile:default --pieces \
+#     iteration ';;' exp iteration_profile:lean --pieces iteration --solver-iterations 2 \
+#     --ls-iterations 2 ';;' exp update_profile ';;' exp update_profile:flat --flat-updates
 #   HLMC_XLA_OPTIONS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,\
-#   CUDNN,WHILE,CONDITIONAL" bash experiments/gpu_session.sh bench --sections 4
+#   CUDNN,WHILE,CONDITIONAL" DEADLINE=110 bash experiments/gpu_session.sh \
+#     exp iteration_profile:cmdbuf --pieces iteration
+#   HLMC_XLA_OPTIONS=--xla_gpu_enable_triton_gemm=false bash experiments/gpu_session.sh \
+#     exp update_profile:cublas
+#   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4
+# (each HLMC_XLA_OPTIONS line is its own invocation: the environment passes through to
+# every stage of one invocation, and /tmp/res keeps the earlier ones' results)
 set -o pipefail
 # a later job on the same host, while its /tmp lasts, keeps the wheels, the
 # training work dirs (a stopped table resumes its checkpoints) and the compilation cache
