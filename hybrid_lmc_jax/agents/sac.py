@@ -115,7 +115,8 @@ class SACConfig:
     """Adam's step and the Polyak target update on one flat buffer per network (its
     parameters raveled, :func:`flat_gradient_step`, :func:`flat_polyak_update`) instead
     of leaf by leaf: the same arithmetic (equal to float32 rounding), fewer, larger
-    elementwise kernels (issue 28: the ensemble's optimizer loops). The actor's and
+    elementwise kernels (issue 28: the ensemble's optimizer loops; measured slower on
+    one H200, the raveling costs more than it saves, docs/design.md). The actor's and
     critics' Adam states are then flat vectors, so a checkpoint loads only into a
     training of the same setting (config.json records it)."""
 
