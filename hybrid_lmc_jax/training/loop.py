@@ -171,7 +171,7 @@ def _train_loop(cfg, runs, out_dir, resume, progress, max_chunks, log, devices, 
     t0, interrupted = time.monotonic(), False
     started = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime())  # marks this invocation
     if on and todo > 0 and "chunk" not in ahead:
-        ahead["chunk"] = take(prog, "chunk") or Ahead(prog.chunk, (state_spec(prog),), "chunk")
+        ahead["chunk"] = _chunk_ahead(prog)
     chunks = range(done_chunks, done_chunks + todo)
     if on and any(_eval_due(c, cfg) for c in chunks):
         ahead["evaluate"] = Ahead.evaluation(prog, ts, cfg.eval_batch)  # a drain waits
@@ -276,6 +276,11 @@ def prefetch_training(cfg: TrainConfig, runs: list[Run], devices: int | None = N
         prefetch(build_program(cfg, runs, devices, layout), ("init", "chunk"))
 
 
+def _chunk_ahead(prog: Program) -> Ahead:
+    """The chunk's compile: the one :func:`prefetch_training` started, else a new one."""
+    return take(prog, "chunk") or Ahead(prog.chunk, (state_spec(prog),), "chunk")
+
+
 def _start(cfg, runs, out_dir, resume, log, devices, layout, ahead: dict | None):
     """(program, checkpoint manager, state, the checkpoint's metadata or {}): the state
     initialized, or restored from ``out_dir``'s checkpoints when resuming; a new training's
@@ -295,7 +300,7 @@ def _start(cfg, runs, out_dir, resume, log, devices, layout, ahead: dict | None)
     ckpt = CheckpointManager(os.path.join(out_dir, "checkpoints"), keep=3,
                              exclude=() if cfg.checkpoint_buffer else ("buffer",))
     if ahead is not None and not resume:
-        ahead["chunk"] = take(prog, "chunk") or Ahead(prog.chunk, (state_spec(prog),), "chunk")
+        ahead["chunk"] = _chunk_ahead(prog)
     # a prefetched init (prefetch_training) is compiled already; else the jitted one
     init = (take(prog, "init") if ahead is not None else None) or prog.init
     ts, meta = init(), {}
