@@ -47,21 +47,16 @@
 #   DEADLINE=540 bash experiments/gpu_session.sh exp table4_lqr_gains ';;' exp \
 #     human_commands ';;' exp table3_ablation
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 3
-# Issue 28's goal 2 (kernels per training tick) on the satyrr plant: the default, the lean
-# physics (results/physics_options_lean/: keeps the plant, 0.16 %) and command buffers,
-# one card; goal 1's flat optimizer buffers and cuBLAS instead of Triton GEMMs (both
-# profilers compile with HLMC_XLA_OPTIONS); goal 4, bench section 4, on this plant:
-#   DEADLINE=330 bash experiments/gpu_session.sh exp iteration_profile:default --pieces \
-#     iteration ';;' exp iteration_profile:lean --pieces iteration --solver-iterations 2 \
-#     --ls-iterations 2 ';;' exp update_profile ';;' exp update_profile:flat --flat-updates
-#   HLMC_XLA_OPTIONS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,\
-#   CUDNN,WHILE,CONDITIONAL" DEADLINE=110 bash experiments/gpu_session.sh \
-#     exp iteration_profile:cmdbuf --pieces iteration
-#   HLMC_XLA_OPTIONS=--xla_gpu_enable_triton_gemm=false bash experiments/gpu_session.sh \
-#     exp update_profile:cublas
-#   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4
-# (each HLMC_XLA_OPTIONS line is its own invocation: the environment passes through to
-# every stage of one invocation, and /tmp/res keeps the earlier ones' results)
+# Issue 28's goals 2 and 4 after 1a93ed2 (results/gpu_h200/iteration_profile_1a93ed2/,
+# peer_cmdbuf_1a93ed2/): the lean physics cut the tick's device work to 0.70 x and keeps
+# the plant, but no training has run on it; section 4 with it (ours and brax's env alike)
+# is the check before it may become the default. Goal 4's lever is our start (27 s, nearly
+# all compilation; the two SACs are at parity per env step): compile_options times each
+# program's compile on this plant per XLA option variant, one fresh process each:
+#   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4 --train \
+#     solver_iterations=2,ls_iterations=2
+#   DEADLINE=540 bash experiments/gpu_session.sh exp compile_options --variants \
+#     default,autotune0,no_triton_gemm,concurrent
 set -o pipefail
 # a later job on the same host, while its /tmp lasts, keeps the wheels, the
 # training work dirs (a stopped table resumes its checkpoints) and the compilation cache

@@ -1,8 +1,8 @@
 """Cheaper MJX physics that keeps the plant: candidate SimOptions, their fidelity and cost.
 
-Issue 28 (goal 2): one training tick of bench section 4 is launch-bound, and the physics
-(five MJX steps a tick, each with a Newton solve of the wheel-floor contacts) is most of
-it. This script measures, for each candidate setting of
+Issue 28 (goal 2): the physics (five MJX steps a tick, each with a Newton solve of the
+wheel-floor contacts) is most of the device work of one training tick of bench section 4
+(results/gpu_h200/iteration_profile_1a93ed2/). This script measures, for each candidate setting of
 :class:`hybrid_lmc_jax.robot.SimOptions` (solver, iterations, line search, integrator,
 disabled features, timestep; ``CANDIDATES``):
 

@@ -268,12 +268,14 @@ def test_newcomer_targets_pass_miss_and_not_measured():
                for i in ("28.5a", "28.5b", "28.5c"))
 
 
-def _profile(path, card, date, kernels, busy, plant=None):
-    params = {"configs": {"sac": {"num_envs": 512}}}
+def _profile(path, card, date, kernels, busy, plant=None, sim=(4, 8), xla=None):
+    params = {"configs": {"sac": {"num_envs": 512, "solver_iterations": sim[0],
+                                  "ls_iterations": sim[1]}}}
     if plant:
         params["plant"] = plant
     return {"path": path, "doc": {
-        "environment": {"card": card, "git_commit": "c0ffee1", "date": date},
+        "environment": {"card": card, "git_commit": "c0ffee1", "date": date,
+                        "trainer_xla_options": xla or "XLA defaults (defaults)"},
         "params": params, "results": {"sac": [
             {"piece": "env step", "kernels_per_update": 1.0, "busy_us_per_update": 1.0},
             {"piece": "iteration", "kernels_per_update": kernels,
@@ -303,6 +305,20 @@ def test_iteration_target_needs_a_before_and_an_after_on_one_card_and_plant():
     assert t["pass"] is None and "no after" in t["note"]
     assert "experiments/iteration_profile.py" in t["note"] and t["source"].endswith(
         "commit c0ffee1, 2026-12-22)")  # the latest profile
+    lean = _profile("experiments/results/f/iteration_profile.json", "H100",
+                    "2026-12-23T01:00:00", 2800.0, 4000.0, "satyrr", sim=(2, 2))
+    cmdbuf = _profile("experiments/results/g/iteration_profile.json", "H100",
+                      "2026-12-24T01:00:00", 3100.0, 4600.0, "satyrr",
+                      xla="--xla_gpu_enable_command_buffer=WHILE (HLMC_XLA_OPTIONS)")
+    t = _rows({}, {"iteration_profile": [cmdbuf, before, lean]})["28.2"]
+    assert t["pass"] is False and t["value"] == pytest.approx(2800.0 / 4100.0)  # the worse
+    assert "after experiments/results/f/" in t["source"]  # the best after, not the latest
+    assert t["note"].endswith("before solver 4 / line search 8, XLA defaults; after solver "
+                              "2 / line search 2, XLA defaults (the best of 2 later "
+                              "profiles)")
+    t = _rows({}, {"iteration_profile": [before, cmdbuf]})["28.2"]
+    assert "after solver 4 / line search 8, XLA --xla_gpu_enable_command_buffer=WHILE " \
+        "(the best of 1 later profile)" in t["note"]
     for files in (None, {"iteration_profile": []}):
         t = _rows({}, files)["28.2"]
         assert t["pass"] is None and "experiments/iteration_profile.py" in t["note"]

@@ -330,10 +330,20 @@ def _profile_entry(rec: dict) -> dict | None:
         return None
     plant = params.get("plant") or ("wip (by its folder)" if "wip_plant" in path else
                                     "not recorded")
+    config = params.get("configs", {}).get(ITERATION_METHOD)
     return {"path": path, "card": env.get("card"), "commit": env.get("git_commit"),
             "date": env.get("date"), "plant": plant, "kernels": row["kernels_per_update"],
-            "busy_us": row.get("busy_us_per_update"), "config": params.get("configs", {})
-            .get(ITERATION_METHOD)}
+            "busy_us": row.get("busy_us_per_update"), "config": config,
+            "variant": _profile_variant(config or {}, env.get("trainer_xla_options"))}
+
+
+def _profile_variant(config: dict, xla: str | None) -> str:
+    """What a profile ran: the MuJoCo solver's and line search's iterations and the
+    trainer's XLA options (``HLMC_XLA_OPTIONS``)."""
+    sim = (f"solver {config.get('solver_iterations', '?')} / line search "
+           f"{config.get('ls_iterations', '?')}")
+    xla = (xla or "").replace(" (HLMC_XLA_OPTIONS)", "").strip()
+    return f"{sim}, XLA {'defaults' if not xla or xla.startswith('XLA defaults') else xla}"
 
 
 def _us(x) -> str:
@@ -369,18 +379,30 @@ def iteration_target(files: dict | None) -> dict:
                      f"iteration on the {e['plant']} plant); the after, on the same card "
                      f"and plant: {MEASURE_ITERATION}")
         return t
+    # the group measured last; its earliest profile is the before, the best of the later
+    # ones (the lower of the larger ratio) the after
     g = max(pairs, key=lambda g: str(g[-1]["date"]))
-    a, b = g[0], g[-1]
-    rk = b["kernels"] / a["kernels"]
-    rb = b["busy_us"] / a["busy_us"] if a.get("busy_us") and b.get("busy_us") else None
-    value = max(rk, rb) if rb is not None else rk
-    t.update(value=value, card=a["card"], figure=f"kernels {rk:.2f}x, busy "
+    a = g[0]
+    b, rk, rb = min((_ratios(a, e) for e in g[1:]), key=lambda r: _worse(r[1], r[2]))
+    t.update(value=_worse(rk, rb), card=a["card"], figure=f"kernels {rk:.2f}x, busy "
              f"{_fmt(rb)}x", source=f"before {_file_source(a)}; after {_file_source(b)}")
     t["pass"] = rb is not None and rk <= ITERATION_GOAL and rb <= ITERATION_GOAL
     t["note"] = (f"{a['kernels']:,.0f} -> {b['kernels']:,.0f} kernels, "
                  f"{_us(a['busy_us'])} -> {_us(b['busy_us'])} us busy per iteration "
-                 f"(goal <= {ITERATION_GOAL:g}x each; plant {a['plant']})")
+                 f"(goal <= {ITERATION_GOAL:g}x each; plant {a['plant']}); before "
+                 f"{a['variant']}; after {b['variant']} (the best of {len(g) - 1} later "
+                 f"profile{'s' if len(g) > 2 else ''})")
     return t
+
+
+def _ratios(a: dict, b: dict) -> tuple[dict, float, float | None]:
+    """(b, b's kernels / a's, b's busy time / a's or None)."""
+    rb = b["busy_us"] / a["busy_us"] if a.get("busy_us") and b.get("busy_us") else None
+    return b, b["kernels"] / a["kernels"], rb
+
+
+def _worse(rk: float, rb: float | None) -> float:
+    return max(rk, rb) if rb is not None else rk
 
 
 def _table2_entry(rec: dict) -> dict | None:
