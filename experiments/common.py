@@ -37,7 +37,7 @@ from hybrid_lmc_jax.evaluation.metrics import finalize  # noqa: E402
 from hybrid_lmc_jax.evaluation.rollout import lqr_policy, make_rollout  # noqa: E402
 from hybrid_lmc_jax.fileio import atomic_write_text  # noqa: E402
 from hybrid_lmc_jax.provenance import git_state  # noqa: E402
-from hybrid_lmc_jax.robot import ParamBatch, get_case  # noqa: E402
+from hybrid_lmc_jax.robot import ParamBatch, SimOptions, get_case  # noqa: E402
 from hybrid_lmc_jax.robot.params import as_batch  # noqa: E402
 from hybrid_lmc_jax.training import loop  # noqa: E402
 from hybrid_lmc_jax.training.logs import read_jsonl  # noqa: E402
@@ -55,6 +55,9 @@ class Size(NamedTuple):
     trials: int  # evaluation trials per cell (the paper: 5)
     episode_time: float
     overrides: dict
+    # SimOptions fields given on the command line (--solver-iterations, --ls-iterations),
+    # as (name, value) pairs; () = MuJoCo's options as docs/design.md gives them
+    sim: tuple = ()
 
 
 def size(quick: bool, seeds: int | None = None, steps: int | None = None,
@@ -119,6 +122,13 @@ def parse_args(description: str, argv=None, extra=(), trains: bool = False
         p.add_argument("--eval-in-chunk", action="store_true",
                        help="the trainings' evaluations stepped inside their chunks "
                             "(TrainConfig.eval_in_chunk; the same evaluations)")
+        p.add_argument("--solver-iterations", type=_positive, default=None, metavar="N",
+                       help="MuJoCo's constraint solver iterations in every env of the "
+                            "script, trained and evaluated (SimOptions.iterations; "
+                            "default 4)")
+        p.add_argument("--ls-iterations", type=_positive, default=None, metavar="N",
+                       help="MuJoCo's line-search iterations likewise "
+                            "(SimOptions.ls_iterations; default 8)")
     return p.parse_args(argv)
 
 
@@ -127,7 +137,14 @@ def size_of(a: argparse.Namespace) -> Size:
     sz = size(a.quick, a.seeds, a.steps, a.trials)
     if getattr(a, "eval_in_chunk", False):
         sz = sz._replace(overrides={**sz.overrides, "eval_in_chunk": True})
-    return sz
+    sim = (("iterations", getattr(a, "solver_iterations", None)),
+           ("ls_iterations", getattr(a, "ls_iterations", None)))
+    return sz._replace(sim=tuple((k, v) for k, v in sim if v is not None))
+
+
+def sim_note(sz: Size) -> str:
+    """The physics ``sz`` changes from MuJoCo's default options ("" when none)."""
+    return ", ".join(f"SimOptions.{k}={v}" for k, v in sz.sim)
 
 
 def train_config(method: str, tasks: tuple[str, ...], sz: Size, obs_mask: str = "full",
@@ -137,6 +154,8 @@ def train_config(method: str, tasks: tuple[str, ...], sz: Size, obs_mask: str = 
     env = dict(task=tasks[0], tasks=tasks if len(tasks) > 1 else (),
                episode_time=sz.episode_time, obs_mask=obs_masks[0] if obs_masks else obs_mask,
                obs_masks=obs_masks)
+    if sz.sim:
+        env["sim"] = SimOptions(**dict(sz.sim))
     return build_config("fast", method, env=env, total_steps=sz.steps, members=members,
                         checkpoint_every=10**6, **sz.overrides)
 
@@ -369,6 +388,8 @@ def header(title: str, sz: Size, quick: bool, wall_s: float, train_s: float = 0.
             + f"evaluation trials: {sz.trials}; episode: {sz.episode_time:g} s\n"
             + ("- the trainings' evaluations stepped inside their chunks (eval_in_chunk)\n"
                if sz.overrides.get("eval_in_chunk") else "")
+            + (f"- physics: {sim_note(sz)} (not MuJoCo's default options)\n"
+               if sz.sim else "")
             + (f"- wall-clock: {wall_s:.0f} s in this invocation (training, compilation and "
                f"evaluation); the trainings' chunks took {train_s:.0f} s over all "
                f"invocations (their metrics.jsonl)\n" if trains else

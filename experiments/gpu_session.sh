@@ -37,7 +37,11 @@
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
 #     table2 --eval-in-chunk --export-hybrid /tmp/res/best_hybrid.npz
 # (--compile-next, the next group compiled while one trains, is on by default on a GPU since
-# ce9d9cf; the same command with --no-compile-next is its before on the same card)
+# ce9d9cf; the same command with --no-compile-next is its before on the same card). On the
+# lean physics (device work 0.70 x, results/gpu_h200/iteration_profile_1a93ed2/), the table
+# against the default's cells and the time it would give goal 3 if adopted:
+#   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
+#     exp table2_benchmark:lean --eval-in-chunk --solver-iterations 2 --ls-iterations 2
 # Eq. (3)'s fusion at another sigma_H^2 in training (outside the paper: results/
 # execution_rules.md found the members' mean at 0.63 x the LQR, the fused rule at 0.76 x),
 # 5 seeds x 1M env steps on Task 2 case 1 beside the full-size candidates:

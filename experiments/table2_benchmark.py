@@ -460,6 +460,7 @@ def main(argv=None) -> int:
          "train_s": train_s, "groups_here": list(groups),
          "groups_resumed": resumed, "evaluations_loaded": loaded,
          "compile_next": compile_next, "plant": C.EnvConfig().plant,
+         "sim_options": dict(sz.sim),
          "seeds": sz.seeds, "steps": sz.steps, "trials": sz.trials, "quick": a.quick,
          "measured": C.provenance()},
         indent=1) + "\n")

@@ -170,6 +170,27 @@ def test_trials_seeds_and_steps_options_reach_the_size_and_reject_non_positive(c
         assert bad[0] in err and ("must be >= 1" in err or "whole number" in err)
 
 
+def test_solver_options_reach_every_env_of_a_training_script_and_its_header(capsys):
+    import common as C
+
+    sz = C.size_of(C.parse_args("t", ["--quick", "--solver-iterations", "2",
+                                      "--ls-iterations", "3"], trains=True))
+    assert sz.sim == (("iterations", 2), ("ls_iterations", 3))
+    sim = C.train_config("sac", C.TASKS, sz).env.sim  # the trained and evaluated env
+    assert (sim.iterations, sim.ls_iterations, sim.solver) == (2, 3, "Newton")
+    assert "- physics: SimOptions.iterations=2, SimOptions.ls_iterations=3" in C.header(
+        "t", sz, True, 1.0, 1.0)
+    plain = C.size_of(C.parse_args("t", ["--quick", "--ls-iterations", "2"], trains=True))
+    assert plain.sim == (("ls_iterations", 2),)
+    assert C.train_config("sac", C.TASKS, plain).env.sim.iterations == 4  # the default kept
+    default = C.size_of(C.parse_args("t", ["--quick"], trains=True))
+    assert default.sim == () and "physics:" not in C.header("t", default, True, 1.0, 1.0)
+    assert C.train_config("sac", C.TASKS, default).env.sim == C.EnvConfig().sim
+    with pytest.raises(SystemExit) as e:
+        C.parse_args("t", ["--solver-iterations", "0"], trains=True)
+    assert e.value.code == 2 and "--solver-iterations" in capsys.readouterr().err
+
+
 def test_iteration_profile_bad_methods_exit_2(capsys, tmp_path):
     import iteration_profile as P
 

@@ -325,10 +325,11 @@ def test_iteration_target_needs_a_before_and_an_after_on_one_card_and_plant():
 
 
 def _table2(path, wall, card="NVIDIA H100 80GB HBM3", groups=None, train_s=None, seeds=5,
-            steps=1_000_000, date="2026-12-12 18:14 UTC", resumed=None, loaded=None):
+            steps=1_000_000, date="2026-12-12 18:14 UTC", resumed=None, loaded=None,
+            sim=None):
     doc = {"wall_s": wall, "train_s": train_s, "groups_here": groups, "seeds": seeds,
            "steps": steps, "quick": False, "groups_resumed": resumed,
-           "evaluations_loaded": loaded}
+           "evaluations_loaded": loaded, "sim_options": sim}
     return {"path": path, "doc": doc, "header": {"card": card, "device_count": 1,
                                                  "commit": "d85b958", "date": date}}
 
@@ -354,6 +355,12 @@ def test_table2_target_one_command_on_one_h100():
                     date="2026-12-30 10:00 UTC")
     assert _rows({}, {"table2": [newer, _table2(p, 900.0)]})["28.3"]["figure"] == "590 s"
     assert _rows({}, None)["28.3"]["pass"] is None
+    lean = _rows({}, {"table2": [_table2(p, 450.0, sim={"iterations": 2, "ls_iterations": 8})]})
+    assert lean["28.3"]["pass"] is None and lean["28.3"]["figure"] == "450 s"
+    assert lean["28.3"]["note"].endswith("on other physics than the default "
+                                         "(SimOptions.iterations=2)")  # 8 is the default
+    same = _rows({}, {"table2": [_table2(p, 450.0, sim={"ls_iterations": 8})]})["28.3"]
+    assert same["pass"] is True  # options that equal the defaults are the default physics
 
 
 def test_table2_target_is_not_one_command_when_it_resumed_earlier_trainings():

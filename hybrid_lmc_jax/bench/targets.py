@@ -417,7 +417,17 @@ def _table2_entry(rec: dict) -> dict | None:
             "groups_here": doc.get("groups_here"), "seeds": doc.get("seeds"),
             "groups_resumed": doc.get("groups_resumed") or [],
             "loaded": doc.get("evaluations_loaded") or [],
-            "steps": doc.get("steps")}
+            "steps": doc.get("steps"), "physics": _nondefault_physics(doc.get("sim_options"))}
+
+
+def _nondefault_physics(sim: dict | None) -> str:
+    """The MuJoCo options a Table II ran with that differ from today's defaults ("" for
+    none, and for the files from before table2_benchmark recorded them)."""
+    from hybrid_lmc_jax.robot import SimOptions  # the model's modules only when asked
+
+    default = SimOptions()
+    return ", ".join(f"SimOptions.{k}={v}" for k, v in sorted((sim or {}).items())
+                     if getattr(default, k, None) != v)
 
 
 def _table2_split(groups, resumed, wall: float, loaded=()) -> str:
@@ -453,6 +463,9 @@ def table2_target(files: dict | None) -> dict:
                    and not e["loaded"])
     one_h100 = bool(card) and "H100" in card and e.get("device_count") in (1, None)
     where = "" if one_h100 else f"; measured on {e.get('device_count')} x {card}, not one H100"
+    if e["physics"]:  # a Table II on other physics than the default's is no figure for it
+        one_h100 = False
+        where += f"; on other physics than the default ({e['physics']})"
     if one_command:
         t.update(value=wall, figure=f"{wall:.0f} s")
         t["pass"] = (wall <= TABLE2_GOAL_S) if one_h100 else None
