@@ -93,7 +93,8 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
     eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
 
     def init_fn():
-        return jax.vmap(tr.init)(keys, lo, hi, task_id, lqr_on, mask_id, eval_keys)
+        return over_runs(tr.init, len(runs))(keys, lo, hi, task_id, lqr_on, mask_id,
+                                             eval_keys)
 
     sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs,
                               members, layout)
@@ -101,25 +102,44 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
     # chunk and keep donate their TrainState: its buffers become the result's, so a
     # training holds one state (not the old and the new) and the replay buffer is
     # updated in place; the caller must not use the state it passed in
-    chunk = jax.jit(jax.vmap(tr.chunk), in_shardings=(sharding,),
+    chunk = jax.jit(over_runs(tr.chunk, len(runs)), in_shardings=(sharding,),
                     out_shardings=(sharding, None), donate_argnums=0, compiler_options=opts)
     ev = tr.evaluate  # already over the runs
     evaluate = jax.jit(lambda ts: ev(raw_actor(ts), ts.phys_lo, ts.phys_hi,
                                      ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
                        in_shardings=(sharding,), compiler_options=opts)
-    keep = jax.jit(jax.vmap(keep_best), in_shardings=(sharding, None), out_shardings=sharding,
+    keep = jax.jit(over_runs(keep_best, len(runs)), in_shardings=(sharding, None),
+                   out_shardings=sharding,
                    donate_argnums=0, compiler_options=opts)
     ev_many = _over_actors(ev)  # over the kept actors
     evaluate_many = jax.jit(lambda ts, actors: ev_many(
         actors, ts.phys_lo, ts.phys_hi, ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
         in_shardings=(sharding, None), compiler_options=opts)
-    keep_snapshot = jax.jit(jax.vmap(keep_best_of), in_shardings=(sharding, None, None, None),
+    keep_snapshot = jax.jit(over_runs(keep_best_of, len(runs)),
+                            in_shardings=(sharding, None, None, None),
                             out_shardings=sharding, donate_argnums=0, compiler_options=opts)
     finish = None if tr.finish_evals is None else jax.jit(
-        jax.vmap(tr.finish_evals), in_shardings=(sharding,), out_shardings=(sharding, None),
+        over_runs(tr.finish_evals, len(runs)), in_shardings=(sharding,),
+        out_shardings=(sharding, None),
         donate_argnums=0, compiler_options=opts)
     return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout, keep,
                    evaluate_many, keep_snapshot, finish)
+
+
+def over_runs(fn, n_runs: int):
+    """``jax.vmap(fn)`` over the runs' leading axis; for one run, ``fn`` of that run with
+    the axis taken off and put back, the same computation without a batching pass over
+    it: the trace of a one-run chunk (a training's default) takes about 60 % of the
+    vmapped one's (docs/design.md, "Tracing")."""
+    if n_runs != 1:
+        return jax.vmap(fn)
+
+    @functools.wraps(fn)
+    def one(*args):
+        out = fn(*jax.tree_util.tree_map(lambda x: x[0], args))
+        return jax.tree_util.tree_map(lambda x: x[None], out)
+
+    return one
 
 
 def _over_actors(ev):
