@@ -61,6 +61,14 @@
 #     solver_iterations=2,ls_iterations=2
 #   DEADLINE=540 bash experiments/gpu_session.sh exp compile_options --variants \
 #     default,autotune0,no_triton_gemm,concurrent
+# Goal 1's next candidates (cuBLAS for the GEMMs was slower, results/gpu_h200/
+# update_profile_1a93ed2/): cuBLASLt, and the GEMMs autotuned less; each its own
+# invocation (HLMC_XLA_OPTIONS reaches every stage of one), the default in the first:
+#   DEADLINE=40 bash experiments/gpu_session.sh exp update_profile:default; \
+#   HLMC_XLA_OPTIONS=--xla_gpu_enable_cublaslt=true DEADLINE=40 bash \
+#     experiments/gpu_session.sh exp update_profile:cublaslt; \
+#   HLMC_XLA_OPTIONS=--xla_gpu_autotune_level=0 DEADLINE=40 bash \
+#     experiments/gpu_session.sh exp update_profile:autotune0
 set -o pipefail
 # a later job on the same host, while its /tmp lasts, keeps the wheels, the
 # training work dirs (a stopped table resumes its checkpoints) and the compilation cache
