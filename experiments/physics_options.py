@@ -12,7 +12,8 @@ disabled features, timestep; ``CANDIDATES``):
     trials in every cell) on Tasks 1-3 x cases 1-3: position, velocity and pitch RMSE,
     each cell's difference from the default's in %; ``--policy random`` adds a uniform
     random action in [-1, 1] each tick (the same draws for every candidate), a
-    training's early exploration;
+    training's early exploration; ``--policy pretrained`` runs the shipped pretrained
+    Hybrid LMC policy instead of the LQR alone (a learned residual in the loop);
   - MJX against MuJoCo's C engine in float64 (tests/test_robot.py's comparison: 0.6 s of
     fixed open-loop controls from a 0.02 rad lean; a subprocess with x64 on): the largest
     |qpos| difference from C with the same options (does MJX still reproduce C there?)
@@ -29,6 +30,7 @@ trial falls that did not; the default changes only for one within 0.5 % (issue 2
     python experiments/physics_options.py --candidates default,iterations_1
     python experiments/physics_options.py --quick           # a smoke run: not a result
     python experiments/physics_options.py --policy random --candidates default,ls_iterations_2
+    python experiments/physics_options.py --policy pretrained --candidates default,iterations_2_ls_2
 
 Writes experiments/results/physics_options.{md,json} (``--quick``: physics_options_quick).
 Runs unchanged on a GPU (the cost columns are then that card's).
@@ -97,15 +99,19 @@ def random_policy(params, obs, tau_lqr, key):
 def lqr_cells(sim: SimOptions, trials: int, n_steps: int | None,
               policy: str = "lqr") -> dict:
     """{"task/case": {position, velocity, pitch, fell}} of the LQR on this plant (with
-    ``policy`` "random", plus :func:`random_policy`'s actions)."""
+    ``policy`` "random", plus :func:`random_policy`'s actions; "pretrained": the shipped
+    Hybrid LMC policy, ``hlmc eval --policy``'s, on this physics)."""
     import numpy as np
 
     from hybrid_lmc_jax.envs import EnvConfig
     from hybrid_lmc_jax.evaluation.evaluate import evaluate_tasks, lqr_setup
     from hybrid_lmc_jax.robot import get_case
 
-    cfg, apply, params = lqr_setup(EnvConfig(sim=sim))
-    apply = random_policy if policy == "random" else apply
+    if policy == "pretrained":
+        cfg, apply, params = pretrained_setup(sim)
+    else:
+        cfg, apply, params = lqr_setup(EnvConfig(sim=sim))
+        apply = random_policy if policy == "random" else apply
     cases = [get_case(c, sim.plant) for c in CASES]
     res = evaluate_tasks(cfg, apply, params, TASKS, cases, trials=trials, seed=0,
                          n_steps=n_steps)
@@ -116,6 +122,21 @@ def lqr_cells(sim: SimOptions, trials: int, n_steps: int | None,
             out[f"{t}/{c}"] = {m: float(np.mean(rmse[j, :, k])) for k, m in enumerate(METRICS)}
             out[f"{t}/{c}"]["fell"] = float(np.mean(fell[j]))
     return out
+
+
+def pretrained_setup(sim: SimOptions):
+    """(env config, apply, params) of the shipped pretrained Hybrid LMC on ``sim``'s
+    physics (its own task and episode otherwise; it was trained on SimOptions())."""
+    from hybrid_lmc_jax.deploy import pretrained_path
+    from hybrid_lmc_jax.evaluation.evaluate import exported_setup
+    from hybrid_lmc_jax.export import load_policy
+
+    lp = load_policy(pretrained_path())
+    if lp.env_config.plant != sim.plant:
+        raise SystemExit(f"physics_options: the pretrained policy is on the "
+                         f"{lp.env_config.plant} plant, not {sim.plant}")
+    cfg, apply, params, _ = exported_setup(lp, sim=sim)
+    return cfg, apply, params
 
 
 def differences(cells: dict, base: dict) -> dict:
@@ -309,7 +330,10 @@ def report(doc: dict) -> str:
              f"{', cost only' if p.get('cost_only') else ''}; "
              f"LQR on Tasks 1-3 x cases 1-3"
              + (", plus uniform random actions in [-1, 1] a tick (--policy random)"
-                if p.get("policy") == "random" else "") +
+                if p.get("policy") == "random" else "")
+             + (" replaced by the shipped pretrained Hybrid LMC policy (--policy "
+                "pretrained; the LQR columns below are its)"
+                if p.get("policy") == "pretrained" else "") +
              f", {p['trials']} trials each (seed 0), "
              f"{p['steps'] or 'whole'} ticks; cost: one vmapped env.step (a 10 ms tick) at "
              f"{', '.join(map(str, p['envs']))} envs, median of {p['reps']} calls taken in "
@@ -360,10 +384,12 @@ def parse(argv):
                    help="timed calls of each program, in turn (default 15)")
     p.add_argument("--engine-seconds", type=float, default=None,
                    help="MJX vs C rollout length (0.6 s as tests/test_robot.py)")
-    p.add_argument("--policy", choices=("lqr", "random"), default="lqr",
+    p.add_argument("--policy", choices=("lqr", "random", "pretrained"), default="lqr",
                    help="the fidelity rollouts' actions: lqr (zero, the LQR alone, as hlmc "
-                        "eval --method lqr) or random (uniform in [-1, 1] a tick on top of "
-                        "it; writes physics_options_random.*)")
+                        "eval --method lqr), random (uniform in [-1, 1] a tick on top of "
+                        "it; writes physics_options_random.*) or pretrained (the shipped "
+                        "Hybrid LMC policy, a learned residual in the loop; writes "
+                        "physics_options_pretrained.*)")
     p.add_argument("--cost-only", action="store_true",
                    help="only the env.step cost (HLO and timings): no LQR rollouts, no "
                         "engine check; writes physics_options_cost.*")
@@ -391,7 +417,7 @@ def main(argv=None) -> int:
     env = environment_record(device_info(), None)  # the commit as the run starts
     engine = {} if a.cost_only else engine_in_x64(a.candidates, a.engine_seconds)
     rows, name = [], ("physics_options_quick" if a.quick else "physics_options") + (
-        "_random" if a.policy == "random" else "") + ("_cost" if a.cost_only else "")
+        f"_{a.policy}" if a.policy != "lqr" else "") + ("_cost" if a.cost_only else "")
     doc = {"command": "python experiments/physics_options.py " + " ".join(argv),
            "host": platform.node() or "unknown", "cpus": os.cpu_count(),
            "load_at_start": os.getloadavg()[0], "environment": env, "name": name,

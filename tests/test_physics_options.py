@@ -35,6 +35,14 @@ def test_every_candidate_is_a_valid_sim_option():
         assert isinstance(PO.sim_of(name), SimOptions)
 
 
+def test_pretrained_policy_runs_on_the_candidates_physics():
+    cfg, apply, params = PO.pretrained_setup(PO.sim_of("iterations_2_ls_2"))
+    assert (cfg.sim.iterations, cfg.sim.ls_iterations) == (2, 2)
+    assert cfg.sim == SimOptions(iterations=2, ls_iterations=2) and callable(apply)
+    with pytest.raises(SystemExit, match="pretrained policy is on the satyrr plant, not wip"):
+        PO.pretrained_setup(SimOptions(plant="wip"))
+
+
 @pytest.mark.slow
 def test_quick_run_writes_a_row_per_candidate(tmp_path):
     names = ["default", "iterations_1"]
