@@ -361,6 +361,10 @@ def test_table2_target_one_command_on_one_h100():
                                          "(SimOptions.iterations=2)")  # 8 is the default
     same = _rows({}, {"table2": [_table2(p, 450.0, sim={"ls_iterations": 8})]})["28.3"]
     assert same["pass"] is True  # options that equal the defaults are the default physics
+    later_lean = _table2("experiments/results/z/table2_benchmark.json", 400.0,
+                         date="2026-12-31 10:00 UTC", sim={"iterations": 2})
+    both = _rows({}, {"table2": [later_lean, _table2(p, 580.0)]})["28.3"]
+    assert both["pass"] is True and both["figure"] == "580 s"  # the default's, not the later
 
 
 def test_table2_target_is_not_one_command_when_it_resumed_earlier_trainings():

@@ -455,7 +455,9 @@ def table2_target(files: dict | None) -> dict:
         t["note"] = (f"not measured: no full-size Table II ({len(entries)} reduced); "
                      f"{MEASURE_TABLE2} on one H100")
         return t
-    e = max(full, key=lambda e: str(e["date"]))
+    # the latest on the default physics, else the latest (a table on other physics is
+    # no figure for the goal, and beside one on the default it is not the row's)
+    e = max([e for e in full if not e["physics"]] or full, key=lambda e: str(e["date"]))
     card, wall = e["card"], e["wall_s"]
     t.update(source=_file_source(e) + f", plant {e['plant']}", card=card)
     groups, resumed = e["groups_here"], e["groups_resumed"]
