@@ -131,6 +131,8 @@ def pretrained_setup(sim: SimOptions):
     from hybrid_lmc_jax.evaluation.evaluate import exported_setup
     from hybrid_lmc_jax.export import load_policy
 
+    if not os.path.exists(pretrained_path()):
+        raise SystemExit(f"physics_options: no pretrained policy at {pretrained_path()}")
     lp = load_policy(pretrained_path())
     if lp.env_config.plant != sim.plant:
         raise SystemExit(f"physics_options: the pretrained policy is on the "
