@@ -32,8 +32,10 @@
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
 # The open GPU work, in order (each command below): on one H100, (1) Table II and (2) the
 # same on the lean physics; on either card, (3) bench section 4 on the lean physics, (4)
-# goal 1's update profiles, (5) compile_options on this plant. A first call that may get
-# either card can branch: if nvidia-smi -L | grep -q H100; then (1); else (3); fi.
+# goal 1's update profiles, (5) compile_options on this plant, (6) the iteration profile
+# again (a one-run program has had no vmap over runs since 7375878:
+# exp iteration_profile --pieces iteration). A first call that may get either card can
+# branch: if nvidia-smi -L | grep -q H100; then (1); else (3); fi.
 # Issue 28's goal 3 on the card it names, one H100: Table II in one
 # command with nothing to resume and no compilation cache
 # (a host keeps /tmp between calls, so the command empties them first; one H200 at 627cf6a:
