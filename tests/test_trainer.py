@@ -59,13 +59,13 @@ def test_two_scanned_iterations_equal_a_python_loop():
 def test_a_one_run_program_computes_what_the_vmap_over_runs_does():
     """A one-run program calls the trainer on the run itself (program.over_runs), not
     through a vmap of batch 1: the same init and chunk, to float rounding."""
-    from hybrid_lmc_jax.training.program import build_program, over_runs
+    from hybrid_lmc_jax.training.program import build_program, init_args, over_runs
 
     cfg = dataclasses.replace(TINY, iters_per_chunk=2)
     prog = build_program(cfg, loop.make_runs(cfg))
     tr = prog.trainer
     ts = prog.init()
-    vmapped_init = jax.jit(lambda: jax.vmap(tr.init)(*_init_args(prog.runs)))()
+    vmapped_init = jax.jit(lambda: jax.vmap(tr.init)(*init_args(cfg, prog.runs)))()
     for a, b in zip(_leaves(ts), _leaves(vmapped_init), strict=True):
         np.testing.assert_array_equal(a, b)
     ref, ref_m = jax.jit(jax.vmap(tr.chunk))(jax.tree_util.tree_map(jnp.copy, ts))
@@ -76,17 +76,6 @@ def test_a_one_run_program_computes_what_the_vmap_over_runs_does():
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4)
     two = over_runs(lambda x, y: (x + y, x * y), 2)(jnp.ones(2), jnp.arange(2.0))
     np.testing.assert_array_equal(two[1], [0.0, 1.0])  # more runs: the vmap itself
-
-
-def _init_args(runs):
-    """The arguments program.build_program gives the trainer's init, for ``runs``."""
-    from hybrid_lmc_jax.training.runs import run_arrays
-
-    task_id, lqr_on, mask_id = run_arrays(TINY, list(runs))
-    return (jnp.stack([jax.random.PRNGKey(r.seed) for r in runs]),
-            jnp.asarray([r.phys_lo for r in runs], jnp.float32),
-            jnp.asarray([r.phys_hi for r in runs], jnp.float32), task_id, lqr_on, mask_id,
-            jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs]))
 
 
 def test_resume_gives_the_same_final_parameters(tmp_path):

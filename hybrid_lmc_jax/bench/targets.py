@@ -465,12 +465,12 @@ def table2_target(files: dict | None) -> dict:
                    and not e["loaded"])
     one_h100 = bool(card) and "H100" in card and e.get("device_count") in (1, None)
     where = "" if one_h100 else f"; measured on {e.get('device_count')} x {card}, not one H100"
-    if e["physics"]:  # a Table II on other physics than the default's is no figure for it
-        one_h100 = False
+    if e["physics"]:
         where += f"; on other physics than the default ({e['physics']})"
+    counts = one_h100 and not e["physics"]  # a PASS or MISS only for the goal's own run
     if one_command:
         t.update(value=wall, figure=f"{wall:.0f} s")
-        t["pass"] = (wall <= TABLE2_GOAL_S) if one_h100 else None
+        t["pass"] = (wall <= TABLE2_GOAL_S) if counts else None
         t["note"] = (f"{wall:.0f} s in one invocation ({'under' if wall <= TABLE2_GOAL_S else 'over'}"
                      f" by {abs(TABLE2_GOAL_S - wall):.0f} s){where}")
         return t
@@ -478,7 +478,7 @@ def table2_target(files: dict | None) -> dict:
     split = _table2_split(groups or TABLE2_GROUPS, resumed, wall, e["loaded"])
     if train_s is not None and train_s > TABLE2_GOAL_S:
         t.update(value=train_s, figure=f">= {train_s:.0f} s")
-        t["pass"] = False if one_h100 else None
+        t["pass"] = False if counts else None
         t["note"] = (f"the trainings' chunks alone took {train_s:.0f} s summed over its groups "
                      f"(> {TABLE2_GOAL_S:.0f} s before compilation and evaluation); {split}"
                      f"{where}")

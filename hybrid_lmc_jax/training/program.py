@@ -86,15 +86,11 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
     layout = layout_of(n_dev, len(runs), cfg.num_envs, members, layout)
     tr = make_train(cfg, minibatch_sharding(layout, n_dev, cfg.batch_size),
                     lanes_apart=layout in ("envs", "members"))
-    keys = jnp.stack([jax.random.PRNGKey(r.seed) for r in runs])
-    lo = jnp.asarray([r.phys_lo for r in runs], jnp.float32)
-    hi = jnp.asarray([r.phys_hi for r in runs], jnp.float32)
-    task_id, lqr_on, mask_id = run_arrays(cfg, list(runs))
-    eval_keys = jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs])
+    args = init_args(cfg, runs)
+    eval_keys = args[-1]
 
     def init_fn():
-        return over_runs(tr.init, len(runs))(keys, lo, hi, task_id, lqr_on, mask_id,
-                                             eval_keys)
+        return over_runs(tr.init, len(runs))(*args)
 
     sharding = state_sharding(jax.eval_shape(init_fn), n_dev, len(runs), cfg.num_envs,
                               members, layout)
@@ -109,8 +105,7 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
                                      ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
                        in_shardings=(sharding,), compiler_options=opts)
     keep = jax.jit(over_runs(keep_best, len(runs)), in_shardings=(sharding, None),
-                   out_shardings=sharding,
-                   donate_argnums=0, compiler_options=opts)
+                   out_shardings=sharding, donate_argnums=0, compiler_options=opts)
     ev_many = _over_actors(ev)  # over the kept actors
     evaluate_many = jax.jit(lambda ts, actors: ev_many(
         actors, ts.phys_lo, ts.phys_hi, ts.task_id, ts.lqr_on, ts.mask_id, eval_keys),
@@ -120,10 +115,19 @@ def _build_program(cfg: TrainConfig, runs: tuple[Run, ...], n_dev: int = 1,
                             out_shardings=sharding, donate_argnums=0, compiler_options=opts)
     finish = None if tr.finish_evals is None else jax.jit(
         over_runs(tr.finish_evals, len(runs)), in_shardings=(sharding,),
-        out_shardings=(sharding, None),
-        donate_argnums=0, compiler_options=opts)
+        out_shardings=(sharding, None), donate_argnums=0, compiler_options=opts)
     return Program(tr, list(runs), init, chunk, evaluate, n_dev, sharding, layout, keep,
                    evaluate_many, keep_snapshot, finish)
+
+
+def init_args(cfg: TrainConfig, runs) -> tuple:
+    """The trainer's init arguments for ``runs``, stacked over them: the seeds' keys, the
+    physical ranges, the task, LQR and mask ids, and the evaluation keys (the last)."""
+    task_id, lqr_on, mask_id = run_arrays(cfg, list(runs))
+    return (jnp.stack([jax.random.PRNGKey(r.seed) for r in runs]),
+            jnp.asarray([r.phys_lo for r in runs], jnp.float32),
+            jnp.asarray([r.phys_hi for r in runs], jnp.float32), task_id, lqr_on, mask_id,
+            jnp.stack([jax.random.PRNGKey(10_000 + r.seed) for r in runs]))
 
 
 def over_runs(fn, n_runs: int):
