@@ -41,7 +41,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -321,11 +320,8 @@ def report(doc: dict) -> str:
     base = rows[0].get("cells", {})
     lines = ["# Cheaper MJX physics that keeps the plant (SimOptions candidates)\n",
              f"- command: `{doc['command']}`",
-             f"- device: {env['card']} ({env['platform']}), host {doc['host']}, "
-             f"{doc['cpus']} CPUs (1-min load average {doc['load_at_start']:.1f} at the "
-             f"start, {doc.get('load_at_timing', float('nan')):.1f} / "
-             f"{doc.get('load_after_timing', float('nan')):.1f} before / after the "
-             f"timings); commit {env['git_commit'][:7]}"
+             f"- device: {env['card']} ({env['platform']}), {doc['cpus']} CPUs; commit "
+             f"{env['git_commit'][:7]}"
              f"{' (dirty)' if env.get('git_dirty') else ''}; {env['date']}; jax "
              f"{env['versions'].get('jax')}, mujoco-mjx {env['versions'].get('mujoco-mjx')}",
              f"- mode: {'QUICK (a smoke run, not a result)' if p['quick'] else 'full'}"
@@ -421,8 +417,8 @@ def main(argv=None) -> int:
     rows, name = [], ("physics_options_quick" if a.quick else "physics_options") + (
         f"_{a.policy}" if a.policy != "lqr" else "") + ("_cost" if a.cost_only else "")
     doc = {"command": "python experiments/physics_options.py " + " ".join(argv),
-           "host": platform.node() or "unknown", "cpus": os.cpu_count(),
-           "load_at_start": os.getloadavg()[0], "environment": env, "name": name,
+           "cpus": os.cpu_count(),
+           "environment": env, "name": name,
            "out_dir": a.out_dir, "rows": rows,
            "params": {"quick": a.quick, "policy": a.policy, "cost_only": a.cost_only,
                       "envs": a.envs,
@@ -440,14 +436,12 @@ def main(argv=None) -> int:
         print(f"{n}: worst LQR difference {100 * row.get('max_abs_diff', float('nan')):.2f}"
               f" %, {row['cost'][-1]['fusions']} fusions", flush=True)
         write_profile(a.out_dir, name, doc, report(doc))
-    doc["load_at_timing"] = os.getloadavg()[0]  # others share a CPU host: timings move
     ms = time_round_robin(calls, a.reps)
     for r in rows:
         for c in r["cost"]:
             c["ms_per_step"], c["ms_min"] = ms[(r["name"], c["envs"])]
         print(f"{r['name']}: " + ", ".join(f"{c['ms_per_step']:.2f} ms/step at {c['envs']}"
                                             for c in r["cost"]), flush=True)
-    doc["load_after_timing"] = os.getloadavg()[0]
     write_profile(a.out_dir, name, doc, report(doc))
     return 0
 
