@@ -1,10 +1,13 @@
 """What XLA compiler options do to the trainer's compile time and its time per chunk.
 
-Bench section 4 (H200, commit 0f6f683) spent 36.0 of ours' 44.0 s to brax's return compiling
-(init 7 s + chunk 29 s on the H100), and the iteration profile (H100, commit cd4e85d) found
-the env step launch-bound: ~2,900 kernels per 512-env tick, 3.8 ms of device work in an
-11.9 ms (traced) iteration. Two kinds of option address these: less autotuning at compile
-time (``xla_gpu_autotune_level``, ``xla_gpu_enable_triton_gemm``) and CUDA-graph command
+Bench section 4 on the satyrr plant (H200, commit 1a93ed2) spent 27.0 of ours' 53.3 s
+to brax's return compiling, and at parity per env step that start is goal 4's lever; the
+iteration profile counted ~4,300 kernels per 512-env training iteration (device-bound
+untraced: 5.7 of its 7.1 ms busy, results/gpu_h200/iteration_profile_1a93ed2/). Options
+of two kinds address these: less work at compile
+time (``xla_gpu_autotune_level``, ``xla_gpu_enable_triton_gemm``), the LLVM stage split
+over the host's cores (``xla_gpu_enable_llvm_module_compilation_parallelism``) or run at a
+lower optimization level (``xla_backend_optimization_level``), and CUDA-graph command
 buffers that also capture while loops and conditionals (MJX's solver and line-search
 loops), which cut the launches. This script builds bench section 4's program
 (``loop.build_program``, the fast preset, ``sac`` by default) once per variant, each in a
@@ -40,9 +43,14 @@ from hybrid_lmc_jax.provenance import device_info, environment_record  # noqa: E
 
 CMDBUF_WHILE = ("--xla_gpu_enable_command_buffer="
                 "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL")
+# XLA's LLVM stage compiles the module's kernels on one thread unless told to split it
+LLVM_PARALLEL = "--xla_gpu_enable_llvm_module_compilation_parallelism=true"
 VARIANTS: dict[str, str] = {
     "default": "none",
     "autotune0": "--xla_gpu_autotune_level=0",
+    "llvm_parallel": LLVM_PARALLEL,
+    "llvm_parallel+autotune0": LLVM_PARALLEL + " --xla_gpu_autotune_level=0",
+    "llvm_o1": "--xla_backend_optimization_level=1",
     "cmdbuf_while": CMDBUF_WHILE,
     "no_triton_gemm": "--xla_gpu_enable_triton_gemm=false",
     "autotune0+cmdbuf_while": "--xla_gpu_autotune_level=0 " + CMDBUF_WHILE,

@@ -66,7 +66,11 @@
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4 --train \
 #     solver_iterations=2,ls_iterations=2
 #   DEADLINE=540 bash experiments/gpu_session.sh exp compile_options --variants \
-#     default,autotune0,no_triton_gemm,concurrent
+#     default,llvm_parallel,llvm_parallel+autotune0,autotune0,llvm_o1
+# (the LLVM stage split over the host's cores, llvm_parallel, is the first candidate: XLA
+# runs it on one thread otherwise); the best then as section 4's ours, e.g.
+#   HLMC_XLA_OPTIONS=--xla_gpu_enable_llvm_module_compilation_parallelism=true \
+#     DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4
 # Goal 1's next candidates (cuBLAS for the GEMMs was slower, results/gpu_h200/
 # update_profile_1a93ed2/): cuBLASLt, and the GEMMs autotuned less; each its own
 # invocation (HLMC_XLA_OPTIONS reaches every stage of one), the default in the first:
