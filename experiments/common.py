@@ -128,7 +128,7 @@ def parse_args(description: str, argv=None, extra=(), trains: bool = False
                             "default 4)")
         p.add_argument("--ls-iterations", type=_positive, default=None, metavar="N",
                        help="MuJoCo's line-search iterations likewise "
-                            "(SimOptions.ls_iterations; default 8)")
+                            "(SimOptions.ls_iterations; default 2)")
     return p.parse_args(argv)
 
 

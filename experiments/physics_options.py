@@ -29,8 +29,8 @@ trial falls that did not; the default changes only for one within 0.5 % (issue 2
     python experiments/physics_options.py                   # every candidate
     python experiments/physics_options.py --candidates default,iterations_1
     python experiments/physics_options.py --quick           # a smoke run: not a result
-    python experiments/physics_options.py --policy random --candidates default,ls_iterations_2
-    python experiments/physics_options.py --policy pretrained --candidates default,iterations_2_ls_2
+    python experiments/physics_options.py --policy random --candidates default,ls_iterations_8
+    python experiments/physics_options.py --policy pretrained --candidates default,iterations_2
 
 Writes experiments/results/physics_options.{md,json} (``--quick``: physics_options_quick).
 Runs unchanged on a GPU (the cost columns are then that card's).
@@ -54,14 +54,16 @@ from hybrid_lmc_jax.robot.engine_check import c_rollout, fixed_controls, mjx_rol
 
 # name: (SimOptions fields changed from the default, what it is)
 CANDIDATES: dict[str, tuple[dict, str]] = {
-    "default": ({}, "today: Newton, 4 iterations, 8 line-search, implicitfast, 2 ms"),
-    "iterations_2": ({"iterations": 2}, "2 Newton iterations"),
+    "default": ({}, "today: Newton, 4 iterations, 2 line-search (8 until 2026-12-24), "
+                     "implicitfast, 2 ms"),
+    "iterations_2": ({"iterations": 2}, "2 Newton iterations (the lean setting: its line "
+                                         "search is the default's 2)"),
     "iterations_1": ({"iterations": 1}, "1 Newton iteration (MJX runs no solver while-loop)"),
     "ls_iterations_4": ({"ls_iterations": 4}, "4 line-search iterations"),
-    "ls_iterations_2": ({"ls_iterations": 2}, "2 line-search iterations"),
+    "ls_iterations_8": ({"ls_iterations": 8}, "8 line-search iterations (the default "
+                                              "until 2026-12-24)"),
     "ls_iterations_1": ({"ls_iterations": 1}, "1 line-search iteration"),
     "iterations_2_ls_4": ({"iterations": 2, "ls_iterations": 4}, "2 Newton, 4 line-search"),
-    "iterations_2_ls_2": ({"iterations": 2, "ls_iterations": 2}, "2 Newton, 2 line-search"),
     "cg": ({"solver": "CG"}, "conjugate gradient instead of Newton"),
     "no_warmstart": ({"disable": ("warmstart",)}, "no solver warm start"),
     "unused_off": ({"disable": ("equality", "frictionloss", "limit", "filterparent",
@@ -70,8 +72,6 @@ CANDIDATES: dict[str, tuple[dict, str]] = {
                    "filter, eulerdamp)"),
     "no_passive": ({"disable": ("spring", "damper")},
                    "no passive forces (the model has none while wheel_damping = 0)"),
-    "ls_2_no_passive": ({"ls_iterations": 2, "disable": ("spring", "damper")},
-                        "2 line-search iterations and no passive forces"),
     "euler": ({"integrator": "Euler", "disable": ("eulerdamp",)},
               "semi-implicit Euler (the servos' kv explicit), no eulerdamp"),
     "timestep_5ms": ({"timestep": 0.005}, "5 ms physics step: 2 a tick instead of 5"),

@@ -251,7 +251,7 @@ def test_iteration_profile_solver_iterations_reach_the_env():
     assert T.env_for(one).robot.mj_model.opt.iterations == 1
     both = bench.train_config(P.plan_for(True, 2, 3), "sac").env.sim
     assert (both.iterations, both.ls_iterations) == (2, 3)
-    assert (one.env.sim.ls_iterations, cfg.env.sim.ls_iterations) == (8, 8)
+    assert (one.env.sim.ls_iterations, cfg.env.sim.ls_iterations) == (2, 2)
 
 
 def test_table3_curves_draw_the_lqr_on_the_curves_trials_dashed():

@@ -355,11 +355,11 @@ def test_table2_target_one_command_on_one_h100():
                     date="2026-12-30 10:00 UTC")
     assert _rows({}, {"table2": [newer, _table2(p, 900.0)]})["28.3"]["figure"] == "590 s"
     assert _rows({}, None)["28.3"]["pass"] is None
-    lean = _rows({}, {"table2": [_table2(p, 450.0, sim={"iterations": 2, "ls_iterations": 8})]})
+    lean = _rows({}, {"table2": [_table2(p, 450.0, sim={"iterations": 2, "ls_iterations": 2})]})
     assert lean["28.3"]["pass"] is None and lean["28.3"]["figure"] == "450 s"
     assert lean["28.3"]["note"].endswith("on other physics than the default "
-                                         "(SimOptions.iterations=2)")  # 8 is the default
-    same = _rows({}, {"table2": [_table2(p, 450.0, sim={"ls_iterations": 8})]})["28.3"]
+                                         "(SimOptions.iterations=2)")  # 2 is the default
+    same = _rows({}, {"table2": [_table2(p, 450.0, sim={"ls_iterations": 2})]})["28.3"]
     assert same["pass"] is True  # options that equal the defaults are the default physics
     later_lean = _table2("experiments/results/z/table2_benchmark.json", 400.0,
                          date="2026-12-31 10:00 UTC", sim={"iterations": 2})

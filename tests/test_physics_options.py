@@ -36,7 +36,7 @@ def test_every_candidate_is_a_valid_sim_option():
 
 
 def test_pretrained_policy_runs_on_the_candidates_physics():
-    cfg, apply, params = PO.pretrained_setup(PO.sim_of("iterations_2_ls_2"))
+    cfg, apply, params = PO.pretrained_setup(PO.sim_of("iterations_2"))
     assert (cfg.sim.iterations, cfg.sim.ls_iterations) == (2, 2)
     assert cfg.sim == SimOptions(iterations=2, ls_iterations=2) and callable(apply)
     with pytest.raises(SystemExit, match="pretrained policy is on the satyrr plant, not wip"):

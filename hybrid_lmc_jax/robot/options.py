@@ -23,7 +23,12 @@ class SimOptions:
         (:mod:`hybrid_lmc_jax.robot.wip_plant`), so that eq. (1) describes it exactly.
     timestep: physics step in s (2 ms).
     iterations / ls_iterations: constraint solver and line-search iterations. Two
-        frictional point contacts converge in a few Newton iterations.
+        frictional point contacts converge in a few Newton iterations, and each Newton
+        step's line search within 2: MJX runs its line search as a scan of
+        ``ls_iterations`` trips, each a full pass under vmap even once converged, so 2
+        (8 until 2026-12-24) gives the same trajectories for less work
+        (experiments/results/physics_options_lean/: 0.00 % in every cell with the LQR,
+        random actions and the pretrained policy, 7e-15 from the 8's in float64).
     solver: the constraint solver, ``Newton`` (MuJoCo's default) or ``CG``.
     disable: MJCF ``<flag>`` names switched off (``DISABLE_FLAGS``), e.g. ``warmstart``;
         none by default. experiments/physics_options.py measures what each costs and
@@ -51,7 +56,7 @@ class SimOptions:
 
     timestep: float = 0.002
     iterations: int = 4
-    ls_iterations: int = 8
+    ls_iterations: int = 2
     integrator: str = "implicitfast"
     solver: str = "Newton"
     disable: tuple[str, ...] = ()
