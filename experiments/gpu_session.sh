@@ -31,11 +31,12 @@
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
 # The open GPU work, in order (each command below): on one H100, (1) Table II and (2) the
-# same on the lean physics; on either card, (3) bench section 4 on the lean physics, (4)
-# goal 1's update profiles, (5) compile_options on this plant, (6) the iteration profile
-# again (a one-run program has had no vmap over runs since 7375878:
-# exp iteration_profile --pieces iteration). A first call that may get either card can
-# branch: if nvidia-smi -L | grep -q H100; then (1); else (3); fi.
+# same on the lean physics; on either card, (3) the iteration profile at the line search's
+# new default of 2 (b60a3c4; a one-run program has had no vmap over runs since 7375878):
+# exp iteration_profile --pieces iteration, with (4) compile_options on this plant, then
+# (5) bench section 4 and the same on the lean physics, (6) goal 1's update profiles. A
+# first call that may get either card can branch:
+# if nvidia-smi -L | grep -q H100; then (1); else (3) ';;' (4); fi.
 # Issue 28's goal 3 on the card it names, one H100: Table II in one
 # command with nothing to resume and no compilation cache
 # (a host keeps /tmp between calls, so the command empties them first; one H200 at 627cf6a:
@@ -44,10 +45,11 @@
 #     table2 --eval-in-chunk --export-hybrid /tmp/res/best_hybrid.npz
 # (--compile-next, the next group compiled while one trains, is on by default on a GPU since
 # ce9d9cf; the same command with --no-compile-next is its before on the same card). On the
-# lean physics (device work 0.70 x, results/gpu_h200/iteration_profile_1a93ed2/), the table
+# lean physics (2 Newton iterations; the line search is the default's 2 since b60a3c4;
+# device work 0.70 x, results/gpu_h200/iteration_profile_1a93ed2/), the table
 # against the default's cells and the time it would give goal 3 if adopted:
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
-#     exp table2_benchmark:lean --eval-in-chunk --solver-iterations 2 --ls-iterations 2
+#     exp table2_benchmark:lean --eval-in-chunk --solver-iterations 2
 # Eq. (3)'s fusion at another sigma_H^2 in training (outside the paper: results/
 # execution_rules.md found the members' mean at 0.63 x the LQR, the fused rule at 0.76 x),
 # 5 seeds x 1M env steps on Task 2 case 1 beside the full-size candidates:
@@ -64,7 +66,7 @@
 # all compilation; the two SACs are at parity per env step): compile_options times each
 # program's compile on this plant per XLA option variant, one fresh process each:
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4 --train \
-#     solver_iterations=2,ls_iterations=2
+#     solver_iterations=2
 #   DEADLINE=540 bash experiments/gpu_session.sh exp compile_options --variants \
 #     default,llvm_parallel,llvm_parallel+autotune0,autotune0,llvm_o1
 # (the LLVM stage split over the host's cores, llvm_parallel, is the first candidate: XLA
