@@ -245,9 +245,9 @@ def test_train_override_solver_iterations_reaches_the_env():
         with pytest.raises(bench.BenchError, match="solver_iterations must be"):
             bench.parse_train_overrides(bad)
     ls = dataclasses.replace(plan, train_overrides=bench.parse_train_overrides(
-        "ls_iterations=2,solver_iterations=3"))
-    assert (bench.sim_options(ls).ls_iterations, bench.sim_options(ls).iterations) == (2, 3)
-    assert bench.train_config(ls, "sac").env.sim.ls_iterations == 2
+        "ls_iterations=5,solver_iterations=3"))  # 5: not the default (2)
+    assert (bench.sim_options(ls).ls_iterations, bench.sim_options(ls).iterations) == (5, 3)
+    assert bench.train_config(ls, "sac").env.sim.ls_iterations == 5
 
 
 def test_quick_and_full_write_to_different_folders():
