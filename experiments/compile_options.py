@@ -43,7 +43,7 @@ from hybrid_lmc_jax.provenance import device_info, environment_record  # noqa: E
 
 CMDBUF_WHILE = ("--xla_gpu_enable_command_buffer="
                 "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL")
-# XLA's LLVM stage compiles the module's kernels on one thread unless told to split it
+# the LLVM module split into parts compiled on several threads (off by XLA's default)
 LLVM_PARALLEL = "--xla_gpu_enable_llvm_module_compilation_parallelism=true"
 VARIANTS: dict[str, str] = {
     "default": "none",

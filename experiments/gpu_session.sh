@@ -31,9 +31,10 @@
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
 # The open GPU work, in order (each command below): on one H100, (1) Table II and (2) the
-# same on the lean physics; on either card, (3) the iteration profile at the line search's
-# new default of 2 (b60a3c4; a one-run program has had no vmap over runs since 7375878):
-# exp iteration_profile --pieces iteration, with (4) compile_options on this plant, then
+# same on the lean physics; on one H200, (3) the iteration profile at the line search's
+# new default of 2 (b60a3c4; the befores of goal 2's row are H200 profiles, and one H100
+# ran it at 8c6872c, results/gpu_h100/iteration_profile_8c6872c/):
+# exp iteration_profile --pieces iteration; on either card (4) compile_options, then
 # (5) bench section 4 and the same on the lean physics, (6) goal 1's update profiles. A
 # first call that may get either card can branch:
 # if nvidia-smi -L | grep -q H100; then (1); else (3) ';;' (4); fi.
@@ -69,8 +70,8 @@
 #     solver_iterations=2
 #   DEADLINE=540 bash experiments/gpu_session.sh exp compile_options --variants \
 #     default,llvm_parallel,llvm_parallel+autotune0,autotune0,llvm_o1
-# (the LLVM stage split over the host's cores, llvm_parallel, is the first candidate: XLA
-# runs it on one thread otherwise); the best then as section 4's ours, e.g.
+# (the LLVM stage split over the host's cores, llvm_parallel, off by XLA's default, is the
+# first candidate); the best then as section 4's ours, e.g.
 #   HLMC_XLA_OPTIONS=--xla_gpu_enable_llvm_module_compilation_parallelism=true \
 #     DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4
 # Goal 1's next candidates (cuBLAS for the GEMMs was slower, results/gpu_h200/
