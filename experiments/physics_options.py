@@ -217,7 +217,7 @@ def compile_step(sim: SimOptions, n_envs: int):
 def time_round_robin(calls: dict, reps: int) -> dict:
     """{key: (median, min) ms of ``reps`` calls}, the calls taken in turn (one of each,
     then the next round), so that a change in the host's load hits every candidate alike
-    (the min: the least disturbed call); two untimed calls each first (past the first
+    (the min: the fastest call); two untimed calls each first (past the first
     contact's transient, warm)."""
     import numpy as np
 
@@ -343,7 +343,7 @@ def report(doc: dict) -> str:
     lines += [f"- `{r['name']}`: {r['what']} ({r['sim'] or 'SimOptions()'})" for r in rows]
     lines += ["", "## Cost of one env.step", ""] + cost_table(rows, p["envs"])
     lines += ["", "ms/step: one vmapped env.step (a 10 ms tick of every env), the median "
-              "(the least disturbed call's in parentheses); HLO counts of its "
+              "(the fastest call's in parentheses); HLO counts of its "
               "optimized program at the largest env count; trips: each while loop's trip "
               "count (MJX's line-search scan, the 5 physics substeps; ? = data-dependent: "
               "the solver's loop, at most `iterations`)."]
