@@ -5,9 +5,8 @@ to brax's return compiling, and at parity per env step that start is goal 4's le
 iteration profile counted ~4,300 kernels per 512-env training iteration (device-bound
 untraced: 5.7 of its 7.1 ms busy, results/gpu_h200/iteration_profile_1a93ed2/). Options
 of two kinds address these: less work at compile
-time (``xla_gpu_autotune_level``, ``xla_gpu_enable_triton_gemm``), the LLVM stage split
-over the host's cores (``xla_gpu_enable_llvm_module_compilation_parallelism``) or run at a
-lower optimization level (``xla_backend_optimization_level``), and CUDA-graph command
+time (``xla_gpu_autotune_level``, ``xla_gpu_enable_triton_gemm``, LLVM at a lower
+optimization level, ``xla_backend_optimization_level``), and CUDA-graph command
 buffers that also capture while loops and conditionals (MJX's solver and line-search
 loops), which cut the launches. This script builds bench section 4's program
 (``loop.build_program``, the fast preset, ``sac`` by default) once per variant, each in a
@@ -43,13 +42,9 @@ from hybrid_lmc_jax.provenance import device_info, environment_record  # noqa: E
 
 CMDBUF_WHILE = ("--xla_gpu_enable_command_buffer="
                 "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL")
-# the LLVM module split into parts compiled on several threads (off by XLA's default)
-LLVM_PARALLEL = "--xla_gpu_enable_llvm_module_compilation_parallelism=true"
 VARIANTS: dict[str, str] = {
     "default": "none",
     "autotune0": "--xla_gpu_autotune_level=0",
-    "llvm_parallel": LLVM_PARALLEL,
-    "llvm_parallel+autotune0": LLVM_PARALLEL + " --xla_gpu_autotune_level=0",
     "llvm_o1": "--xla_backend_optimization_level=1",
     "cmdbuf_while": CMDBUF_WHILE,
     "no_triton_gemm": "--xla_gpu_enable_triton_gemm=false",
@@ -60,6 +55,9 @@ VARIANTS: dict[str, str] = {
 # variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):
 # each program traced and compiled in its own thread
 CONCURRENT = {"concurrent", "cmdbuf_while+concurrent"}
+# Measured and dropped: the LLVM module split over several threads
+# (--xla_gpu_enable_llvm_module_compilation_parallelism) is not an option of jax 0.11.2's
+# XLA on the GPU (results/gpu_h200/compile_options_c4534f0/).
 
 
 def measure(method: str, quick: bool, chunks: int, concurrent: bool = False) -> dict:

@@ -31,13 +31,10 @@
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
 # The open GPU work, in order (each command below): on one H100, (1) Table II and (2) the
-# same on the lean physics; on one H200, (3) the iteration profile at the line search's
-# new default of 2 (b60a3c4; the befores of goal 2's row are H200 profiles, and one H100
-# ran it at 8c6872c, results/gpu_h100/iteration_profile_8c6872c/):
-# exp iteration_profile --pieces iteration; on either card (4) compile_options, then
-# (5) bench section 4 and the same on the lean physics, (6) goal 1's update profiles. A
-# first call that may get either card can branch:
-# if nvidia-smi -L | grep -q H100; then (1); else (3) ';;' (4); fi.
+# same on the lean physics; on either card (3) bench section 4 on the lean physics. The
+# H200 profiles and option runs queued before ran at c4534f0 (results/gpu_h200/*_c4534f0/).
+# A first call that may get either card can branch:
+# if nvidia-smi -L | grep -q H100; then (1); else (3); fi.
 # Issue 28's goal 3 on the card it names, one H100: Table II in one
 # command with nothing to resume and no compilation cache
 # (a host keeps /tmp between calls, so the command empties them first; one H200 at 627cf6a:
@@ -60,28 +57,23 @@
 #   DEADLINE=540 bash experiments/gpu_session.sh exp table4_lqr_gains ';;' exp \
 #     human_commands ';;' exp table3_ablation
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 3
-# Issue 28's goals 2 and 4 after 1a93ed2 (results/gpu_h200/iteration_profile_1a93ed2/,
-# peer_cmdbuf_1a93ed2/): the lean physics cut the tick's device work to 0.70 x and keeps
-# the plant, but no training has run on it; section 4 with it (ours and brax's env alike)
-# is the check before it may become the default. Goal 4's lever is our start (27 s, nearly
-# all compilation; the two SACs are at parity per env step): compile_options times each
-# program's compile on this plant per XLA option variant, one fresh process each:
+# Issue 28's goals 2 and 4 after c4534f0 (results/gpu_h200/iteration_profile_c4534f0/,
+# compile_options_c4534f0/, peer_llvm_o1_c4534f0/): the lean physics (2 Newton
+# iterations) cut the tick's device work to 0.70 x and keeps the plant, but no training
+# has run on it; section 4 with it (ours and brax's env alike) is the check before it may
+# become the default:
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4 --train \
 #     solver_iterations=2
+# Goal 4's lever is our start (24.6 s at c4534f0, nearly all compilation; the two SACs
+# at parity per env step). LLVM at O1 compiled init + chunk in 0.85 x the time but did
+# not move section 4's start; compile_options times any further candidate, one fresh
+# process each:
 #   DEADLINE=540 bash experiments/gpu_session.sh exp compile_options --variants \
-#     default,llvm_parallel,llvm_parallel+autotune0,autotune0,llvm_o1
-# (the LLVM stage split over the host's cores, llvm_parallel, off by XLA's default, is the
-# first candidate); the best then as section 4's ours, e.g.
-#   HLMC_XLA_OPTIONS=--xla_gpu_enable_llvm_module_compilation_parallelism=true \
-#     DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4
-# Goal 1's next candidates (cuBLAS for the GEMMs was slower, results/gpu_h200/
-# update_profile_1a93ed2/): cuBLASLt, and the GEMMs autotuned less; each its own
-# invocation (HLMC_XLA_OPTIONS reaches every stage of one), the default in the first:
-#   DEADLINE=40 bash experiments/gpu_session.sh exp update_profile:default; \
-#   HLMC_XLA_OPTIONS=--xla_gpu_enable_cublaslt=true DEADLINE=40 bash \
-#     experiments/gpu_session.sh exp update_profile:cublaslt; \
-#   HLMC_XLA_OPTIONS=--xla_gpu_autotune_level=0 DEADLINE=40 bash \
-#     experiments/gpu_session.sh exp update_profile:autotune0
+#     default,llvm_o1 --repeats 2
+# Goal 1's update profiles (cuBLAS, cuBLASLt and autotune level 0 rejected, results/
+# gpu_h200/update_profile_1a93ed2/ and update_profile_c4534f0/), each option its own
+# invocation (HLMC_XLA_OPTIONS reaches every stage of one), the default first:
+#   DEADLINE=90 bash experiments/gpu_session.sh exp update_profile:default
 set -o pipefail
 # a later job on the same host, while its /tmp lasts, keeps the wheels, the
 # training work dirs (a stopped table resumes its checkpoints) and the compilation cache
