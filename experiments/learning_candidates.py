@@ -165,6 +165,15 @@ CANDIDATES.update({
         "training with the weaker prior learns",
         lambda c: dataclasses.replace(c, prior_units="torque_limit", sigma_h2=4.0),
         inside=False),
+    "prior_torque_units+lean_physics": Candidate(
+        "mu_H = tau_LQR / 8 N m (the default) trained on the lean physics, MuJoCo's Newton "
+        "solver at 2 iterations instead of 4, and evaluated on the default's (every "
+        "candidate is evaluated on the script's physics)",
+        "a simulator setting, not the paper's: docs/design.md measures that it keeps the "
+        "LQR's cells within 0.16 % and cuts a training iteration's device work to 0.70 x; "
+        "this asks whether a policy trained on it loses anything",
+        lambda c: dataclasses.replace(c, prior_units="torque_limit", env=dataclasses.replace(
+            c.env, sim=dataclasses.replace(c.env.sim, iterations=2)))),
 })
 
 
@@ -177,8 +186,11 @@ def config_of(name: str, sz):
     return CANDIDATES[name].change(base)
 
 
-def evaluate(cfg, tr, trials: int) -> dict:
-    env = dataclasses.replace(tr.env_config, reward_k=REWARD_K)  # every return: eq. (6)'s K
+def evaluate(cfg, tr, trials: int, sim) -> dict:
+    """Each run's best model and the LQR on ``trials`` trials of Task 2 case 1, in the
+    training's env with eq. (6)'s K and the physics ``sim`` (the script's: a candidate
+    that trains on other physics is scored on these)."""
+    env = dataclasses.replace(tr.env_config, reward_k=REWARD_K, sim=sim)
     hyb = C.evaluate_grid(env, tr.spec, tr.actor_params, [1.0] * len(tr.runs),
                           ("velocity",), cases=("case1",), trials=trials)
     lqr = C.evaluate_grid(env, None, np.zeros((1,)), [1.0], ("velocity",),
@@ -203,6 +215,7 @@ def evaluate(cfg, tr, trials: int) -> dict:
                    "grad_steps": cfg.grad_steps, "batch_size": cfg.batch_size,
                    "total_steps": cfg.total_steps, "actor_loss_at": cfg.actor_loss_at,
                    "normalize_obs": cfg.normalize_obs, "reward_k": list(cfg.env.reward_k),
+                   "solver_iterations": cfg.env.sim.iterations,
                    "sac": dataclasses.asdict(cfg.sac)},
     }
 
@@ -279,7 +292,7 @@ def main(argv=None) -> int:
                 continue
             cfg = config_of(name, sz)
             tr = C.train_group(cfg, loop.make_runs(cfg, sz.seeds), os.path.join(work, name))
-            results[name] = evaluate(cfg, tr, trials)
+            results[name] = evaluate(cfg, tr, trials, config_of("baseline", sz).env.sim)
             train_s += tr.train_s
             print(f"{name}: position / LQR {_pm(results[name]['position_ratio'])}")
             _write(a, sz, results, time.monotonic() - t0, train_s, trials)

@@ -41,6 +41,7 @@ def _diff(a, b, prefix=""):
     ("replay_ratio_64", {"grad_steps"}),
     ("prior_torque_units", {"prior_units"}),
     ("prior_torque_units+fused_loss", {"prior_units", "actor_loss_at"}),
+    ("prior_torque_units+lean_physics", {"prior_units", "env.sim"}),
     ("paper_schedule", {"num_envs", "collect_steps", "grad_steps", "batch_size",
                         "iters_per_chunk"}),
 ])
@@ -69,13 +70,34 @@ def test_replay_ratio_64_draws_each_transition_64_times_a_member():
         assert cfg.grad_steps > base.grad_steps
 
 
+def test_a_candidate_on_other_physics_is_scored_on_the_scripts(monkeypatch):
+    cfg = LC.config_of("prior_torque_units+lean_physics", SZ)
+    base = LC.config_of("baseline", SZ).env.sim
+    assert cfg.env.sim.iterations == 2 and base.iterations == 4
+    assert dataclasses.replace(cfg.env.sim, iterations=4) == base  # nothing else moved
+    seen = []
+
+    def grid(env, spec, params, lqr_on, tasks, cases, trials, lqr_only=False):
+        seen.append((env.sim, env.reward_k, lqr_only))
+        n = 1 if lqr_only else 2
+        return C.Cells(np.full((n, 1, 1, trials, 4), 0.1), np.zeros((n, 1, 1, trials)),
+                       np.ones((n, 1, 1, trials)), np.ones((n, 1, 1, trials)), {}, 0.01)
+
+    monkeypatch.setattr(C, "evaluate_grid", grid)
+    tr = C.Trained([], None, [], None, cfg.env, 0.0, None, 1.0)
+    out = LC.evaluate(cfg, tr, 3, base)
+    assert [s for s, _, _ in seen] == [base, base]  # the policy and the LQR alike
+    assert all(k == LC.REWARD_K for _, k, _ in seen)
+    assert out["config"]["solver_iterations"] == 2 and out["position_ratio"] == [1.0, 1.0]
+
+
 def _fake(monkeypatch, calls):
     def train_group(cfg, runs, work_dir, log=print):
         calls.append(os.path.basename(work_dir))
         return C.Trained(runs, None, [{"run": r.name, "eval_w": 0.4} for r in runs], None,
                          cfg.env, 0.0, None, 12.0)
 
-    def evaluate(cfg, tr, trials):
+    def evaluate(cfg, tr, trials, sim):
         k = len(calls)
         return {"position_ratio": [0.5 * k, 0.5 * k], "pitch_ratio": [0.9, 0.9],
                 "position": [0.1, 0.1], "pitch": [0.02, 0.02], "lqr_position": 0.2,
