@@ -170,7 +170,8 @@ CANDIDATES.update({
         "solver at 2 iterations instead of 4, and evaluated on the default's (every "
         "candidate is evaluated on the script's physics)",
         "a simulator setting, not the paper's: docs/design.md measures that it keeps the "
-        "LQR's cells within 0.16 % and cuts a training iteration's device work to 0.70 x; "
+        "LQR's cells within 0.16 % and takes a training iteration's device work to 0.89 x "
+        "the default's; "
         "this asks whether a policy trained on it loses anything",
         lambda c: dataclasses.replace(c, prior_units="torque_limit", env=dataclasses.replace(
             c.env, sim=dataclasses.replace(c.env.sim, iterations=2)))),
