@@ -59,9 +59,10 @@
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 3
 # Issue 28's goals 2 and 4 after c4534f0 (results/gpu_h200/iteration_profile_c4534f0/,
 # compile_options_c4534f0/, peer_llvm_o1_c4534f0/): the lean physics (2 Newton
-# iterations) cut the tick's device work to 0.70 x and keeps the plant, but no training
-# has run on it; section 4 with it (ours and brax's env alike) is the check before it may
-# become the default:
+# iterations) cut the tick's device work to 0.70 x and keeps the plant; at CPU size a
+# training on it lost nothing (results/cpu_reduced/learning_candidates/), and section 4
+# with it (ours and brax's env alike) is the full-size check before it may become the
+# default:
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4 --train \
 #     solver_iterations=2
 # Goal 4's lever is our start (24.6 s at c4534f0, nearly all compilation; the two SACs
