@@ -197,9 +197,11 @@ def make_sac_losses(actor: GaussianActor, critic: Critic, gamma: float, target_e
         a' ~ pi(.|s'); loss = 0.5 mean_B sum_i (Q_i(s, a) - y)^2; aux = mean Q(s, a).
     actor_loss(actor_params, critic_params, alpha, batch, key):
         mean(alpha log pi(a|s) - min_i Q_i(s, a)), a ~ pi(.|s); aux = mean log pi.
-    alpha_loss(log_alpha, actor_params, batch, key):
-        mean(alpha * stopgrad(-log pi(a|s) - target_entropy))  (Haarnoja v2, eq. (18));
-        aux = mean log pi.
+    alpha_loss(log_alpha, mean_logp):
+        alpha * stopgrad(-mean_logp - target_entropy)  (Haarnoja v2, eq. (18)), where
+        mean_logp is the actor loss's aux: the mean log pi of the same step's samples
+        from the pre-update actor (as Stable-Baselines3 reuses them), so the temperature
+        costs no pass of its own; aux = mean_logp.
     """
     pi = policy_moments(actor, fused)
 
@@ -218,10 +220,9 @@ def make_sac_losses(actor: GaussianActor, critic: Critic, gamma: float, target_e
         min_q = jnp.min(critic.apply(critic_params, batch.obs, a), axis=-1)
         return jnp.mean(alpha * logp - min_q), jnp.mean(logp)
 
-    def alpha_loss(log_alpha, actor_params, batch, key):
-        _, logp = sample_tanh_gaussian(*pi(actor_params, batch.obs, batch.mu_h), key)
-        gap = jax.lax.stop_gradient(-logp - target_entropy)
-        return jnp.mean(jnp.exp(log_alpha) * gap), jnp.mean(logp)
+    def alpha_loss(log_alpha, mean_logp):
+        gap = jax.lax.stop_gradient(-mean_logp - target_entropy)
+        return jnp.exp(log_alpha) * gap, mean_logp
 
     return critic_loss, actor_loss, alpha_loss
 
@@ -303,7 +304,9 @@ def sac_update(cfg: SACConfig, state: SACState, batch: Transition, key: jax.Arra
         nets.actor, nets.critic, cfg.gamma, target_entropy_of(cfg, act_dim), cfg.reward_scale,
         fused)
     opt = optax.adam(cfg.lr)
-    k_critic, k_actor, k_alpha = jax.random.split(key, 3)
+    # the third key drew the temperature's own sample before it reused the actor's; kept
+    # so that the critic's and the actor's draws are what they were
+    k_critic, k_actor, _ = jax.random.split(key, 3)
     alpha = jnp.exp(state.log_alpha)
     step = flat_gradient_step if cfg.flat_updates else gradient_step
     polyak = flat_polyak_update if cfg.flat_updates else polyak_update
@@ -311,12 +314,11 @@ def sac_update(cfg: SACConfig, state: SACState, batch: Transition, key: jax.Arra
     critic_params, critic_opt, c_loss, q_mean = step(
         opt, critic_loss, state.critic_params, state.critic_opt_state,
         state.actor_params, state.target_critic_params, alpha, batch, k_critic)
-    actor_params, actor_opt, a_loss, _ = step(
+    actor_params, actor_opt, a_loss, logp = step(
         opt, actor_loss, state.actor_params, state.actor_opt_state,
         critic_params, alpha, batch, k_actor)
-    log_alpha, alpha_opt, al_loss, logp = gradient_step(
-        opt, alpha_loss, state.log_alpha, state.alpha_opt_state,
-        state.actor_params, batch, k_alpha)
+    log_alpha, alpha_opt, al_loss, _ = gradient_step(
+        opt, alpha_loss, state.log_alpha, state.alpha_opt_state, logp)
     if cfg.alpha_max is not None:
         log_alpha = jnp.minimum(log_alpha, jnp.log(cfg.alpha_max))
 
