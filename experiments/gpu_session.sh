@@ -31,10 +31,13 @@
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
 # The open GPU work, in order (each command below): on one H100, (1) Table II and (2) the
-# same on the lean physics; on either card (3) bench section 4 on the lean physics. The
-# H200 profiles and option runs queued before ran at c4534f0 (results/gpu_h200/*_c4534f0/).
-# A first call that may get either card can branch:
-# if nvidia-smi -L | grep -q H100; then (1); else (3); fi.
+# same on the lean physics; on one H200 (4) the update and iteration profiles after
+# a0c7661 (the temperature's loss on the actor's samples; the befores are the H200's at
+# c4534f0, results/gpu_h200/*_c4534f0/):
+#   exp update_profile ';;' exp iteration_profile --pieces iteration
+# and on either card (3) bench section 4 on the lean physics. A first call that may get
+# either card can branch:
+# if nvidia-smi -L | grep -q H100; then (1); else (4) ';;' (3); fi.
 # Issue 28's goal 3 on the card it names, one H100: Table II in one
 # command with nothing to resume and no compilation cache
 # (a host keeps /tmp between calls, so the command empties them first; one H200 at 627cf6a:
