@@ -286,6 +286,7 @@ def main(argv=None) -> int:
     work = a.work_dir or os.path.join(a.out_dir, "runs", NAME)
     js = os.path.join(a.out_dir, f"{NAME}.json")
     results, t0, train_s = _load(js), time.monotonic(), 0.0
+    sim = config_of("baseline", sz).env.sim  # the script's physics: every candidate's score
     try:
         for name in a.candidates:
             if name in results and not a.rerun:
@@ -293,7 +294,7 @@ def main(argv=None) -> int:
                 continue
             cfg = config_of(name, sz)
             tr = C.train_group(cfg, loop.make_runs(cfg, sz.seeds), os.path.join(work, name))
-            results[name] = evaluate(cfg, tr, trials, config_of("baseline", sz).env.sim)
+            results[name] = evaluate(cfg, tr, trials, sim)
             train_s += tr.train_s
             print(f"{name}: position / LQR {_pm(results[name]['position_ratio'])}")
             _write(a, sz, results, time.monotonic() - t0, train_s, trials)
