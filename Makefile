@@ -31,11 +31,11 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" tests $(ARGS)
 
-# the paper's schedule (one env, 1,000 gradient steps of batch 64 after every 1,000 env
-# steps) with 64 x 64 networks, 100k env steps: chosen by measurement for a 2-core CPU
+# the fast preset (512 envs, 16 gradient steps of batch 256 an iteration, 256 x 256
+# networks), 512k env steps: chosen by measurement for a 2-core CPU
 # (experiments/results/bench.md section 7 and its Changes)
 train: $(STAMP)
-	$(VENV)/bin/hlmc train --method hybrid_lmc --task velocity --preset paper --hidden 64,64 --steps 100000 --video --out runs/default $(ARGS)
+	$(VENV)/bin/hlmc train --method hybrid_lmc --task velocity --preset fast --steps 512000 --video --out runs/default $(ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check hybrid_lmc_jax tests experiments

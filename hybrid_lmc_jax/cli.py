@@ -99,6 +99,8 @@ class TrainArgs:
                                  "say", metavar="VAR")
     batch: int | None = opt(None, "minibatch per member (preset default)")
     grad_steps: int | None = opt(None, "gradient steps per iteration (preset default)")
+    collect_steps: int | None = opt(None, "env steps of every env per iteration (preset "
+                                    "default)")
     buffer: int | None = opt(None, "replay buffer size (transitions)")
     eval_batch: int | None = opt(None, "chunks whose evaluations run together in one "
                                  "program, each of its own chunk's actor (preset default: "
@@ -127,8 +129,7 @@ class TrainArgs:
                               "(the exported actor has them folded in)")
     hidden: tuple[float, ...] | None = opt(None, "hidden layer widths of the learner's actor "
                                            "and critic networks, e.g. 64,64 (default: the "
-                                           "preset's: 64,64 for fast on a CPU, else "
-                                           "256,256)",
+                                           "presets' 256,256)",
                                            parse=parse_floats(None, "--hidden"),
                                            metavar="H1,H2")
     target_entropy: float | None = opt(None, "SAC's target entropy (default: -action dims = -1)",

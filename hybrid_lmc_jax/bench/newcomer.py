@@ -34,7 +34,7 @@ The child gets this process's environment with ``JAX_PLATFORMS=cpu`` and without
 The section's budget (default 1,800 s, ``--budget``) is checked every second while the
 child runs: when it is spent the child gets SIGINT (the trainer writes a checkpoint and
 exits), then SIGTERM and SIGKILL if it does not exit, and the section reports ``stopped:
-budget`` without a policy or ETA figure. ``--quick`` trains 8,000 env steps without the
+budget`` without a policy or ETA figure. ``--quick`` trains 102,400 env steps without the
 clip (a smoke run). Never run from the tests: a full run takes 10-30 minutes on 2 cores.
 """
 
@@ -56,11 +56,11 @@ from hybrid_lmc_jax.bench.plan import Plan
 from hybrid_lmc_jax.bench.timing import Budget, log
 
 # the Makefile's ``train`` target: ``hlmc train --method hybrid_lmc --task velocity --preset
-# paper --hidden 64,64 --steps 100000 --video --out runs/default $(ARGS)``
+# fast --steps 512000 --video --out runs/default $(ARGS)``
 # (tests/test_newcomer.py reads the Makefile against it)
-MAKE_TRAIN_ARGS = ("--method", "hybrid_lmc", "--task", "velocity", "--preset", "paper",
-                   "--hidden", "64,64", "--steps", "100000", "--video")
-QUICK_STEPS = 8_000  # --quick: two chunks of the paper preset's 4,000 env steps, no clip
+MAKE_TRAIN_ARGS = ("--method", "hybrid_lmc", "--task", "velocity", "--preset", "fast",
+                   "--steps", "512000", "--video")
+QUICK_STEPS = 102_400  # --quick: two chunks of the fast preset's 51,200 env steps, no clip
 ETA_GOAL = 0.20  # issue 28 goal 5: the ETA right within 20 %
 HELDOUT_TRIALS, HELDOUT_SEED = 20, 7  # policy.npz against the LQR on fresh trials
 GRACE_S = (120.0, 30.0)  # after SIGINT, then after SIGTERM, before the next signal

@@ -5,24 +5,20 @@
   steps (1,000 gradient steps of batch 64, Spinning Up's ``update_every`` convention),
   buffer 1e6, 500 epochs (2e6 steps), 1,000 warm-up steps, 256x256 networks, M = 10.
 * ``fast`` (default): many envs, bigger batches and fewer, larger updates, for wall-clock
-  to a good policy on one GPU; on a CPU the same shape with few envs. The accelerator
-  numbers were reasoned from docs/design.md's measured H100 update throughput, then swept on
-  an H100 (experiments/fast_preset_sweep.py; six schedules at two commits,
-  experiments/results/wip_plant/gpu_h100_full/fast_preset_sweep*.md): G = 32 reached 0.95 x the
-  LQR's position RMSE first (0.90-0.92 x in 55 s, against 1.05 x for this G = 16), one
-  seed a point. Kept at G = 16: the gap is inside the seed and trial spread, and G = 32
-  doubles the update cost of every method, whose model-free baselines need all of
-  their 1M steps (the full-size tables were run with these numbers). On a GPU the
-  evaluations of 10 chunks run together (``eval_batch``): one evaluation is 1,000
+  to a good policy. The numbers were reasoned from docs/design.md's measured H100 update
+  throughput, then swept on an H100 (experiments/fast_preset_sweep.py; six schedules at
+  two commits, experiments/results/wip_plant/gpu_h100_full/fast_preset_sweep*.md): G = 32
+  reached 0.95 x the LQR's position RMSE first (0.90-0.92 x in 55 s, against 1.05 x for
+  this G = 16), one seed a point. Kept at G = 16: the gap is inside the seed and trial
+  spread, and G = 32 doubles the update cost of every method, whose model-free baselines
+  need all of their 1M steps (the full-size tables were run with these numbers). On a GPU
+  the evaluations of 10 chunks run together (``eval_batch``): one evaluation is 1,000
   sequential ticks of a few envs, latency-bound (~3 s against ~1 s of training a chunk
   on the H100); on one H200 a batch of 10 for Table II's 5-run hybrid_lmc group took
-  ~5.2 s (gpu_h200/table2_hybrid_lmc_57645cd/; the full table not rerun). The
-  ratio of gradient steps to collected transitions (replay ratio) is what governs sample
-  efficiency here. The CPU numbers (8 envs, networks of :data:`CPU_HIDDEN`) keep a
-  100,000-step run on a 2-core machine within about ten minutes (with 256 x 256 networks
-  it took 1,157 s, bench section 7 at 138ebf8). ``make train`` has since used the
-  ``paper`` preset with :data:`CPU_HIDDEN` networks for 100,000 env steps instead (the
-  Makefile; its policy against this preset's: bench.md's Changes).
+  ~5.2 s (gpu_h200/table2_hybrid_lmc_57645cd/; the full table not rerun). The ratio of
+  gradient steps to collected transitions (replay ratio) is what governs sample
+  efficiency here. A CPU runs the same shape, with :data:`CPU_STEPS` env steps a run:
+  batched work is what a CPU's cores do fastest too (bench section 7 and its Changes).
 """
 
 from __future__ import annotations
@@ -42,21 +38,11 @@ PRESETS = ("fast", "paper")
 _ENV_TUPLES = ("tasks", "obs_masks", "lqr_gains", "reward_k")  # EnvConfig's tuple fields
 
 
-CPU_HIDDEN = (64, 64)
-"""The networks' hidden widths of the ``fast`` preset on a CPU (issue 28 goal 5: ``make
-train`` in ten minutes on two cores). Measured on the 2-core CPU, Task 2 case 1, the
-satyrr plant, bench section 7 (``make train``): 256 x 256 took ~42 s a 4,000-step chunk
-with its evaluation (138ebf8, idle cores), 64 x 64 ~12 s (129dcfd, a test run beside it);
-the best and final evaluations of the two were alike (0.96 x / 1.44 x and 0.99 x /
-1.28 x the LQR's position RMSE on the training's trials)."""
-
-
-def _widths(hidden: tuple[int, ...]) -> dict:
-    """Every learner's config (the TrainConfig fields named as learners) with these hidden
-    widths, the rest its default."""
-    return {name: dataclasses.replace(learner.config(), hidden=hidden)
-            for name, learner in LEARNERS.items()
-            if "hidden" in {f.name for f in dataclasses.fields(learner.config)}}
+CPU_STEPS = 512_000
+"""The ``fast`` preset's env steps per run on a CPU (1,000,000 on an accelerator): issue
+28 goal 5, ``make train`` in ten minutes on two cores. On the 2-core CPU this shape ran
+~1,400 env steps/s (Hybrid LMC, M = 10, 256 x 256 networks), against 365 for the
+``paper`` preset with 64 x 64 networks (bench.md section 7 and its Changes)."""
 
 
 def on_accelerator() -> bool:
@@ -71,19 +57,15 @@ def preset(name: str, **overrides) -> TrainConfig:
                            iters_per_chunk=4, eval_every=1, checkpoint_every=5,
                            sac=SACConfig(hidden=(256, 256)))
     elif name == "fast":
-        if on_accelerator():
-            # env steps are cheap on a GPU and gradient steps are not: 512 envs give 512
-            # fresh transitions per iteration, 16 gradient steps of batch 256 a member use
-            # each of them 8 times (the paper's schedule: 64 per transition)
-            base = TrainConfig(num_envs=512, collect_steps=1, grad_steps=16, batch_size=256,
-                               buffer_size=1_000_000, warmup_steps=10_000,
-                               total_steps=1_000_000, iters_per_chunk=100, eval_every=1,
-                               checkpoint_every=10, eval_batch=10)
-        else:
-            base = TrainConfig(num_envs=8, collect_steps=4, grad_steps=8, batch_size=128,
-                               buffer_size=200_000, warmup_steps=2_000, total_steps=100_000,
-                               iters_per_chunk=125, eval_every=1, checkpoint_every=5,
-                               **_widths(CPU_HIDDEN))
+        # env steps are cheap batched and gradient steps are not: 512 envs give 512
+        # fresh transitions per iteration, 16 gradient steps of batch 256 a member use
+        # each of them 8 times (the paper's schedule: 64 per transition). The same shape on
+        # a CPU (CPU_STEPS)
+        base = TrainConfig(num_envs=512, collect_steps=1, grad_steps=16, batch_size=256,
+                           buffer_size=1_000_000, warmup_steps=10_000,
+                           total_steps=1_000_000 if on_accelerator() else CPU_STEPS,
+                           iters_per_chunk=100, eval_every=1, checkpoint_every=10,
+                           eval_batch=10 if on_accelerator() else 1)
     else:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
     return dataclasses.replace(base, **overrides)
