@@ -30,14 +30,9 @@
 # results name that commit (provenance.py reads it before git).
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
-# The open GPU work, in order (each command below): on one H100, (1) Table II and (2) the
-# same on the lean physics; on one H200 (4) the update and iteration profiles after
-# a0c7661 (the temperature's loss on the actor's samples; the befores are the H200's at
-# c4534f0, results/gpu_h200/*_c4534f0/):
-#   exp update_profile ';;' exp iteration_profile --pieces iteration
-# and on either card (3) bench section 4 on the lean physics. A first call that may get
-# either card can branch:
-# if nvidia-smi -L | grep -q H100; then (1); else (4) ';;' (3); fi.
+# The open GPU work: (1) Table II on one H100 (the command below). Done on one H200 at
+# 5df917f: the lean physics' Table II and section 4 (results/gpu_h200/table2_lean_5df917f/,
+# peer_lean_5df917f/) and the profiles after a0c7661 (profiles_5df917f/).
 # Issue 28's goal 3 on the card it names, one H100: Table II in one
 # command with nothing to resume and no compilation cache
 # (a host keeps /tmp between calls, so the command empties them first; one H200 at 627cf6a:
@@ -47,8 +42,8 @@
 # (--compile-next, the next group compiled while one trains, is on by default on a GPU since
 # ce9d9cf; the same command with --no-compile-next is its before on the same card). On the
 # lean physics (2 Newton iterations; the line search is the default's 2 since b60a3c4;
-# device work 0.70 x, results/gpu_h200/iteration_profile_1a93ed2/), the table
-# against the default's cells and the time it would give goal 3 if adopted:
+# device work 0.70 x, results/gpu_h200/iteration_profile_1a93ed2/; 371 s on one H200 at
+# 5df917f, results/gpu_h200/table2_lean_5df917f/):
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
 #     exp table2_benchmark:lean --eval-in-chunk --solver-iterations 2
 # Eq. (3)'s fusion at another sigma_H^2 in training (outside the paper: results/
@@ -63,9 +58,9 @@
 # Issue 28's goals 2 and 4 after c4534f0 (results/gpu_h200/iteration_profile_c4534f0/,
 # compile_options_c4534f0/, peer_llvm_o1_c4534f0/): the lean physics (2 Newton
 # iterations) cut the tick's device work to 0.70 x and keeps the plant; at CPU size a
-# training on it lost nothing (results/cpu_reduced/learning_candidates/), and section 4
-# with it (ours and brax's env alike) is the full-size check before it may become the
-# default:
+# training on it lost nothing (results/cpu_reduced/learning_candidates/); section 4 with
+# it (ours and brax's env alike; brax / ours 1.26 x on one H200 at 5df917f,
+# results/gpu_h200/peer_lean_5df917f/):
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4 --train \
 #     solver_iterations=2
 # Goal 4's lever is our start (24.6 s at c4534f0, nearly all compilation; the two SACs
