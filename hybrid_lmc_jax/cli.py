@@ -101,6 +101,8 @@ class TrainArgs:
     grad_steps: int | None = opt(None, "gradient steps per iteration (preset default)")
     collect_steps: int | None = opt(None, "env steps of every env per iteration (preset "
                                     "default)")
+    warmup: int | None = opt(None, "env steps collected before the first update (preset "
+                             "default)")
     buffer: int | None = opt(None, "replay buffer size (transitions)")
     eval_batch: int | None = opt(None, "chunks whose evaluations run together in one "
                                  "program, each of its own chunk's actor (preset default: "

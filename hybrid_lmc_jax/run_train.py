@@ -43,7 +43,7 @@ def _config(a):
         env_kw["params"] = cases[0][1]
     over = {k: v for k, v in dict(num_envs=a.envs, total_steps=a.steps, members=a.members,
                                   batch_size=a.batch, grad_steps=a.grad_steps,
-                                  collect_steps=a.collect_steps,
+                                  collect_steps=a.collect_steps, warmup_steps=a.warmup,
                                   buffer_size=a.buffer, eval_batch=a.eval_batch,
                                   sigma_h2=a.sigma_h2).items()
             if v is not None}

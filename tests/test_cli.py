@@ -167,6 +167,8 @@ BAD = [  # (arguments, a fragment of the one-line message); {d} is the inputs fo
     (["train", "--method", "ddpg", "--alpha-max", "0.2", "--out", "{d}/am"],
      "--alpha-max is an option of SAC"),
     (["train", "--alpha-max", "0", "--out", "{d}/am"], "alpha_max must be > 0"),
+    (["train", "--warmup", "-5", "--out", "{d}/wu"], "warmup_steps must be >= 0"),
+    (["train", "--collect-steps", "0", "--out", "{d}/cs"], "collect_steps must be >= 1"),
     (["train", "--method", "lqr", "--hidden", "64,64", "--out", "{d}/hd"],
      "--hidden: method lqr has no networks"),
     (["train", "--hidden", "64,0", "--out", "{d}/hd"], "--hidden must be positive whole"),
@@ -400,6 +402,7 @@ def test_train_writes_its_outputs_and_exports_the_best_evaluation(capsys, tmp_pa
     out = tmp_path / "run"
     args = ["train", "--method", "hybrid_lmc", "--task", "balance", "--envs", "4", "--steps",
             "4000", "--members", "2", "--batch", "16", "--grad-steps", "1", "--buffer", "5000",
+            "--collect-steps", "5", "--warmup", "2000", "--hidden", "64,64",
             "--episode-time", "1", "--out", str(out), "--no-progress"]
     proc = subprocess.run([sys.executable, "-m", "hybrid_lmc_jax.cli", *args],
                           capture_output=True, text=True, timeout=900,
@@ -414,6 +417,8 @@ def test_train_writes_its_outputs_and_exports_the_best_evaluation(capsys, tmp_pa
 
     recs = read_jsonl(str(out / "metrics.jsonl"))
     assert len(recs) == 2  # two chunks of 2,000 env steps, an evaluation after each
+    cfg = json.loads((out / "config.json").read_text())["train_config"]
+    assert (cfg["collect_steps"], cfg["warmup_steps"]) == (5, 2000)
     scores = [float(selection_score(r["eval_rmse_position"], r["eval_fell"])) for r in recs]
     best = recs[int(np.argmin(scores))]
     assert f"at {int(best['env_steps']):,} env steps" in text

@@ -98,6 +98,8 @@ class TrainConfig:
                              "executes no LQR beside its prior")
         if self.prior_units == _default_prior_units(m):  # one value for one training:
             object.__setattr__(self, "prior_units", None)  # equal configs compare equal
+        if int(self.warmup_steps) < 0:
+            raise ValueError(f"warmup_steps must be >= 0, got {self.warmup_steps}")
         if self.members is not None and self.members < 1:
             raise ValueError(f"members must be >= 1, got {self.members}")
         if self.members not in (None, 1) and m.fusion != "fused":
