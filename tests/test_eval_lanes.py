@@ -75,7 +75,7 @@ def on_run(on_dir):
 
 def test_the_schedule_bounds_the_chunks_an_evaluation_spans():
     assert schedule_of(2, 2, 1, 50) == (4, 2, 8, 7, 7)  # ON's: 2 ticks a collection tick
-    gpu = schedule_of(100, 1, 1, 1000)  # the GPU fast preset: one a collection tick
+    gpu = schedule_of(100, 1, 1, 1000)  # the fast preset: one a collection tick
     assert (gpu.per_iter, gpu.shared, gpu.chunks, gpu.slots) == (1, 1, 10, 10)
     cpu = schedule_of(125, 4, 1, 1000)  # 125 iterations of 4 ticks a chunk
     assert (cpu.per_iter, cpu.chunks, cpu.slots) == (4, 2, 2)

@@ -17,8 +17,9 @@
   on the H100); on one H200 a batch of 10 for Table II's 5-run hybrid_lmc group took
   ~5.2 s (gpu_h200/table2_hybrid_lmc_57645cd/; the full table not rerun). The ratio of
   gradient steps to collected transitions (replay ratio) is what governs sample
-  efficiency here. A CPU runs the same shape, with :data:`CPU_STEPS` env steps a run:
-  batched work is what a CPU's cores do fastest too (bench section 7 and its Changes).
+  efficiency here. A CPU runs the same shape, with :data:`CPU_STEPS` env steps a run: on
+  two cores it ran 3.4-3.6 x the env steps a second of the ``paper`` preset with 64 x 64
+  networks (bench section 7 and its Changes).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ _ENV_TUPLES = ("tasks", "obs_masks", "lqr_gains", "reward_k")  # EnvConfig's tup
 CPU_STEPS = 512_000
 """The ``fast`` preset's env steps per run on a CPU (1,000,000 on an accelerator): issue
 28 goal 5, ``make train`` in ten minutes on two cores. On the 2-core CPU this shape ran
-~1,400 env steps/s (Hybrid LMC, M = 10, 256 x 256 networks), against 365 for the
+1,240-1,320 env steps/s (Hybrid LMC, M = 10, 256 x 256 networks), against 365 for the
 ``paper`` preset with 64 x 64 networks (bench.md section 7 and its Changes)."""
 
 
