@@ -338,7 +338,7 @@ class BenchArgs:
     sections: str = opt("1,2,3,4,5", "sections to run: 1 physics, 2 updates, 3 time to "
                         "target, 4 brax peer, 5 memory, 6 scaling over --devices (run it "
                         "on a several-GPU machine), 7 newcomer (make train on this "
-                        "machine's CPU, 10-30 min on 2 cores)", metavar="LIST")
+                        "machine's CPU, ~8 min on 2 cores)", metavar="LIST")
     out_dir: str | None = opt(None, "output folder (default experiments/results)",
                               metavar="DIR")
     reps: int = opt(3, "timed repetitions per measurement (the median is reported)")

@@ -1,7 +1,7 @@
 """Bench section 7 (``newcomer``: ``make train`` on the CPU) and the targets table of issue
 28: the progress-line parser, the ETA error, the budget's SIGINT, the Makefile's training,
 and every new target row PASS / MISS / not measured on synthetic sections and files. The
-real section (10-30 minutes of training) never runs here."""
+real section (about 8 minutes of training) never runs here."""
 
 import json
 import os

@@ -29,7 +29,7 @@ synchronized before every clock read; section 7 by the wall clock of a child pro
    a CPU, the planned bytes of the training state instead, labelled so.
 6. ``scaling``  the same work on 1, 2, 4, ... devices (``--devices N``; on request).
 7. ``newcomer``  ``make train`` as a newcomer runs it, on this machine's CPU (on request;
-   10-30 minutes on 2 cores): the Makefile's training in a child process with
+   about 8 minutes on 2 cores): the Makefile's training in a child process with
    ``JAX_PLATFORMS=cpu``, its wall clock from start to exit (compilation included), the
    ETA of every progress line against the time the bar then took, the policy against
    the LQR on the same evaluation trials, the CPUs and the load average

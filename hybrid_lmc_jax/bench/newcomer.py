@@ -35,7 +35,7 @@ The section's budget (default 1,800 s, ``--budget``) is checked every second whi
 child runs: when it is spent the child gets SIGINT (the trainer writes a checkpoint and
 exits), then SIGTERM and SIGKILL if it does not exit, and the section reports ``stopped:
 budget`` without a policy or ETA figure. ``--quick`` trains 102,400 env steps without the
-clip (a smoke run). Never run from the tests: a full run takes 10-30 minutes on 2 cores.
+clip (a smoke run). Never run from the tests: a full run takes about 8 minutes on 2 cores.
 """
 
 from __future__ import annotations
