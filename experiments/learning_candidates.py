@@ -92,8 +92,9 @@ CANDIDATES: dict[str, Candidate] = {
         "the paper's replay ratio (each transition drawn 64 times a member: 1,000 gradient "
         "steps of batch 64 per 1,000 env steps) in the preset's shape: its envs, batch and "
         "collection, more gradient steps an iteration (128 instead of the fast preset's 16; "
-        "16 instead of 8 in the CPU shape it had until 5df917f)", "Training Details (Spinning Up's schedule), with the "
-        "updates interleaved with many envs' collection instead of in phases of 1,000",
+        "16 instead of 8 in the CPU shape it had until 5df917f)",
+        "Training Details (Spinning Up's schedule), with the updates interleaved with many "
+        "envs' collection instead of in phases of 1,000",
         _paper_replay_ratio),
     "longer": Candidate(
         "3 x the env steps", "the paper trains 2e6 steps (500 epochs of 4,000)",
