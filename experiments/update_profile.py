@@ -10,11 +10,15 @@ the device waited on the host or on launches. It also counts the compiled progra
 fusions (and while loops, custom calls, instructions) in its optimized HLO: the kernels
 per update that the backend can launch at most, on any backend (:func:`hlo_counts`).
 ``--flat-updates`` profiles ``SACConfig.flat_updates`` (Adam and Polyak on one flat
-buffer per network) and writes ``update_profile_flat.*``.
+buffer per network) and writes ``update_profile_flat.*``. ``--top N`` lists N kernels per
+M (default 12), each with the optimized HLO instruction it runs (its output and operand
+shapes and layouts, :func:`hlo_lines`); ``--dump-hlo`` also writes each M's optimized
+module to ``<name>_M<m>.hlo.txt`` beside the results.
 
     python experiments/update_profile.py            # M = 1, 10 at batch 256 (GPU)
     python experiments/update_profile.py --quick    # a CPU smoke run (host events only)
     python experiments/update_profile.py --flat-updates   # the flat Adam / Polyak option
+    python experiments/update_profile.py --top 100 --dump-hlo   # every kernel, with its HLO
 """
 
 from __future__ import annotations
@@ -112,15 +116,41 @@ def hlo_counts(text: str) -> dict:
             "trips": sorted(trips, key=lambda t: (t is None, t or 0))}
 
 
+_NAMED = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = (.*)$")
+
+
+def kernel_name(hlo_name: str) -> str:
+    """An HLO instruction's name as its GPU kernel is named (``.`` and ``-`` become
+    ``_``: ``gemm_fusion_dot.24`` runs as ``gemm_fusion_dot_24``)."""
+    return re.sub(r"[.\-]", "_", hlo_name)
+
+
+def hlo_lines(text: str, width: int = 400) -> dict[str, str]:
+    """Every instruction of an optimized HLO module by its kernel name: its right-hand
+    side (output shape and layout, op, operands with their shapes, kind, the computation
+    it calls), cut to ``width`` characters. A kernel of the trace whose name is here is
+    that instruction's (a fusion, a copy, a custom call)."""
+    out = {}
+    for line in text.splitlines():
+        m = _NAMED.match(line)
+        if m:
+            out.setdefault(kernel_name(m.group(1)), m.group(2)[:width])
+    return out
+
+
 def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
-            log_dir: str, critic_dtype: str = "float32", flat_updates: bool = False) -> dict:
+            log_dir: str, critic_dtype: str = "float32", flat_updates: bool = False,
+            top: int = 12, dump: str | None = None) -> dict:
     import jax
 
     init, step = bench.update_program(members, batch, hidden, updates, buffer.size.item(),
                                        critic_dtype, flat_updates)
     agent = bench.block_ready(init(jax.random.PRNGKey(members)))
     compiled, compile_s = bench.compile_ahead(step, agent, buffer, jax.random.PRNGKey(0))
-    hlo = hlo_counts(compiled.as_text())
+    text = compiled.as_text()
+    hlo = hlo_counts(text)
+    if dump:
+        C.write(os.path.dirname(dump), os.path.basename(dump) + f"_M{members}.hlo.txt", text)
     state = {"agent": agent}
 
     def call(i):  # each call continues from the last one's agent
@@ -128,7 +158,10 @@ def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
         return metrics
 
     walls, events = traced_calls(call, reps, os.path.join(log_dir, f"M{members}_B{batch}"))
-    row = summarize(events, updates * reps, top=12)
+    row = summarize(events, updates * reps, top=top)
+    lines = hlo_lines(text)
+    for t in row["top"]:
+        t["hlo"] = lines.get(t["name"])
     row.update(members=members, batch=batch, compile_s=compile_s, hlo=hlo,
                wall_us_per_update=1e6 * bench.median_of(walls) / updates)
     return row
@@ -186,6 +219,10 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
                   "| us | count | name |", "|---|---|---|"]
         lines += [f"| {t['us_per_update']:.2f} | {t['count_per_update']:.1f} | "
                   f"`{t['name'][:90]}` |" for t in r["top"]]
+        shown = [t for t in r["top"] if t.get("hlo")]
+        if shown:  # shapes of what each kernel computes
+            lines += ["\nTheir HLO instructions (output, operands, kind):\n", "```"]
+            lines += [f"{t['name']} = {t['hlo'][:300]}" for t in shown] + ["```"]
     return "\n".join(lines) + "\n"
 
 
@@ -199,9 +236,16 @@ def main(argv=None) -> int:
     p.add_argument("--flat-updates", action="store_true",
                    help="SACConfig.flat_updates: Adam and Polyak on one flat buffer per "
                         "network (writes update_profile_flat.*)")
+    p.add_argument("--top", type=int, default=12,
+                   help="kernels listed per M, the most time first (default 12)")
+    p.add_argument("--dump-hlo", action="store_true",
+                   help="also write each M's optimized HLO module (<name>_M<m>.hlo.txt)")
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", default=None, help="where the traces go (default: a temp dir)")
     a = p.parse_args(argv)
+    if a.top < 1:
+        print(f"update_profile: --top must be at least 1, got {a.top}", file=sys.stderr)
+        return 2
     try:
         members = [int(m) for m in a.members.split(",")]
         assert members and min(members) >= 1
@@ -216,8 +260,12 @@ def main(argv=None) -> int:
     batch = a.batch or (32 if a.quick else 256)
     buffer = bench.block_ready(bench.random_buffer(cap, 15, 1, jax.random.PRNGKey(1)))
     log_dir = a.work_dir or tempfile.mkdtemp(prefix="update_profile_")
+    name = ("update_profile_quick" if a.quick else "update_profile") + (
+        "" if a.critic_dtype == "float32" else "_" + a.critic_dtype) + (
+        "_flat" if a.flat_updates else "")
+    dump = os.path.join(a.out_dir, name) if a.dump_hlo else None
     rows = [profile(m, batch, hidden, updates, buffer, reps, log_dir, a.critic_dtype,
-                    a.flat_updates) for m in members]
+                    a.flat_updates, a.top, dump) for m in members]
     for r in rows:
         busy = r["busy_us_per_update"]
         print(f"M={r['members']}: {r['wall_us_per_update']:.1f} us/update wall"
@@ -227,9 +275,6 @@ def main(argv=None) -> int:
     env = environment_record(device_info(), None)
     params = {"updates": updates, "reps": reps, "hidden": list(hidden), "buffer": cap,
               "critic_dtype": a.critic_dtype, "flat_updates": a.flat_updates}
-    name = ("update_profile_quick" if a.quick else "update_profile") + (
-        "" if a.critic_dtype == "float32" else "_" + a.critic_dtype) + (
-        "_flat" if a.flat_updates else "")
     write_profile(a.out_dir, name, {"environment": env, "params": params, "rows": rows},
                   report(rows, env, params))
     return 0

@@ -96,13 +96,32 @@ ENTRY %main (x: f32[2]) -> (f32[2], s32[]) {
                                    "conditionals": 0, "instructions": 8, "trips": [8, None]}
 
 
+def test_hlo_lines_name_instructions_as_their_kernels_are_named():
+    text = """ENTRY %main (x: f32[2,3]) -> f32[2,2] {
+  %x = f32[2,3]{1,0} parameter(0)
+  %gemm_fusion_dot.24 = f32[2,2]{1,0} fusion(f32[2,3]{1,0} %x), kind=kCustom, calls=%g
+  ROOT %loop-add.3 = f32[2,2]{1,0} add(%gemm_fusion_dot.24, %gemm_fusion_dot.24)
+}"""
+    lines = U.hlo_lines(text)
+    assert lines["gemm_fusion_dot_24"].startswith("f32[2,2]{1,0} fusion(f32[2,3]{1,0} %x)")
+    assert lines["loop_add_3"].startswith("f32[2,2]{1,0} add(")
+    assert "main" not in lines and len(U.hlo_lines(text, width=10)["x"]) == 10
+
+
+def test_bad_top_exit_2(capsys):
+    assert U.main(["--top", "0"]) == 2
+    assert "--top" in capsys.readouterr().err
+
+
 def test_quick_flat_updates_profile_writes_its_own_files(tmp_path):
-    assert U.main(["--quick", "--members", "2", "--flat-updates", "--out-dir",
-                   str(tmp_path)]) == 0
+    assert U.main(["--quick", "--members", "2", "--flat-updates", "--dump-hlo", "--top", "3",
+                   "--out-dir", str(tmp_path)]) == 0
     doc = json.load(open(tmp_path / "update_profile_quick_flat.json"))
     assert doc["params"]["flat_updates"] is True
     assert doc["rows"][0]["hlo"]["fusions"] > 0
     assert "Adam / Polyak flat" in (tmp_path / "update_profile_quick_flat.md").read_text()
+    assert len(doc["rows"][0]["top"]) == 3
+    assert "HloModule" in (tmp_path / "update_profile_quick_flat_M2.hlo.txt").read_text()
 
 
 def test_update_program_takes_the_trainers_xla_options(monkeypatch):
