@@ -45,10 +45,14 @@ def compiler_options() -> dict[str, str | bool] | None:
 
 def checked() -> dict[str, str | bool] | None:
     """:func:`compiler_options`, validated by XLA on a one-op program: a ValueError names
-    an unknown option or a bad value before any real program is traced."""
+    an unknown option or a bad value (or a bad ``HLMC_LINALG``,
+    :mod:`hybrid_lmc_jax.robot.small_linalg`) before any real program is traced."""
     import jax
     import jax.numpy as jnp
 
+    from hybrid_lmc_jax.robot import small_linalg
+
+    small_linalg.checked()  # HLMC_LINALG, the other setting of how programs lower
     opts = compiler_options()
     if opts:
         try:
@@ -59,14 +63,19 @@ def checked() -> dict[str, str | bool] | None:
 
 
 def describe() -> str:
-    """One line for logs and results files (with ``HLMC_COMPILE_AHEAD=0`` when set)."""
+    """One line for logs and results files (with ``HLMC_COMPILE_AHEAD=0`` and
+    ``HLMC_LINALG=unrolled`` when set)."""
     opts = compiler_options()
     src = ENV if os.environ.get(ENV) is not None else "defaults"
     text = f"XLA defaults ({src})" if not opts else " ".join(
         f"--{k}={str(v).lower() if isinstance(v, bool) else v}"
         for k, v in opts.items()) + f" ({src})"
+    from hybrid_lmc_jax.robot import small_linalg
+
     ahead = os.environ.get(AHEAD_ENV, "1").strip()
-    return text if ahead == "1" else f"{text}; {AHEAD_ENV}={ahead}"
+    text = text if ahead == "1" else f"{text}; {AHEAD_ENV}={ahead}"
+    linalg = os.environ.get(small_linalg.ENV, "library").strip().lower()
+    return text if linalg == "library" else f"{text}; {small_linalg.ENV}={linalg}"
 
 
 AHEAD_ENV = "HLMC_COMPILE_AHEAD"

@@ -37,11 +37,11 @@ import mujoco
 import numpy as np
 from mujoco import mjx  # noqa: E402  (imported quietly by hybrid_lmc_jax/__init__)
 
-from hybrid_lmc_jax.robot import cpu_cholesky, satyrr, wip_plant
 from hybrid_lmc_jax.robot import params as P
+from hybrid_lmc_jax.robot import satyrr, small_linalg, wip_plant
 from hybrid_lmc_jax.robot.options import SimOptions
 
-cpu_cholesky.install()  # MJX's factorisations on a CPU without LAPACK's deadlock (its docstring)
+small_linalg.install()  # MJX's small factorisations and solves as array ops (its docstring)
 
 
 class Measurement(NamedTuple):
