@@ -8,7 +8,9 @@ of two kinds address these: less work at compile
 time (``xla_gpu_autotune_level``, ``xla_gpu_enable_triton_gemm``, LLVM at a lower
 optimization level, ``xla_backend_optimization_level``), and CUDA-graph command
 buffers that also capture while loops and conditionals (MJX's solver and line-search
-loops), which cut the launches. This script builds bench section 4's program
+loops), which cut the launches. ``linalg_unrolled`` is not an XLA option: it sets
+``HLMC_LINALG=unrolled`` (MJX's small Cholesky factorisations and triangular solves as
+array ops instead of cuSOLVER / cuBLAS calls, hybrid_lmc_jax/robot/small_linalg.py). This script builds bench section 4's program
 (``loop.build_program``, the fast preset, ``sac`` by default) once per variant, each in a
 fresh process with ``HLMC_XLA_OPTIONS`` set (XLA's in-process autotuning cache would
 otherwise carry over), and reports per variant: the compile seconds of init, evaluate
@@ -52,6 +54,11 @@ VARIANTS: dict[str, str] = {
     "concurrent": "none",
     "cmdbuf_while+concurrent": CMDBUF_WHILE,
 }
+# variants that set another of the package's environment variables in their process:
+# MJX's small Cholesky factorisations and triangular solves as array ops on the GPU too
+# (hybrid_lmc_jax/robot/small_linalg.py)
+VARIANTS["linalg_unrolled"] = "none"
+EXTRA_ENV: dict[str, dict[str, str]] = {"linalg_unrolled": {"HLMC_LINALG": "unrolled"}}
 # variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):
 # each program traced and compiled in its own thread
 CONCURRENT = {"concurrent", "cmdbuf_while+concurrent"}
@@ -96,7 +103,7 @@ def measure(method: str, quick: bool, chunks: int, concurrent: bool = False) -> 
 
 def run_variant(name: str, method: str, quick: bool, chunks: int) -> dict:
     """One fresh process for one variant; its record (or its error's last line)."""
-    env = dict(os.environ, **{xla_options.ENV: VARIANTS[name]})
+    env = dict(os.environ, **{xla_options.ENV: VARIANTS[name]}, **EXTRA_ENV.get(name, {}))
     # real compiles: a persistent compilation cache (gpu_session.sh sets one for its
     # other stages) would hand a later variant with the same programs the earlier's
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
@@ -105,7 +112,9 @@ def run_variant(name: str, method: str, quick: bool, chunks: int) -> dict:
         ["--concurrent"] if name in CONCURRENT else [])
     t = time.monotonic()
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    rec = {"variant": name, "flags": VARIANTS[name], "process_s": time.monotonic() - t}
+    flags = " ".join([VARIANTS[name]] * (VARIANTS[name] != "none")
+                     + [f"{k}={v}" for k, v in EXTRA_ENV.get(name, {}).items()]) or "none"
+    rec = {"variant": name, "flags": flags, "process_s": time.monotonic() - t}
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
     if p.returncode == 0 and lines:
         rec.update(json.loads(lines[-1]))

@@ -30,11 +30,16 @@
 # results name that commit (provenance.py reads it before git).
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
-# The open GPU work: (1) Table II on one H100 (the command below); (2) goal 1's matmuls
-# alone against the same matmuls inside the update, every kernel of the update with its
-# HLO instruction and the optimized modules (about 2 minutes):
-#   DEADLINE=300 bash experiments/gpu_session.sh exp gemm_roofline ';;' exp \
-#     update_profile:kernels --top 150 --dump-hlo
+# The open GPU work: (1) Table II on one H100 (the command below); (2) MJX's small
+# factorisations and solves unrolled (HLMC_LINALG=unrolled, robot/small_linalg.py): the
+# compile and chunk seconds of section 4's program, two fresh processes each, and the
+# iteration's kernels with it; goal 1's matmuls alone against the same matmuls inside the
+# update, every kernel of the update with its HLO instruction and the optimized modules
+# (about 8 minutes in all):
+#   DEADLINE=420 bash experiments/gpu_session.sh exp compile_options:linalg --variants \
+#     default,linalg_unrolled --repeats 2 ';;' exp gemm_roofline ';;' exp \
+#     update_profile:kernels --top 150 --dump-hlo; HLMC_LINALG=unrolled DEADLINE=120 \
+#     bash experiments/gpu_session.sh exp iteration_profile:unrolled --pieces iteration
 # Done on one H200 at
 # 5df917f: the lean physics' Table II and section 4 (results/gpu_h200/table2_lean_5df917f/,
 # peer_lean_5df917f/) and the profiles after a0c7661 (profiles_5df917f/).
