@@ -319,6 +319,12 @@ def test_iteration_target_needs_a_before_and_an_after_on_one_card_and_plant():
     t = _rows({}, {"iteration_profile": [before, cmdbuf]})["28.2"]
     assert "after solver 4 / line search 8, XLA --xla_gpu_enable_command_buffer=WHILE " \
         "(the best of 1 later profile)" in t["note"]
+    unrolled = _profile("experiments/results/h/iteration_profile.json", "H100",
+                        "2026-12-25T01:00:00", 2900.0, 4100.0, "satyrr",
+                        xla="XLA defaults (defaults); HLMC_LINALG=unrolled")
+    t = _rows({}, {"iteration_profile": [before, unrolled]})["28.2"]
+    assert t["note"].endswith("after solver 4 / line search 8, XLA defaults, "
+                              "HLMC_LINALG=unrolled (the best of 1 later profile)")
     for files in (None, {"iteration_profile": []}):
         t = _rows({}, files)["28.2"]
         assert t["pass"] is None and "experiments/iteration_profile.py" in t["note"]

@@ -338,12 +338,15 @@ def _profile_entry(rec: dict) -> dict | None:
 
 
 def _profile_variant(config: dict, xla: str | None) -> str:
-    """What a profile ran: the MuJoCo solver's and line search's iterations and the
-    trainer's XLA options (``HLMC_XLA_OPTIONS``)."""
+    """What a profile ran: the MuJoCo solver's and line search's iterations, the
+    trainer's XLA options (``HLMC_XLA_OPTIONS``) and the settings that
+    ``xla_options.describe`` appends (``HLMC_LINALG=unrolled``, ...)."""
     sim = (f"solver {config.get('solver_iterations', '?')} / line search "
            f"{config.get('ls_iterations', '?')}")
-    xla = (xla or "").replace(" (HLMC_XLA_OPTIONS)", "").strip()
-    return f"{sim}, XLA {'defaults' if not xla or xla.startswith('XLA defaults') else xla}"
+    xla, *more = (xla or "").split(";")
+    xla = xla.replace(" (HLMC_XLA_OPTIONS)", "").strip()
+    xla = "defaults" if not xla or xla.startswith("XLA defaults") else xla
+    return ", ".join([f"{sim}, XLA {xla}", *(m.strip() for m in more if m.strip())])
 
 
 def _us(x) -> str:
