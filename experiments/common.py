@@ -88,6 +88,19 @@ def _positive(text: str) -> int:
     return v
 
 
+def positive_list(text: str) -> list[int]:
+    """argparse type: ``"1,10"`` -> ``[1, 10]``, each a whole number >= 1 (argparse names
+    the flag in its one-line error)."""
+    try:
+        out = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be comma-separated whole numbers, got {text!r}") from None
+    if min(out) < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 each, got {text!r}")
+    return out
+
+
 def choice_list(flag: str, text: str, allowed, problem: str = "unknown") -> list[str]:
     """``"a, b"`` -> ``["a", "b"]`` when each is one of ``allowed``; otherwise an
     ArgumentTypeError (argparse's one line, exit 2) naming the ones that are not."""

@@ -154,20 +154,15 @@ def report(rows: list[dict], roof: dict, env: dict, params: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="a small CPU smoke run")
-    p.add_argument("--members", default="1,10", help="comma-separated member counts")
+    p.add_argument("--members", default=[1, 10], type=C.positive_list,
+                   help="comma-separated member counts (default 1,10)")
     p.add_argument("--precisions", default=list(PRECISIONS),
                    type=lambda t: C.choice_list("--precisions", t, PRECISIONS),
                    help=f"comma-separated, of {', '.join(PRECISIONS)} (default: all)")
     p.add_argument("--out-dir", default=os.path.join(C.ROOT, "experiments", "results"))
     p.add_argument("--work-dir", help="unused (gpu_session.sh's exp stage passes one)")
     a = p.parse_args(argv)
-    try:
-        members = [int(m) for m in a.members.split(",")]
-        assert members and min(members) >= 1
-    except (ValueError, AssertionError):
-        print(f"gemm_roofline: --members must be positive integers, got {a.members!r}",
-              file=sys.stderr)
-        return 2
+    members = a.members
     precisions = a.precisions
     b, h, chain, reps = (16, 16, 4, 3) if a.quick else (256, 256, 32, 7)
     rows = []

@@ -229,7 +229,8 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="a small CPU smoke run")
-    p.add_argument("--members", default="1,10", help="comma-separated member counts")
+    p.add_argument("--members", default=[1, 10], type=C.positive_list,
+                   help="comma-separated member counts (default 1,10)")
     p.add_argument("--batch", type=int, default=None)
     p.add_argument("--critic-dtype", default="float32", choices=("float32", "bfloat16"),
                    help="the critics' matmul dtype (bfloat16 writes update_profile_bfloat16.*)")
@@ -246,13 +247,7 @@ def main(argv=None) -> int:
     if a.top < 1:
         print(f"update_profile: --top must be at least 1, got {a.top}", file=sys.stderr)
         return 2
-    try:
-        members = [int(m) for m in a.members.split(",")]
-        assert members and min(members) >= 1
-    except (ValueError, AssertionError):
-        print(f"update_profile: --members must be positive integers, got {a.members!r}",
-              file=sys.stderr)
-        return 2
+    members = a.members
     import jax
 
     hidden, updates, cap, reps = ((32, 32), 4, 4_096, 2) if a.quick else ((256, 256), 50,

@@ -49,8 +49,11 @@ def test_quick_run_writes_json_and_md(tmp_path):
 
 
 def test_bad_members_exit_2(capsys):
-    assert G.main(["--members", "0"]) == 2
-    assert "--members" in capsys.readouterr().err
+    for bad in ("0", "1,0"):
+        with pytest.raises(SystemExit) as e:
+            G.main(["--members", bad])
+        assert e.value.code == 2
+        assert "argument --members: must be" in capsys.readouterr().err
 
 
 def test_unknown_precision_exits_2(capsys):

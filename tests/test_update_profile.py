@@ -74,8 +74,11 @@ def test_missing_trace_is_one_clear_error(tmp_path):
 
 
 def test_bad_members_exit_2(capsys):
-    assert U.main(["--members", "0,x"]) == 2
-    assert "--members" in capsys.readouterr().err
+    for bad in ("0,x", "1,0"):
+        with pytest.raises(SystemExit) as e:
+            U.main(["--members", bad])
+        assert e.value.code == 2
+        assert "argument --members: must be" in capsys.readouterr().err
 
 
 def test_hlo_counts_read_an_optimized_module():
