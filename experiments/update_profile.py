@@ -138,6 +138,26 @@ def hlo_lines(text: str, width: int = 400) -> dict[str, str]:
     return out
 
 
+_SHAPE = re.compile(r"\b(pred|[fsu]\d+|bf16)\[([\d,]*)\]")
+_BITS = {"pred": 8, "bf16": 16}
+
+
+def moved_bytes(rhs: str) -> int:
+    """The bytes of an instruction's operands and outputs as its HLO right-hand side
+    prints them (the shapes before ``, kind=`` / ``, calls=`` / ``, metadata=``): what a
+    kernel moves if it reads every operand and writes every output once; exact for
+    matmuls and elementwise kernels, an upper bound for one that reads a slice (a gather
+    from the replay buffer)."""
+    head = re.split(r", (?:kind|calls|metadata|backend_config|custom_call_target)=", rhs)[0]
+    total = 0
+    for dtype, dims in _SHAPE.findall(head):
+        n = 1
+        for d in filter(None, dims.split(",")):
+            n *= int(d)
+        total += n * (_BITS.get(dtype) or int(dtype[1:])) // 8
+    return total
+
+
 def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
             log_dir: str, critic_dtype: str = "float32", flat_updates: bool = False,
             top: int = 12, dump: str | None = None) -> dict:
@@ -159,9 +179,14 @@ def profile(members: int, batch: int, hidden, updates: int, buffer, reps: int,
 
     walls, events = traced_calls(call, reps, os.path.join(log_dir, f"M{members}_B{batch}"))
     row = summarize(events, updates * reps, top=top)
-    lines = hlo_lines(text)
+    lines = hlo_lines(text, width=100_000)
     for t in row["top"]:
-        t["hlo"] = lines.get(t["name"])
+        rhs = lines.get(t["name"])
+        t["hlo"] = rhs[:400] if rhs else None
+        if rhs and t["count_per_update"] > 0:  # GB/s of one launch, if it moved them all
+            t["moved_bytes"] = moved_bytes(rhs)
+            t["gbps_if_all_moved"] = t["moved_bytes"] / (
+                1e3 * t["us_per_update"] / t["count_per_update"])
     row.update(members=members, batch=batch, compile_s=compile_s, hlo=hlo,
                wall_us_per_update=1e6 * bench.median_of(walls) / updates)
     return row
@@ -216,14 +241,24 @@ def report(rows: list[dict], env: dict, params: dict) -> str:
                      f"{b['wall_us_per_update'] / a['wall_us_per_update']:.2f} x{ratio}")
     for r in rows:
         lines += [f"\n## M = {r['members']}, batch {r['batch']}: top events per update\n",
-                  "| us | count | name |", "|---|---|---|"]
+                  "| us | count | name | MB in + out | GB/s if all moved |",
+                  "|---|---|---|---|---|"]
         lines += [f"| {t['us_per_update']:.2f} | {t['count_per_update']:.1f} | "
-                  f"`{t['name'][:90]}` |" for t in r["top"]]
+                  f"`{t['name'][:90]}` | {_mb(t.get('moved_bytes'))} | "
+                  f"{_gbps(t.get('gbps_if_all_moved'))} |" for t in r["top"]]
         shown = [t for t in r["top"] if t.get("hlo")]
         if shown:  # shapes of what each kernel computes
             lines += ["\nTheir HLO instructions (output, operands, kind):\n", "```"]
             lines += [f"{t['name']} = {t['hlo'][:300]}" for t in shown] + ["```"]
     return "\n".join(lines) + "\n"
+
+
+def _mb(x) -> str:
+    return "" if x is None else f"{x / 1e6:.2f}"
+
+
+def _gbps(x) -> str:
+    return "" if x is None else f"{x:,.0f}"
 
 
 def main(argv=None) -> int:

@@ -111,6 +111,13 @@ def test_hlo_lines_name_instructions_as_their_kernels_are_named():
     assert "main" not in lines and len(U.hlo_lines(text, width=10)["x"]) == 10
 
 
+def test_moved_bytes_count_operands_and_outputs_not_metadata():
+    rhs = ("(f32[20,256,256]{2,1,0}, bf16[4]{0}) fusion(f32[20,256,16]{2,1,0} %a, "
+           "pred[8]{0} %m), kind=kCustom, calls=%g, metadata={op_name=\"f32[9,9]\"}")
+    assert U.moved_bytes(rhs) == 4 * 20 * 256 * 256 + 2 * 4 + 4 * 20 * 256 * 16 + 8
+    assert U.moved_bytes("s32[] constant(0)") == 4  # a scalar is one element
+
+
 def test_bad_top_exit_2(capsys):
     assert U.main(["--top", "0"]) == 2
     assert "--top" in capsys.readouterr().err
