@@ -124,6 +124,10 @@ def test_the_section_runs_the_makefiles_training():
     assert tuple(cmd[4:-2]) == N.MAKE_TRAIN_ARGS and cmd[-2:] == ["--out", "/tmp/x"]
     quick = N.train_command("/tmp/x", quick=True)
     assert "--video" not in quick and quick[quick.index("--steps") + 1] == str(N.QUICK_STEPS)
+    from hybrid_lmc_jax.training.presets import preset
+
+    fast = preset("fast")  # --quick is two of its chunks
+    assert N.QUICK_STEPS == 2 * fast.num_envs * fast.collect_steps * fast.iters_per_chunk
     assert bench.SECTIONS_BY_NAME["newcomer"] == 7
     assert bench.make_plan(bench.options(sections="newcomer")).budget(7) == 1800.0
 

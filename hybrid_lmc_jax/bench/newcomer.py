@@ -54,13 +54,15 @@ import time
 
 from hybrid_lmc_jax.bench.plan import Plan
 from hybrid_lmc_jax.bench.timing import Budget, log
+from hybrid_lmc_jax.training.presets import CPU_STEPS, FAST_ENVS, FAST_ITERS_PER_CHUNK
 
 # the Makefile's ``train`` target: ``hlmc train --method hybrid_lmc --task velocity --preset
 # fast --steps 512000 --video --out runs/default $(ARGS)``
 # (tests/test_newcomer.py reads the Makefile against it)
 MAKE_TRAIN_ARGS = ("--method", "hybrid_lmc", "--task", "velocity", "--preset", "fast",
-                   "--steps", "512000", "--video")
-QUICK_STEPS = 102_400  # --quick: two chunks of the fast preset's 51,200 env steps, no clip
+                   "--steps", str(CPU_STEPS), "--video")
+# --quick: two chunks of the fast preset (102,400 env steps), no clip
+QUICK_STEPS = 2 * FAST_ENVS * FAST_ITERS_PER_CHUNK
 ETA_GOAL = 0.20  # issue 28 goal 5: the ETA right within 20 %
 HELDOUT_TRIALS, HELDOUT_SEED = 20, 7  # policy.npz against the LQR on fresh trials
 GRACE_S = (120.0, 30.0)  # after SIGINT, then after SIGTERM, before the next signal

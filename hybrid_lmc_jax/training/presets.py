@@ -46,6 +46,11 @@ CPU_STEPS = 512_000
 ``paper`` preset with 64 x 64 networks (bench.md section 7 and its Changes)."""
 
 
+FAST_ENVS, FAST_ITERS_PER_CHUNK = 512, 100
+"""The ``fast`` preset's envs and iterations a chunk (one tick an iteration): a chunk is
+their product of env steps, on every backend."""
+
+
 def on_accelerator() -> bool:
     return jax.default_backend() in ("gpu", "cuda", "rocm", "tpu")
 
@@ -62,10 +67,11 @@ def preset(name: str, **overrides) -> TrainConfig:
         # fresh transitions per iteration, 16 gradient steps of batch 256 a member use
         # each of them 8 times (the paper's schedule: 64 per transition). The same shape on
         # a CPU (CPU_STEPS)
-        base = TrainConfig(num_envs=512, collect_steps=1, grad_steps=16, batch_size=256,
-                           buffer_size=1_000_000, warmup_steps=10_000,
+        base = TrainConfig(num_envs=FAST_ENVS, collect_steps=1, grad_steps=16,
+                           batch_size=256, buffer_size=1_000_000, warmup_steps=10_000,
                            total_steps=1_000_000 if on_accelerator() else CPU_STEPS,
-                           iters_per_chunk=100, eval_every=1, checkpoint_every=10,
+                           iters_per_chunk=FAST_ITERS_PER_CHUNK, eval_every=1,
+                           checkpoint_every=10,
                            eval_batch=10 if on_accelerator() else 1)
     else:
         raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
