@@ -8,9 +8,10 @@ of two kinds address these: less work at compile
 time (``xla_gpu_autotune_level``, ``xla_gpu_enable_triton_gemm``, LLVM at a lower
 optimization level, ``xla_backend_optimization_level``), and CUDA-graph command
 buffers that also capture while loops and conditionals (MJX's solver and line-search
-loops), which cut the launches. ``linalg_unrolled`` is not an XLA option: it sets
-``HLMC_LINALG=unrolled`` (MJX's small Cholesky factorisations and triangular solves as
-array ops instead of cuSOLVER / cuBLAS calls, hybrid_lmc_jax/robot/small_linalg.py). This script builds bench section 4's program
+loops), which cut the launches. ``linalg_unrolled`` and ``linalg_unrolled_entries`` are
+not XLA options: they set ``HLMC_LINALG`` (MJX's small Cholesky factorisations and
+triangular solves as array ops instead of cuSOLVER / cuBLAS calls, by columns or entry
+by entry, hybrid_lmc_jax/robot/small_linalg.py). This script builds bench section 4's program
 (``loop.build_program``, the fast preset, ``sac`` by default) once per variant, each in a
 fresh process with ``HLMC_XLA_OPTIONS`` set (XLA's in-process autotuning cache would
 otherwise carry over), and reports per variant: the compile seconds of init, evaluate
@@ -57,8 +58,10 @@ VARIANTS: dict[str, str] = {
 # variants that set another of the package's environment variables in their process:
 # MJX's small Cholesky factorisations and triangular solves as array ops on the GPU too
 # (hybrid_lmc_jax/robot/small_linalg.py)
-VARIANTS["linalg_unrolled"] = "none"
-EXTRA_ENV: dict[str, dict[str, str]] = {"linalg_unrolled": {"HLMC_LINALG": "unrolled"}}
+VARIANTS["linalg_unrolled"] = VARIANTS["linalg_unrolled_entries"] = "none"
+EXTRA_ENV: dict[str, dict[str, str]] = {
+    "linalg_unrolled": {"HLMC_LINALG": "unrolled"},
+    "linalg_unrolled_entries": {"HLMC_LINALG": "unrolled_entries"}}
 # variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):
 # each program traced and compiled in its own thread
 CONCURRENT = {"concurrent", "cmdbuf_while+concurrent"}

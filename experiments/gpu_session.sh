@@ -35,11 +35,13 @@
 # compile and chunk seconds of section 4's program, two fresh processes each, and the
 # iteration's kernels with it; goal 1's matmuls alone against the same matmuls inside the
 # update, every kernel of the update with its HLO instruction and the optimized modules
-# (about 8 minutes in all):
-#   DEADLINE=420 bash experiments/gpu_session.sh exp compile_options:linalg --variants \
-#     default,linalg_unrolled --repeats 2 ';;' exp gemm_roofline ';;' exp \
-#     update_profile:kernels --top 150 --dump-hlo; HLMC_LINALG=unrolled DEADLINE=120 \
-#     bash experiments/gpu_session.sh exp iteration_profile:unrolled --pieces iteration
+# (about 8 minutes, then 2):
+#   DEADLINE=330 bash experiments/gpu_session.sh exp iteration_profile:library --pieces \
+#     iteration ';;' exp compile_options:linalg --variants default,linalg_unrolled,\
+#     linalg_unrolled_entries ';;' exp gemm_roofline; for m in unrolled unrolled_entries; \
+#     do HLMC_LINALG=$m DEADLINE=75 bash experiments/gpu_session.sh exp \
+#     iteration_profile:$m --pieces iteration; done
+#   DEADLINE=120 bash experiments/gpu_session.sh exp update_profile:kernels --top 150 --dump-hlo
 # Done on one H200 at
 # 5df917f: the lean physics' Table II and section 4 (results/gpu_h200/table2_lean_5df917f/,
 # peer_lean_5df917f/) and the profiles after a0c7661 (profiles_5df917f/).

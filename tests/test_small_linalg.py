@@ -30,8 +30,8 @@ def test_the_factor_equals_numpys_and_needs_no_custom_call():
     np.testing.assert_allclose(got, np.linalg.cholesky(a.astype(np.float64)), rtol=1e-5,
                                atol=1e-5)
     assert "custom_call" not in jax.jit(jnp.linalg.cholesky).lower(a).as_text()
-    np.testing.assert_allclose(small_linalg.cholesky_unrolled(_spd(4)),
-                               np.linalg.cholesky(_spd(4)), rtol=1e-6)
+    for fun in (small_linalg.cholesky_unrolled, small_linalg.cholesky_entries):
+        np.testing.assert_allclose(fun(_spd(4)), np.linalg.cholesky(_spd(4)), rtol=1e-6)
 
 
 def test_large_matrices_keep_lapack():
@@ -78,8 +78,9 @@ def test_unrolled_triangular_solve_equals_lax(left_side, lower, transpose_a, uni
     kw = dict(left_side=left_side, lower=lower, transpose_a=transpose_a, conjugate_a=False,
               unit_diagonal=unit_diagonal)
     want = jax.lax.linalg.triangular_solve(a, b, **kw)
-    got = small_linalg.triangular_solve_unrolled(a, b, **kw)
-    np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-5)
+    for entries in (False, True):
+        got = small_linalg.triangular_solve_unrolled(a, b, entries=entries, **kw)
+        np.testing.assert_allclose(got, want, rtol=2e-5, atol=2e-5)
 
 
 def _cho_solve(a, b):
@@ -90,7 +91,7 @@ def test_unrolled_mode_lowers_cho_solve_without_custom_calls(monkeypatch):
     a = _spd(10).astype(np.float32)
     b = np.random.default_rng(1).normal(size=(5, 10, 3)).astype(np.float32)
     want = np.linalg.solve(a.astype(np.float64), b)
-    for mode, calls in (("library", True), ("unrolled", False)):
+    for mode, calls in (("library", True), ("unrolled", False), ("unrolled_entries", False)):
         monkeypatch.setenv(small_linalg.ENV, mode)
         f = jax.jit(lambda a, b: _cho_solve(a, b))  # a new function: lowered in this mode
         assert ("custom_call" in f.lower(a, b).as_text()) is calls, mode
@@ -113,9 +114,10 @@ def test_an_mjx_step_is_the_same_in_both_modes(monkeypatch):
             return s.pipeline_state.qvel, s.obs
 
         out[mode] = jax.jit(ticks)(states, act)
-    for got, want in zip(out["unrolled"], out["library"], strict=True):
-        assert np.all(np.isfinite(got))
-        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
+    for mode in ("unrolled", "unrolled_entries"):
+        for got, want in zip(out[mode], out["library"], strict=True):
+            assert np.all(np.isfinite(got))
+            np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4)
 
 
 def test_a_bad_mode_is_one_clear_error(monkeypatch):
@@ -123,7 +125,7 @@ def test_a_bad_mode_is_one_clear_error(monkeypatch):
 
     monkeypatch.setenv(small_linalg.ENV, "fast")
     with pytest.raises(ValueError, match="HLMC_LINALG must be one of library, unrolled, "
-                                         "got 'fast'"):
+                                         "unrolled_entries, got 'fast'"):
         xla_options.checked()
     monkeypatch.setenv(small_linalg.ENV, "unrolled")
     assert xla_options.describe().endswith("; HLMC_LINALG=unrolled")

@@ -25,12 +25,17 @@ Two reasons, one per platform:
   pointer-array kernels and operand copies: one H200 profile of a 512-env training
   iteration counted 32 ``potrf``, 64 ``trsm`` and 128 ``MakeBatchPointers`` kernels
   (~460 us of its ~4,570 us of device work, `experiments/results/gpu_h200/
-  profiles_5df917f/iteration_profile.md`). Unrolled they are a few fused loops.
+  profiles_5df917f/iteration_profile.md`). Unrolled they can fuse with their neighbours.
 
 :data:`ENV` (``HLMC_LINALG``) picks, per process: ``library`` (the default) keeps the
 libraries on a GPU and unrolls only the CPU's Cholesky; ``unrolled`` unrolls the
-Cholesky and the triangular solves on every platform. The value is read when a program
-is lowered; :func:`checked` validates it up front (a bad value is one line). The
+Cholesky and the triangular solves on every platform, a column (a row of the solution)
+at a time, as vector ops; ``unrolled_entries`` the same entry by entry, each entry of the
+factor and the solution an array over the batch of its own, so that every op is
+elementwise over the batch (XLA can fuse such ops without recomputing any, where the
+vector form slices and broadcasts across the matrix). Which fuses better is the
+backend's choice, so both are measured (``experiments/compile_options.py``). The value is
+read when a program is lowered; :func:`checked` validates it up front (a bad value is one line). The
 factors and solutions equal the libraries' to float32 rounding (tests/test_small_linalg.py).
 It is installed when :mod:`hybrid_lmc_jax.robot.model` (the one module that holds MJX)
 is imported, so every program of the package that steps MJX uses it.
@@ -44,7 +49,7 @@ import jax.numpy as jnp
 
 MAX_UNROLLED = 32  # rows; MJX's SATYRR matrices are nv x nv with nv = 10
 ENV = "HLMC_LINALG"
-MODES = ("library", "unrolled")
+MODES = ("library", "unrolled", "unrolled_entries")
 
 _installed = False
 
@@ -94,20 +99,60 @@ def _substitute(t, b, lower: bool, unit_diagonal: bool):
 
 
 def triangular_solve_unrolled(a, b, *, left_side: bool, lower: bool, transpose_a: bool,
-                              conjugate_a: bool, unit_diagonal: bool):
+                              conjugate_a: bool, unit_diagonal: bool, entries: bool = False):
     """``jax.lax.linalg.triangular_solve`` for real matrices, in array ops: x with
     op(a) x = b (``left_side``) or x op(a) = b, op(a) = a^T when ``transpose_a``; only
-    ``a``'s triangle named by ``lower`` is read. ``conjugate_a`` is a no-op for reals."""
+    ``a``'s triangle named by ``lower`` is read. ``conjugate_a`` is a no-op for reals.
+    ``entries``: substitute entry by entry (:func:`_substitute_entries`), not row by row."""
     del conjugate_a
     t = jnp.swapaxes(a, -1, -2) if transpose_a else a
     tri_lower = lower != transpose_a  # op(a)'s nonzero triangle
     t = jnp.tril(t) if tri_lower else jnp.triu(t)
+    sub = _substitute_entries if entries else _substitute
     if left_side:
-        return _substitute(t, b, tri_lower, unit_diagonal)
+        return sub(t, b, tri_lower, unit_diagonal)
     # x t = b  <=>  t^T x^T = b^T
-    xt = _substitute(jnp.swapaxes(t, -1, -2), jnp.swapaxes(b, -1, -2), not tri_lower,
+    xt = sub(jnp.swapaxes(t, -1, -2), jnp.swapaxes(b, -1, -2), not tri_lower,
                      unit_diagonal)
     return jnp.swapaxes(xt, -1, -2)
+
+
+def cholesky_entries(a):
+    """:func:`cholesky_unrolled` entry by entry: every entry of the factor a [batch] array
+    of its own, so that every op is elementwise over the leading axes."""
+    n = a.shape[-1]
+    A = [[a[..., i, j] for j in range(n)] for i in range(n)]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = A[j][j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k]
+        d = jnp.sqrt(s)
+        L[j][j] = d
+        for i in range(j + 1, n):
+            r = A[i][j]
+            for k in range(j):
+                r = r - L[i][k] * L[j][k]
+            L[i][j] = r / d
+    zero = jnp.zeros_like(A[0][0])
+    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)], -1)
+                      for i in range(n)], -2)
+
+
+def _substitute_entries(t, b, lower: bool, unit_diagonal: bool):
+    """:func:`_substitute` entry by entry: every op elementwise over the leading axes."""
+    n, k = t.shape[-1], b.shape[-1]
+    order = range(n) if lower else range(n - 1, -1, -1)
+    x: dict[int, list] = {}
+    for i in order:
+        row = []
+        for c in range(k):
+            r = b[..., i, c]
+            for j, xj in x.items():
+                r = r - t[..., i, j] * xj[c]
+            row.append(r if unit_diagonal else r / t[..., i, i])
+        x[i] = row
+    return jnp.stack([jnp.stack(x[i], -1) for i in range(n)], -2)
 
 
 def _small_real(aval) -> bool:
@@ -117,7 +162,7 @@ def _small_real(aval) -> bool:
 def install() -> None:
     """Register the lowerings (module docstring) on the CPU and CUDA platforms;
     idempotent. Each falls back to the library's rule for a large or complex matrix
-    and, except the CPU's Cholesky, in the ``library`` mode."""
+    and, except the CPU's Cholesky (by columns), in the ``library`` mode."""
     global _installed
     if _installed:
         return
@@ -126,27 +171,29 @@ def install() -> None:
     from jax._src.interpreters import mlir
     from jax._src.lax import linalg
 
-    chol = mlir.lower_fun(cholesky_unrolled, multiple_results=False)
+    def lowered(fun, ctx, *args):
+        return mlir.lower_fun(fun, multiple_results=False)(ctx, *args)
+
     libraries = {
         "cpu": (linalg._cholesky_cpu_lowering, linalg._triangular_solve_cpu_lower),
         "cuda": (functools.partial(linalg._cholesky_gpu_lowering, target_name_prefix="cu"),
                  linalg._triangular_solve_lowering),
     }
     for platform, (chol_lib, solve_lib) in libraries.items():
-        always = platform == "cpu"
-
-        def cholesky(ctx, operand, *, _lib=chol_lib, _always=always):
-            (aval,) = ctx.avals_in
-            if _small_real(aval) and (_always or mode() == "unrolled"):
-                return chol(ctx, operand)
-            return _lib(ctx, operand)
+        def cholesky(ctx, operand, *, _lib=chol_lib, _cpu=platform == "cpu"):
+            m = mode()
+            if not _small_real(ctx.avals_in[0]) or (m == "library" and not _cpu):
+                return _lib(ctx, operand)
+            fun = cholesky_entries if m == "unrolled_entries" else cholesky_unrolled
+            return lowered(fun, ctx, operand)
 
         def solve(ctx, a, b, *, _lib=solve_lib, **params):
-            if _small_real(ctx.avals_in[0]) and mode() == "unrolled":
-                rule = mlir.lower_fun(functools.partial(triangular_solve_unrolled, **params),
-                                      multiple_results=False)
-                return rule(ctx, a, b)
-            return _lib(ctx, a, b, **params)
+            m = mode()
+            if not _small_real(ctx.avals_in[0]) or m == "library":
+                return _lib(ctx, a, b, **params)
+            fun = functools.partial(triangular_solve_unrolled,
+                                    entries=m == "unrolled_entries", **params)
+            return lowered(fun, ctx, a, b)
 
         mlir.register_lowering(linalg.cholesky_p, cholesky, platform=platform)
         mlir.register_lowering(linalg.triangular_solve_p, solve, platform=platform)
