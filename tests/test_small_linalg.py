@@ -109,8 +109,7 @@ def test_an_mjx_step_is_the_same_in_both_modes(monkeypatch):
         monkeypatch.setenv(small_linalg.ENV, mode)
 
         def ticks(s, a):  # env._step, not the jitted env.step: lowered afresh per mode
-            for _ in range(3):
-                s = jax.vmap(env._step)(s, a)
+            s = jax.lax.fori_loop(0, 3, lambda _, s: jax.vmap(env._step)(s, a), s)
             return s.pipeline_state.qvel, s.obs
 
         out[mode] = jax.jit(ticks)(states, act)
