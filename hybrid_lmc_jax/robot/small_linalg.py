@@ -20,7 +20,7 @@ Two reasons, one per platform:
   two-factorisation ``lax.scan`` of 945 batched 10 x 10 matrices hangs every time
   (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` made the small case pass but not
   the real one).
-- **GPU (with ``HLMC_LINALG=unrolled``):** on a GPU each factorisation is cuSOLVER's
+- **GPU (with ``HLMC_LINALG=unrolled`` or ``unrolled_entries``):** on a GPU each factorisation is cuSOLVER's
   batched ``potrf`` and each solve cuBLAS's batched ``trsm``, every one with its own
   pointer-array kernels and operand copies: one H200 profile of a 512-env training
   iteration counted 32 ``potrf``, 64 ``trsm`` and 128 ``MakeBatchPointers`` kernels
@@ -34,9 +34,10 @@ at a time, as vector ops; ``unrolled_entries`` the same entry by entry, each ent
 factor and the solution an array over the batch of its own, so that every op is
 elementwise over the batch (XLA can fuse such ops without recomputing any, where the
 vector form slices and broadcasts across the matrix). Which fuses better is the
-backend's choice, so both are measured (``experiments/compile_options.py``). The value is
-read when a program is lowered; :func:`checked` validates it up front (a bad value is one line). The
-factors and solutions equal the libraries' to float32 rounding (tests/test_small_linalg.py).
+backend's choice, so both are measured (``experiments/compile_options.py``). The value
+is read when a program is lowered; :func:`checked` validates it up front (a bad value is
+one line). The factors and solutions equal the libraries' to float32 rounding
+(tests/test_small_linalg.py).
 It is installed when :mod:`hybrid_lmc_jax.robot.model` (the one module that holds MJX)
 is imported, so every program of the package that steps MJX uses it.
 """
@@ -84,6 +85,28 @@ def cholesky_unrolled(a):
     return jnp.stack(cols, axis=-1)
 
 
+def cholesky_entries(a):
+    """:func:`cholesky_unrolled` entry by entry: every entry of the factor a [batch] array
+    of its own, so that every op is elementwise over the leading axes."""
+    n = a.shape[-1]
+    A = [[a[..., i, j] for j in range(n)] for i in range(n)]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = A[j][j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k]
+        d = jnp.sqrt(s)
+        L[j][j] = d
+        for i in range(j + 1, n):
+            r = A[i][j]
+            for k in range(j):
+                r = r - L[i][k] * L[j][k]
+            L[i][j] = r / d
+    zero = jnp.zeros_like(A[0][0])
+    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)], -1)
+                      for i in range(n)], -2)
+
+
 def _substitute(t, b, lower: bool, unit_diagonal: bool):
     """x with t x = b for a triangular ``t`` (..., n, n) and ``b`` (..., n, k): forward
     substitution when ``lower``, back substitution otherwise, row by row."""
@@ -112,31 +135,8 @@ def triangular_solve_unrolled(a, b, *, left_side: bool, lower: bool, transpose_a
     if left_side:
         return sub(t, b, tri_lower, unit_diagonal)
     # x t = b  <=>  t^T x^T = b^T
-    xt = sub(jnp.swapaxes(t, -1, -2), jnp.swapaxes(b, -1, -2), not tri_lower,
-                     unit_diagonal)
+    xt = sub(jnp.swapaxes(t, -1, -2), jnp.swapaxes(b, -1, -2), not tri_lower, unit_diagonal)
     return jnp.swapaxes(xt, -1, -2)
-
-
-def cholesky_entries(a):
-    """:func:`cholesky_unrolled` entry by entry: every entry of the factor a [batch] array
-    of its own, so that every op is elementwise over the leading axes."""
-    n = a.shape[-1]
-    A = [[a[..., i, j] for j in range(n)] for i in range(n)]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        s = A[j][j]
-        for k in range(j):
-            s = s - L[j][k] * L[j][k]
-        d = jnp.sqrt(s)
-        L[j][j] = d
-        for i in range(j + 1, n):
-            r = A[i][j]
-            for k in range(j):
-                r = r - L[i][k] * L[j][k]
-            L[i][j] = r / d
-    zero = jnp.zeros_like(A[0][0])
-    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)], -1)
-                      for i in range(n)], -2)
 
 
 def _substitute_entries(t, b, lower: bool, unit_diagonal: bool):
