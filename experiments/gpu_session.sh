@@ -31,16 +31,16 @@
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
 # The open GPU work: (1) Table II on one H100 (the command below); (2) MJX's small
-# factorisations and solves unrolled (HLMC_LINALG=unrolled, robot/small_linalg.py): the
-# compile and chunk seconds of section 4's program, two fresh processes each, and the
-# iteration's kernels with it; goal 1's matmuls alone against the same matmuls inside the
-# update, every kernel of the update with its HLO instruction and the optimized modules
-# (about 8 minutes, then 2):
+# factorisations and solves unrolled (HLMC_LINALG=unrolled / unrolled_entries,
+# robot/small_linalg.py): the compile and chunk seconds of section 4's program, one fresh
+# process each (--repeats 2 for their spread), and the iteration's kernels in each mode;
+# goal 1's matmuls alone against the same matmuls inside the update, every kernel of the
+# update with its HLO instruction and the optimized modules (about 8 minutes, then 2):
 #   DEADLINE=330 bash experiments/gpu_session.sh exp iteration_profile:library --pieces \
-#     iteration ';;' exp compile_options:linalg --variants default,linalg_unrolled,\
-#     linalg_unrolled_entries ';;' exp gemm_roofline; for m in unrolled unrolled_entries; \
-#     do HLMC_LINALG=$m DEADLINE=75 bash experiments/gpu_session.sh exp \
-#     iteration_profile:$m --pieces iteration; done
+#     iteration ';;' exp compile_options:linalg \
+#     --variants default,linalg_unrolled,linalg_unrolled_entries ';;' exp gemm_roofline
+#   for m in unrolled unrolled_entries; do HLMC_LINALG=$m DEADLINE=75 bash \
+#     experiments/gpu_session.sh exp iteration_profile:$m --pieces iteration; done
 #   DEADLINE=120 bash experiments/gpu_session.sh exp update_profile:kernels --top 150 --dump-hlo
 # Done on one H200 at
 # 5df917f: the lean physics' Table II and section 4 (results/gpu_h200/table2_lean_5df917f/,
