@@ -54,14 +54,15 @@ VARIANTS: dict[str, str] = {
     "autotune0+cmdbuf_while": "--xla_gpu_autotune_level=0 " + CMDBUF_WHILE,
     "concurrent": "none",
     "cmdbuf_while+concurrent": CMDBUF_WHILE,
+    "linalg_unrolled": "none",
+    "linalg_unrolled_entries": "none",
 }
 # variants that set another of the package's environment variables in their process:
 # MJX's small Cholesky factorisations and triangular solves as array ops on the GPU too
 # (hybrid_lmc_jax/robot/small_linalg.py)
-VARIANTS["linalg_unrolled"] = VARIANTS["linalg_unrolled_entries"] = "none"
 EXTRA_ENV: dict[str, dict[str, str]] = {
-    "linalg_unrolled": {"HLMC_LINALG": "unrolled"},
-    "linalg_unrolled_entries": {"HLMC_LINALG": "unrolled_entries"}}
+    "linalg_unrolled": {xla_options.LINALG_ENV: "unrolled"},
+    "linalg_unrolled_entries": {xla_options.LINALG_ENV: "unrolled_entries"}}
 # variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):
 # each program traced and compiled in its own thread
 CONCURRENT = {"concurrent", "cmdbuf_while+concurrent"}
@@ -115,8 +116,9 @@ def run_variant(name: str, method: str, quick: bool, chunks: int) -> dict:
         ["--concurrent"] if name in CONCURRENT else [])
     t = time.monotonic()
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    flags = " ".join([VARIANTS[name]] * (VARIANTS[name] != "none")
-                     + [f"{k}={v}" for k, v in EXTRA_ENV.get(name, {}).items()]) or "none"
+    parts = [] if VARIANTS[name] == "none" else [VARIANTS[name]]
+    parts += [f"{k}={v}" for k, v in EXTRA_ENV.get(name, {}).items()]
+    flags = " ".join(parts) or "none"
     rec = {"variant": name, "flags": flags, "process_s": time.monotonic() - t}
     lines = [ln for ln in p.stdout.splitlines() if ln.startswith("{")]
     if p.returncode == 0 and lines:

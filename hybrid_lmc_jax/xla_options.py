@@ -7,6 +7,9 @@ through ``XLA_FLAGS``, so another library's programs in the same process (brax's
 ``XLA_FLAGS``: ``"--xla_gpu_autotune_level=0 --xla_gpu_enable_command_buffer="``;
 ``"none"`` drops every default. ``experiments/compile_options.py`` measures the
 candidates (compile seconds and seconds per chunk) on the device it runs on.
+``HLMC_LINALG`` (:func:`linalg_mode`) picks how MJX's small factorisations and solves
+lower (``hybrid_lmc_jax/robot/small_linalg.py``); it is parsed and recorded here with
+the other settings.
 """
 from __future__ import annotations
 
@@ -50,9 +53,7 @@ def checked() -> dict[str, str | bool] | None:
     import jax
     import jax.numpy as jnp
 
-    from hybrid_lmc_jax.robot import small_linalg
-
-    small_linalg.checked()  # HLMC_LINALG, the other setting of how programs lower
+    linalg_mode()  # HLMC_LINALG, the other setting of how programs lower
     opts = compiler_options()
     if opts:
         try:
@@ -70,12 +71,10 @@ def describe() -> str:
     text = f"XLA defaults ({src})" if not opts else " ".join(
         f"--{k}={str(v).lower() if isinstance(v, bool) else v}"
         for k, v in opts.items()) + f" ({src})"
-    from hybrid_lmc_jax.robot import small_linalg
-
     ahead = os.environ.get(AHEAD_ENV, "1").strip()
     text = text if ahead == "1" else f"{text}; {AHEAD_ENV}={ahead}"
-    linalg = os.environ.get(small_linalg.ENV, "library").strip().lower()
-    return text if linalg == "library" else f"{text}; {small_linalg.ENV}={linalg}"
+    linalg = _linalg_text()
+    return text if linalg == "library" else f"{text}; {LINALG_ENV}={linalg}"
 
 
 AHEAD_ENV = "HLMC_COMPILE_AHEAD"
@@ -90,3 +89,21 @@ def compile_ahead() -> bool:
     if text not in ("0", "1"):
         raise ValueError(f"{AHEAD_ENV}: {text!r} is not 0 or 1")
     return text == "1"
+
+
+LINALG_ENV = "HLMC_LINALG"
+LINALG_MODES = ("library", "unrolled", "unrolled_entries")
+
+
+def _linalg_text() -> str:
+    return os.environ.get(LINALG_ENV, "library").strip().lower()
+
+
+def linalg_mode() -> str:
+    """How MJX's small factorisations and triangular solves lower
+    (``HLMC_LINALG``, :mod:`hybrid_lmc_jax.robot.small_linalg`): ``library`` when unset;
+    a ValueError for a value not in :data:`LINALG_MODES`."""
+    m = _linalg_text()
+    if m not in LINALG_MODES:
+        raise ValueError(f"{LINALG_ENV} must be one of {', '.join(LINALG_MODES)}, got {m!r}")
+    return m

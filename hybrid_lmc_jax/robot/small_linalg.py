@@ -35,8 +35,8 @@ factor and the solution an array over the batch of its own, so that every op is
 elementwise over the batch (XLA can fuse such ops without recomputing any, where the
 vector form slices and broadcasts across the matrix). Which fuses better is the
 backend's choice, so both are measured (``experiments/compile_options.py``). The value
-is read when a program is lowered; :func:`checked` validates it up front (a bad value is
-one line). The factors and solutions equal the libraries' to float32 rounding
+is read when a program is lowered; ``xla_options.checked()`` validates it up front (a bad
+value is one line). The factors and solutions equal the libraries' to float32 rounding
 (tests/test_small_linalg.py).
 It is installed when :mod:`hybrid_lmc_jax.robot.model` (the one module that holds MJX)
 is imported, so every program of the package that steps MJX uses it.
@@ -44,28 +44,16 @@ is imported, so every program of the package that steps MJX uses it.
 
 from __future__ import annotations
 
-import os
-
 import jax.numpy as jnp
 
+# the setting is parsed with the other compile settings (HLMC_XLA_OPTIONS, ...)
+from hybrid_lmc_jax.xla_options import LINALG_ENV as ENV  # noqa: F401
+from hybrid_lmc_jax.xla_options import LINALG_MODES as MODES  # noqa: F401
+from hybrid_lmc_jax.xla_options import linalg_mode as mode
+
 MAX_UNROLLED = 32  # rows; MJX's SATYRR matrices are nv x nv with nv = 10
-ENV = "HLMC_LINALG"
-MODES = ("library", "unrolled", "unrolled_entries")
 
 _installed = False
-
-
-def mode() -> str:
-    """``HLMC_LINALG``'s value (``library`` when unset); a ValueError for any other."""
-    m = os.environ.get(ENV, "library").strip().lower()
-    if m not in MODES:
-        raise ValueError(f"{ENV} must be one of {', '.join(MODES)}, got {m!r}")
-    return m
-
-
-def checked() -> str:
-    """:func:`mode`, for a command to call before it traces anything."""
-    return mode()
 
 
 def cholesky_unrolled(a):
