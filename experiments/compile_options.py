@@ -8,16 +8,18 @@ of two kinds address these: less work at compile
 time (``xla_gpu_autotune_level``, ``xla_gpu_enable_triton_gemm``, LLVM at a lower
 optimization level, ``xla_backend_optimization_level``), and CUDA-graph command
 buffers that also capture while loops and conditionals (MJX's solver and line-search
-loops), which cut the launches. ``linalg_unrolled`` and ``linalg_unrolled_entries`` are
-not XLA options: they set ``HLMC_LINALG`` (MJX's small Cholesky factorisations and
-triangular solves as array ops instead of cuSOLVER / cuBLAS calls, by columns or entry
-by entry, hybrid_lmc_jax/robot/small_linalg.py). This script builds bench section 4's program
+loops), which cut the launches. ``linalg_library``, ``linalg_unrolled`` and
+``linalg_unrolled_entries`` are not XLA options: they set ``HLMC_LINALG`` (MJX's small
+Cholesky factorisations and triangular solves as cuSOLVER / cuBLAS calls, or as array ops
+by columns or entry by entry, hybrid_lmc_jax/robot/small_linalg.py; ``default`` leaves it
+unset: by columns on a GPU). This script builds bench section 4's program
 (``loop.build_program``, the fast preset, ``sac`` by default) once per variant, each in a
 fresh process with ``HLMC_XLA_OPTIONS`` set (XLA's in-process autotuning cache would
 otherwise carry over), and reports per variant: the compile seconds of init, evaluate
 and chunk, the first chunk call, the median of ``--chunks`` further chunk calls, env
-steps/s, an evaluation's seconds, and the chunk's mean reward (the variants run the same
-computation, so it should agree to float rounding). The files are rewritten after each
+steps/s, an evaluation's seconds, and the chunk's mean reward (a gross check only: a GPU
+run is not bitwise repeatable, and the same variant's reward spread 0.77-0.97 over five
+processes on one H200, results/gpu_h200/compile_options_c4534f0/ and linalg_de45418/). The files are rewritten after each
 variant; a variant whose process fails is recorded with its error's last line.
 
     python experiments/compile_options.py                     # every variant (GPU)
@@ -54,13 +56,15 @@ VARIANTS: dict[str, str] = {
     "autotune0+cmdbuf_while": "--xla_gpu_autotune_level=0 " + CMDBUF_WHILE,
     "concurrent": "none",
     "cmdbuf_while+concurrent": CMDBUF_WHILE,
+    "linalg_library": "none",
     "linalg_unrolled": "none",
     "linalg_unrolled_entries": "none",
 }
 # variants that set another of the package's environment variables in their process:
-# MJX's small Cholesky factorisations and triangular solves as array ops on the GPU too
-# (hybrid_lmc_jax/robot/small_linalg.py)
+# how MJX's small Cholesky factorisations and triangular solves lower
+# (HLMC_LINALG, hybrid_lmc_jax/robot/small_linalg.py)
 EXTRA_ENV: dict[str, dict[str, str]] = {
+    "linalg_library": {xla_options.LINALG_ENV: "library"},
     "linalg_unrolled": {xla_options.LINALG_ENV: "unrolled"},
     "linalg_unrolled_entries": {xla_options.LINALG_ENV: "unrolled_entries"}}
 # variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):

@@ -30,19 +30,16 @@
 # results name that commit (provenance.py reads it before git).
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
-# The open GPU work: (1) Table II on one H100 (the command below); (2) MJX's small
-# factorisations and solves unrolled (HLMC_LINALG=unrolled / unrolled_entries,
-# robot/small_linalg.py): the compile and chunk seconds of section 4's program, one fresh
-# process each (--repeats 2 for their spread), and the iteration's kernels in each mode;
-# goal 1's matmuls alone against the same matmuls inside the update, every kernel of the
-# update with its HLO instruction and the optimized modules (about 8 minutes, then 2):
-#   DEADLINE=330 bash experiments/gpu_session.sh exp iteration_profile:library --pieces \
-#     iteration ';;' exp compile_options:linalg \
-#     --variants default,linalg_unrolled,linalg_unrolled_entries ';;' exp gemm_roofline
-#   for m in unrolled unrolled_entries; do HLMC_LINALG=$m DEADLINE=75 bash \
-#     experiments/gpu_session.sh exp iteration_profile:$m --pieces iteration; done
-#   DEADLINE=120 bash experiments/gpu_session.sh exp update_profile:kernels --top 150 --dump-hlo
-# Done on one H200 at
+# The open GPU work: (1) Table II on one H100 (the command below; MJX's small
+# factorisations and solves are array ops on a GPU by default since HLMC_LINALG's auto,
+# results/gpu_h200/linalg_de45418/); (2) bench section 4 with that default: goal 4's
+# figure, and whether ours still reaches brax's best return (the library's before:
+# section 4 at c4534f0, one H200; HLMC_LINALG=library runs the before on the same card):
+#   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4
+# (3) the iteration profile with the default, on the card of goal 2's before:
+#   DEADLINE=170 bash experiments/gpu_session.sh exp iteration_profile --pieces iteration
+# Done on one H200 at de45418: the three HLMC_LINALG modes (results/gpu_h200/
+# linalg_de45418/) and goal 1's probes (goal1_probes_de45418/); at
 # 5df917f: the lean physics' Table II and section 4 (results/gpu_h200/table2_lean_5df917f/,
 # peer_lean_5df917f/) and the profiles after a0c7661 (profiles_5df917f/).
 # Issue 28's goal 3 on the card it names, one H100: Table II in one

@@ -64,8 +64,9 @@ def checked() -> dict[str, str | bool] | None:
 
 
 def describe() -> str:
-    """One line for logs and results files (with ``HLMC_COMPILE_AHEAD=0`` and
-    ``HLMC_LINALG=unrolled`` when set)."""
+    """One line for logs and results files (with ``HLMC_COMPILE_AHEAD=0`` when set, and
+    ``HLMC_LINALG=<mode>`` when the mode in effect on the default backend is not
+    ``library``: on a GPU ``HLMC_LINALG=unrolled`` unless set otherwise)."""
     opts = compiler_options()
     src = ENV if os.environ.get(ENV) is not None else "defaults"
     text = f"XLA defaults ({src})" if not opts else " ".join(
@@ -73,7 +74,7 @@ def describe() -> str:
         for k, v in opts.items()) + f" ({src})"
     ahead = os.environ.get(AHEAD_ENV, "1").strip()
     text = text if ahead == "1" else f"{text}; {AHEAD_ENV}={ahead}"
-    linalg = _linalg_text()
+    linalg = linalg_effective(_backend())
     return text if linalg == "library" else f"{text}; {LINALG_ENV}={linalg}"
 
 
@@ -92,18 +93,38 @@ def compile_ahead() -> bool:
 
 
 LINALG_ENV = "HLMC_LINALG"
-LINALG_MODES = ("library", "unrolled", "unrolled_entries")
+LINALG_MODES = ("auto", "library", "unrolled", "unrolled_entries")
+# what ``auto`` (HLMC_LINALG unset) means per platform: on a GPU the unrolled array ops ran
+# section 4's chunk in 0.75 x / 0.64 x the time of cuSOLVER's and cuBLAS's calls (one
+# H200, experiments/results/gpu_h200/linalg_de45418/); on the CPU the unrolled solves
+# compiled slower and their speed could not be told apart, so it keeps LAPACK's solves
+LINALG_AUTO = {"cpu": "library", "gpu": "unrolled"}
 
 
 def _linalg_text() -> str:
-    return os.environ.get(LINALG_ENV, "library").strip().lower()
+    return os.environ.get(LINALG_ENV, "auto").strip().lower()
 
 
 def linalg_mode() -> str:
     """How MJX's small factorisations and triangular solves lower
-    (``HLMC_LINALG``, :mod:`hybrid_lmc_jax.robot.small_linalg`): ``library`` when unset;
+    (``HLMC_LINALG``, :mod:`hybrid_lmc_jax.robot.small_linalg`): ``auto`` when unset;
     a ValueError for a value not in :data:`LINALG_MODES`."""
     m = _linalg_text()
     if m not in LINALG_MODES:
         raise ValueError(f"{LINALG_ENV} must be one of {', '.join(LINALG_MODES)}, got {m!r}")
     return m
+
+
+def linalg_effective(platform: str) -> str:
+    """The mode that lowers on ``platform`` (``cpu``, or ``gpu`` / ``cuda``):
+    :func:`linalg_mode`, with ``auto`` resolved by :data:`LINALG_AUTO`."""
+    m = linalg_mode()
+    if m != "auto":
+        return m
+    return LINALG_AUTO["cpu" if platform == "cpu" else "gpu"]
+
+
+def _backend() -> str:
+    import jax
+
+    return jax.default_backend()

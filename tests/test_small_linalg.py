@@ -3,7 +3,8 @@ equal to LAPACK's factor, no custom call for MJX-sized matrices, and the program
 hung with LAPACK's batched potrf, two independent factorisations of 945 matrices per
 step of a scan on a 2-core machine, now ends); the unrolled triangular solves against
 LAPACK's in every form, HLMC_LINALG=unrolled's programs without custom calls, an MJX
-step equal in both modes, and a bad HLMC_LINALG refused in one line."""
+step equal in all modes, HLMC_LINALG's default per platform (unrolled on a GPU), and a
+bad HLMC_LINALG refused in one line."""
 
 import itertools
 import subprocess
@@ -91,7 +92,8 @@ def test_unrolled_mode_lowers_cho_solve_without_custom_calls(monkeypatch):
     a = _spd(10).astype(np.float32)
     b = np.random.default_rng(1).normal(size=(5, 10, 3)).astype(np.float32)
     want = np.linalg.solve(a.astype(np.float64), b)
-    for mode, calls in (("library", True), ("unrolled", False), ("unrolled_entries", False)):
+    for mode, calls in (("auto", True), ("library", True), ("unrolled", False),
+                        ("unrolled_entries", False)):  # auto: LAPACK's solves on the CPU
         monkeypatch.setenv(small_linalg.ENV, mode)
         f = jax.jit(lambda a, b: _cho_solve(a, b))  # a new function: lowered in this mode
         assert ("custom_call" in f.lower(a, b).as_text()) is calls, mode
@@ -105,7 +107,7 @@ def test_an_mjx_step_is_the_same_in_both_modes(monkeypatch):
     states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
     act = jnp.full((4, env.action_size), 0.3)
     out = {}
-    for mode in small_linalg.MODES:
+    for mode in ("library", "unrolled", "unrolled_entries"):  # auto is one of them
         monkeypatch.setenv(small_linalg.ENV, mode)
 
         def ticks(s, a):  # env._step, not the jitted env.step: lowered afresh per mode
@@ -123,8 +125,23 @@ def test_a_bad_mode_is_one_clear_error(monkeypatch):
     from hybrid_lmc_jax import xla_options
 
     monkeypatch.setenv(small_linalg.ENV, "fast")
-    with pytest.raises(ValueError, match="HLMC_LINALG must be one of library, unrolled, "
-                                         "unrolled_entries, got 'fast'"):
+    with pytest.raises(ValueError, match="HLMC_LINALG must be one of auto, library, "
+                                         "unrolled, unrolled_entries, got 'fast'"):
         xla_options.checked()
     monkeypatch.setenv(small_linalg.ENV, "unrolled")
     assert xla_options.describe().endswith("; HLMC_LINALG=unrolled")
+
+
+def test_auto_is_unrolled_on_a_gpu_and_lapacks_solves_on_the_cpu(monkeypatch):
+    from hybrid_lmc_jax import xla_options as X
+
+    for name in (small_linalg.ENV, X.ENV, X.AHEAD_ENV):
+        monkeypatch.delenv(name, raising=False)
+    assert X.linalg_mode() == "auto"
+    assert [X.linalg_effective(p) for p in ("cpu", "gpu", "cuda")] == [
+        "library", "unrolled", "unrolled"]
+    assert "HLMC_LINALG" not in X.describe()  # this CPU: the library's solves
+    monkeypatch.setattr(X, "_backend", lambda: "gpu")
+    assert X.describe() == "XLA defaults (defaults); HLMC_LINALG=unrolled"
+    monkeypatch.setenv(small_linalg.ENV, "library")  # the GPU's libraries, on request
+    assert X.linalg_effective("cuda") == "library" and "HLMC_LINALG" not in X.describe()

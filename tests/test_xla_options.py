@@ -73,7 +73,7 @@ def test_compile_options_failed_variant_and_report(monkeypatch, tmp_path):
     monkeypatch.setitem(P.EXTRA_ENV, "bad_linalg", {"HLMC_LINALG": "fast"})
     bad = P.run_variant("bad_linalg", "sac", True, 1)
     assert bad["status"] == "error" and bad["flags"] == "HLMC_LINALG=fast"
-    assert "HLMC_LINALG must be one of library, unrolled" in bad["error"]
+    assert "HLMC_LINALG must be one of auto, library, unrolled" in bad["error"]
     ok = {"status": "ok", "compile_init_s": 1.0, "compile_eval_s": 2.0,
           "compile_chunk_s": 3.0, "compile_s": 4.0, "compile_all_s": 6.0, "first_chunk_s": 0.5,
           "env_steps_per_s": 1000.0, "eval_median_s": 0.25, "chunk_mean_reward": 1.5}

@@ -20,24 +20,26 @@ Two reasons, one per platform:
   two-factorisation ``lax.scan`` of 945 batched 10 x 10 matrices hangs every time
   (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` made the small case pass but not
   the real one).
-- **GPU (with ``HLMC_LINALG=unrolled`` or ``unrolled_entries``):** on a GPU each factorisation is cuSOLVER's
-  batched ``potrf`` and each solve cuBLAS's batched ``trsm``, every one with its own
+- **GPU (by default):** the libraries' way, each factorisation is cuSOLVER's batched
+  ``potrf`` and each solve cuBLAS's batched ``trsm``, every one with its own
   pointer-array kernels and operand copies: one H200 profile of a 512-env training
   iteration counted 32 ``potrf``, 64 ``trsm`` and 128 ``MakeBatchPointers`` kernels
   (~460 us of its ~4,570 us of device work, `experiments/results/gpu_h200/
-  profiles_5df917f/iteration_profile.md`). Unrolled they can fuse with their neighbours.
+  profiles_5df917f/iteration_profile.md`). Unrolled they fuse with their neighbours;
+  bench section 4's chunk then ran in 0.75 x / 0.64 x the time (two processes each, one
+  H200, `experiments/results/gpu_h200/linalg_de45418/`), its device work 0.94 x.
 
-:data:`ENV` (``HLMC_LINALG``) picks, per process: ``library`` (the default) keeps the
-libraries on a GPU and unrolls only the CPU's Cholesky; ``unrolled`` unrolls the
+:data:`ENV` (``HLMC_LINALG``) picks, per process: ``auto`` (the default) is ``unrolled``
+on a GPU and ``library`` on the CPU (``xla_options.LINALG_AUTO``); ``library`` keeps
+the libraries on a GPU and unrolls only the CPU's Cholesky; ``unrolled`` unrolls the
 Cholesky and the triangular solves on every platform, a column (a row of the solution)
 at a time, as vector ops; ``unrolled_entries`` the same entry by entry, each entry of the
 factor and the solution an array over the batch of its own, so that every op is
-elementwise over the batch (XLA can fuse such ops without recomputing any, where the
-vector form slices and broadcasts across the matrix). Which fuses better is the
-backend's choice, so both are measured (``experiments/compile_options.py``). The value
-is read when a program is lowered; ``xla_options.checked()`` validates it up front (a bad
-value is one line). The factors and solutions equal the libraries' to float32 rounding
-(tests/test_small_linalg.py).
+elementwise over the batch (on the H200 its fusions took 1.66 x the library's device
+time: measured, not used). ``experiments/compile_options.py`` measures the modes. The
+value is read when a program is lowered; ``xla_options.checked()`` validates it up front
+(a bad value is one line). The factors and solutions equal the libraries' to float32
+rounding (tests/test_small_linalg.py).
 It is installed when :mod:`hybrid_lmc_jax.robot.model` (the one module that holds MJX)
 is imported, so every program of the package that steps MJX uses it.
 """
@@ -49,7 +51,7 @@ import jax.numpy as jnp
 # the setting is parsed with the other compile settings (HLMC_XLA_OPTIONS, ...)
 from hybrid_lmc_jax.xla_options import LINALG_ENV as ENV  # noqa: F401
 from hybrid_lmc_jax.xla_options import LINALG_MODES as MODES  # noqa: F401
-from hybrid_lmc_jax.xla_options import linalg_mode as mode
+from hybrid_lmc_jax.xla_options import linalg_effective as effective_mode
 
 MAX_UNROLLED = 32  # rows; MJX's SATYRR matrices are nv x nv with nv = 10
 
@@ -168,15 +170,15 @@ def install() -> None:
                  linalg._triangular_solve_lowering),
     }
     for platform, (chol_lib, solve_lib) in libraries.items():
-        def cholesky(ctx, operand, *, _lib=chol_lib, _cpu=platform == "cpu"):
-            m = mode()
-            if not _small_real(ctx.avals_in[0]) or (m == "library" and not _cpu):
+        def cholesky(ctx, operand, *, _lib=chol_lib, _platform=platform):
+            m = effective_mode(_platform)
+            if not _small_real(ctx.avals_in[0]) or (m == "library" and _platform != "cpu"):
                 return _lib(ctx, operand)
             fun = cholesky_entries if m == "unrolled_entries" else cholesky_unrolled
             return lowered(fun, ctx, operand)
 
-        def solve(ctx, a, b, *, _lib=solve_lib, **params):
-            m = mode()
+        def solve(ctx, a, b, *, _lib=solve_lib, _platform=platform, **params):
+            m = effective_mode(_platform)
             if not _small_real(ctx.avals_in[0]) or m == "library":
                 return _lib(ctx, a, b, **params)
             fun = functools.partial(triangular_solve_unrolled,
