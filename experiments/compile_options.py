@@ -19,8 +19,9 @@ otherwise carry over), and reports per variant: the compile seconds of init, eva
 and chunk, the first chunk call, the median of ``--chunks`` further chunk calls, env
 steps/s, an evaluation's seconds, and the chunk's mean reward (a gross check only: a GPU
 run is not bitwise repeatable, and the same variant's reward spread 0.77-0.97 over five
-processes on one H200, results/gpu_h200/compile_options_c4534f0/ and linalg_de45418/). The files are rewritten after each
-variant; a variant whose process fails is recorded with its error's last line.
+processes on one H200, results/gpu_h200/compile_options_c4534f0/ and linalg_de45418/).
+The files are rewritten after each variant; a variant whose process fails is recorded
+with its error's last line.
 
     python experiments/compile_options.py                     # every variant (GPU)
     python experiments/compile_options.py --variants default,autotune0

@@ -74,7 +74,10 @@ def describe() -> str:
         for k, v in opts.items()) + f" ({src})"
     ahead = os.environ.get(AHEAD_ENV, "1").strip()
     text = text if ahead == "1" else f"{text}; {AHEAD_ENV}={ahead}"
-    linalg = linalg_effective(_backend())
+    try:
+        linalg = linalg_effective(_backend())
+    except ValueError:  # a bad HLMC_LINALG: recorded as given (checked() refuses it)
+        linalg = _linalg_text()
     return text if linalg == "library" else f"{text}; {LINALG_ENV}={linalg}"
 
 

@@ -128,6 +128,7 @@ def test_a_bad_mode_is_one_clear_error(monkeypatch):
     with pytest.raises(ValueError, match="HLMC_LINALG must be one of auto, library, "
                                          "unrolled, unrolled_entries, got 'fast'"):
         xla_options.checked()
+    assert xla_options.describe().endswith("; HLMC_LINALG=fast")  # recorded, not raised
     monkeypatch.setenv(small_linalg.ENV, "unrolled")
     assert xla_options.describe().endswith("; HLMC_LINALG=unrolled")
 

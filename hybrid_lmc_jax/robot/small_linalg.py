@@ -20,8 +20,8 @@ Two reasons, one per platform:
   two-factorisation ``lax.scan`` of 945 batched 10 x 10 matrices hangs every time
   (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` made the small case pass but not
   the real one).
-- **GPU (by default):** the libraries' way, each factorisation is cuSOLVER's batched
-  ``potrf`` and each solve cuBLAS's batched ``trsm``, every one with its own
+- **GPU (by default, ``auto``):** with the libraries, each factorisation is cuSOLVER's
+  batched ``potrf`` and each solve cuBLAS's batched ``trsm``, every one with its own
   pointer-array kernels and operand copies: one H200 profile of a 512-env training
   iteration counted 32 ``potrf``, 64 ``trsm`` and 128 ``MakeBatchPointers`` kernels
   (~460 us of its ~4,570 us of device work, `experiments/results/gpu_h200/
