@@ -7,9 +7,11 @@ dependent matmuls in one jitted call (each one's output is the next one's input,
 none can be merged or skipped), median of ``--reps`` calls, divided by the chain. Per
 shape and precision it reports us per matmul, TFLOP/s and GB/s (operands and result
 read and written once), and as the card's own bandwidth roof, an elementwise pass over
-as many bytes (x * c + d, timed the same way). A shape near that roof in isolation but
-slower inside the update is slowed by its fusion there (layouts, epilogues), not by the
-GEMM library.
+as many bytes (x * c + d, timed the same way). The time is wall clock per link, launch
+gaps and the call's dispatch included: at small shapes it is latency, not the kernel
+(one H200: 9.4 us a link at M = 1 where the update's trace shows 2.8-2.9 us kernels of
+the same shape, results/gpu_h200/goal1_probes_de45418/). Compare shapes and precisions
+with each other here, and kernel times with experiments/update_profile.py.
 
 Shapes, for M members, batch B and hidden H (twin critics stacked with the members):
 
