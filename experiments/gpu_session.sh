@@ -38,6 +38,11 @@
 #   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4
 # (3) the iteration profile with the default, on the card of goal 2's before:
 #   DEADLINE=170 bash experiments/gpu_session.sh exp iteration_profile --pieces iteration
+# (4) goal 1: the update's matmuls on cuBLAS instead of XLA's Triton GEMM fusions (the
+# M = 10 hidden matmuls ran at 59-62 TFLOP/s, results/gpu_h200/goal1_probes_de45418/;
+# cuBLASLt and autotuning off changed nothing, update_profile_c4534f0/):
+#   HLMC_XLA_OPTIONS=--xla_gpu_enable_triton_gemm=false DEADLINE=90 bash \
+#     experiments/gpu_session.sh exp update_profile:no_triton --top 40
 # Done on one H200 at de45418: the three HLMC_LINALG modes (results/gpu_h200/
 # linalg_de45418/) and goal 1's probes (goal1_probes_de45418/); at
 # 5df917f: the lean physics' Table II and section 4 (results/gpu_h200/table2_lean_5df917f/,
