@@ -100,7 +100,7 @@ def test_unrolled_mode_lowers_cho_solve_without_custom_calls(monkeypatch):
         np.testing.assert_allclose(f(a, b), want, rtol=1e-4, atol=1e-5)
 
 
-def test_an_mjx_step_is_the_same_in_both_modes(monkeypatch):
+def test_an_mjx_step_is_the_same_in_every_mode(monkeypatch):
     from hybrid_lmc_jax.envs.satyrr_env import SatyrrEnv
 
     env = SatyrrEnv()
