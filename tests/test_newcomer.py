@@ -318,17 +318,26 @@ def test_iteration_target_needs_a_before_and_an_after_on_one_card_and_plant():
     assert t["pass"] is False and t["value"] == pytest.approx(2800.0 / 4100.0)  # the worse
     assert "after experiments/results/f/" in t["source"]  # the best after, not the latest
     assert t["note"].endswith("before solver 4 / line search 8, XLA defaults; after solver "
-                              "2 / line search 2, XLA defaults (the best of 2 later "
+                              "2 / line search 2, XLA defaults (the best of 2 other "
                               "profiles)")
     t = _rows({}, {"iteration_profile": [before, cmdbuf]})["28.2"]
     assert "after solver 4 / line search 8, XLA --xla_gpu_enable_command_buffer=WHILE " \
-        "(the best of 1 later profile)" in t["note"]
+        "(the best of 1 other profile)" in t["note"]
     unrolled = _profile("experiments/results/h/iteration_profile.json", "H100",
                         "2026-12-25T01:00:00", 2900.0, 4100.0, "satyrr",
                         xla="XLA defaults (defaults); HLMC_LINALG=unrolled")
     t = _rows({}, {"iteration_profile": [before, unrolled]})["28.2"]
     assert t["note"].endswith("after solver 4 / line search 8, XLA defaults, "
-                              "HLMC_LINALG=unrolled (the best of 1 later profile)")
+                              "HLMC_LINALG=unrolled (the best of 1 other profile)")
+    # the before is the starting configuration's profile, also when another came first
+    rerun = _profile("experiments/results/i/iteration_profile.json", "H100",
+                     "2026-12-26T01:00:00", 4000.0, 6000.0, "satyrr")
+    t = _rows({}, {"iteration_profile": [unrolled, rerun, lean]})["28.2"]
+    assert t["source"].startswith("before experiments/results/i/")
+    assert t["value"] == pytest.approx(2800.0 / 4000.0)  # lean: 0.70 x kernels, 0.67 x busy
+    assert t["note"].endswith("(the best of 2 other profiles)")
+    t = _rows({}, {"iteration_profile": [unrolled, lean]})["28.2"]  # none: the earliest
+    assert t["source"].startswith("before experiments/results/f/")
     for files in (None, {"iteration_profile": []}):
         t = _rows({}, files)["28.2"]
         assert t["pass"] is None and "experiments/iteration_profile.py" in t["note"]

@@ -32,6 +32,11 @@ import re
 TABLE2_GROUPS = ("sac", "ddpg", "bcf", "hybrid_lmc")
 TABLE2_FULL = {"seeds": 5, "steps": 1_000_000}
 ITERATION_METHOD, ITERATION_PIECE = "sac", "iteration"
+# goal 2's before: the issue's starting point (MuJoCo's Newton solver at 4 iterations, the
+# line search at 8 trips, XLA's defaults, MJX's linear algebra on the libraries), as
+# _profile_variant names it; rerun on a card (HLMC_LINALG=library), it is that card's
+# before whenever its profiles were taken
+ITERATION_BEFORE = "solver 4 / line search 8, XLA defaults"
 ENSEMBLE_GOAL, ITERATION_GOAL, TABLE2_GOAL_S, PEER_GOAL = 1.3, 0.5, 600.0, 2.0
 NEWCOMER_WALL_GOAL_S, NEWCOMER_CPUS, ETA_GOAL = 600.0, 2, 0.20
 ENV_GOAL, TTT_GOAL_S = 0.65, 60.0
@@ -382,18 +387,20 @@ def iteration_target(files: dict | None) -> dict:
                      f"iteration on the {e['plant']} plant); the after, on the same card "
                      f"and plant: {MEASURE_ITERATION}")
         return t
-    # the group measured last; its earliest profile is the before, the best of the later
-    # ones (the lower of the larger ratio) the after
+    # the group measured last; its before is its earliest profile of the goal's starting
+    # configuration (ITERATION_BEFORE; else its earliest profile), its after the best of
+    # the others (the lower of the larger ratio)
     g = max(pairs, key=lambda g: str(g[-1]["date"]))
-    a = g[0]
-    b, rk, rb = min((_ratios(a, e) for e in g[1:]), key=lambda r: _worse(r[1], r[2]))
+    a = next((e for e in g if e["variant"] == ITERATION_BEFORE), g[0])
+    b, rk, rb = min((_ratios(a, e) for e in g if e is not a),
+                    key=lambda r: _worse(r[1], r[2]))
     t.update(value=_worse(rk, rb), card=a["card"], figure=f"kernels {rk:.2f}x, busy "
              f"{_fmt(rb)}x", source=f"before {_file_source(a)}; after {_file_source(b)}")
     t["pass"] = rb is not None and rk <= ITERATION_GOAL and rb <= ITERATION_GOAL
     t["note"] = (f"{a['kernels']:,.0f} -> {b['kernels']:,.0f} kernels, "
                  f"{_us(a['busy_us'])} -> {_us(b['busy_us'])} us busy per iteration "
                  f"(goal <= {ITERATION_GOAL:g}x each; plant {a['plant']}); before "
-                 f"{a['variant']}; after {b['variant']} (the best of {len(g) - 1} later "
+                 f"{a['variant']}; after {b['variant']} (the best of {len(g) - 1} other "
                  f"profile{'s' if len(g) > 2 else ''})")
     return t
 
