@@ -30,27 +30,28 @@
 # results name that commit (provenance.py reads it before git).
 # DEADLINE counts from after the wheels' install (~15 s) and the last pack follows it: in
 # a call of 600 s give DEADLINE=560 at most (585 left a Table II's archive unpacked).
-# The open GPU work: (1) Table II on one H100 (the command below; MJX's small
-# factorisations and solves are array ops on a GPU by default since HLMC_LINALG's auto,
-# results/gpu_h200/linalg_de45418/); (2) bench section 4 with that default: goal 4's
-# figure, and whether ours still reaches brax's best return (the library's before:
-# section 4 at c4534f0, one H200; HLMC_LINALG=library runs the before on the same card):
-#   DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4
-# (3) the iteration profile with the default, on the card of goal 2's before:
-#   DEADLINE=170 bash experiments/gpu_session.sh exp iteration_profile --pieces iteration
-# (4) goal 1: the update's matmuls on cuBLAS instead of XLA's Triton GEMM fusions (the
-# M = 10 hidden matmuls ran at 59-62 TFLOP/s, results/gpu_h200/goal1_probes_de45418/;
-# cuBLASLt and autotuning off changed nothing, update_profile_c4534f0/):
-#   HLMC_XLA_OPTIONS=--xla_gpu_enable_triton_gemm=false DEADLINE=90 bash \
-#     experiments/gpu_session.sh exp update_profile:no_triton --top 40
-# Done on one H200 at de45418: the three HLMC_LINALG modes (results/gpu_h200/
-# linalg_de45418/) and goal 1's probes (goal1_probes_de45418/); at
-# 5df917f: the lean physics' Table II and section 4 (results/gpu_h200/table2_lean_5df917f/,
-# peer_lean_5df917f/) and the profiles after a0c7661 (profiles_5df917f/).
+# The open GPU work, goal 4's start (ours compiled for 33 of its 48.8 s to brax's best
+# return on one H100 at 7ff20fc, results/gpu_h100/peer_7ff20fc/; 2 x needs ~19 s): (1)
+# whether MJX's linear algebra as array ops lengthens the compile (the iteration profiles
+# say +6-8 s, compile_options on one H200 said no), with the eval's compile and two fresh
+# processes a mode, on one card:
+#   DEADLINE=400 bash experiments/gpu_session.sh exp compile_options --variants \
+#     default,linalg_library --repeats 2
+# (2) the same for Triton's GEMM autotuning (the M = 10 update compiled in 3.9 s without
+# Triton against 11.3 s, results/gpu_h100/profiles_7ff20fc/):
+#   DEADLINE=300 bash experiments/gpu_session.sh exp compile_options:triton --variants \
+#     default,no_triton_gemm,autotune0
+# Done on one H100 at 7ff20fc: Table II in one command (421 s, goal 3 PASS,
+# results/gpu_h100/table2_7ff20fc/), section 4 (peer_7ff20fc/), goal 2's before and
+# after on one card and the update without Triton (profiles_7ff20fc/). On one H200 at
+# de45418: the three HLMC_LINALG modes (results/gpu_h200/linalg_de45418/) and goal 1's
+# probes (goal1_probes_de45418/); at 5df917f: the lean physics' Table II and section 4
+# (results/gpu_h200/table2_lean_5df917f/, peer_lean_5df917f/) and the profiles after
+# a0c7661 (profiles_5df917f/).
 # Issue 28's goal 3 on the card it names, one H100: Table II in one
 # command with nothing to resume and no compilation cache
-# (a host keeps /tmp between calls, so the command empties them first; one H200 at 627cf6a:
-# 493 s, results/gpu_h200/table2_627cf6a/):
+# (a host keeps /tmp between calls, so the command empties them first; one H100 at 7ff20fc:
+# 421 s, results/gpu_h100/table2_7ff20fc/; one H200 at 627cf6a: 493 s):
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
 #     table2 --eval-in-chunk --export-hybrid /tmp/res/best_hybrid.npz
 # (--compile-next, the next group compiled while one trains, is on by default on a GPU since
