@@ -100,7 +100,8 @@ LINALG_MODES = ("auto", "library", "unrolled", "unrolled_entries")
 # what ``auto`` (HLMC_LINALG unset) means per platform: on a GPU the unrolled array ops ran
 # section 4's chunk in 0.75 x / 0.64 x the time of cuSOLVER's and cuBLAS's calls (one
 # H200, experiments/results/gpu_h200/linalg_de45418/); on the CPU the unrolled solves
-# compiled slower and their speed could not be told apart, so it keeps LAPACK's solves
+# compiled slower and make train's first two chunks took 1.05-1.08 x the wall clock with
+# them (experiments/results/cpu_reduced/linalg_ab_7ff20fc/), so it keeps LAPACK's solves
 LINALG_AUTO = {"cpu": "library", "gpu": "unrolled"}
 
 
