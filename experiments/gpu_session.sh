@@ -96,6 +96,9 @@ set -o pipefail
   && touch /tmp/site/.installed; } || exit 1
 export PYTHONPATH=$PWD:/tmp/site PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_PREALLOCATE=false
 export JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache  # a resumed program skips its compile
+# the experiments whose results give compile times; they run without the cache above
+COMPILE_TIMED="compile_options ensemble_einsum fast_preset_sweep gemm_roofline \
+iteration_profile physics_options probe_gpu update_profile"
 RES=/tmp/res; mkdir -p $RES
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a $RES/gpu.txt
 DEADLINE=${DEADLINE:-560}; START=$(date +%s)
@@ -179,7 +182,11 @@ run_stage() {
          # exp NAME: an accumulating script (learning_candidates) goes on from the committed JSON
          [ "$dir" != "$name" ] || [ -f $RES/$dir/$name.json ] || \
            [ ! -f experiments/results/$name.json ] || cp experiments/results/$name.json $RES/$dir/
-         go $dir python3 "experiments/$name.py" "$@" --out-dir $RES/$dir --work-dir $work ;;
+         # a script that reports compile times compiles for real: no persistent cache
+         local nocache=()
+         [[ " $COMPILE_TIMED " == *" $name "* ]] && nocache=(env -u JAX_COMPILATION_CACHE_DIR)
+         go $dir "${nocache[@]}" python3 "experiments/$name.py" "$@" --out-dir $RES/$dir \
+           --work-dir $work ;;
     *) echo "unknown stage $stage"; return 2 ;;
   esac
 }

@@ -118,3 +118,20 @@ def test_cli_default_sections_are_the_package_constant():
 
     assert bench.parse_sections(BenchArgs().sections) == bench.DEFAULT_SECTIONS
     assert bench.options().sections == bench.DEFAULT_SECTIONS
+
+
+def test_gpu_session_compile_timed_names_real_experiments():
+    """gpu_session.sh runs the experiments of its COMPILE_TIMED list without the
+    persistent compilation cache (their compile times are compiles): each name must be an
+    experiments/NAME.py, and every script that writes a compile time must be listed."""
+    import pathlib
+    import re
+
+    root = pathlib.Path(__file__).resolve().parents[1] / "experiments"
+    text = (root / "gpu_session.sh").read_text()
+    listed = re.search(r'^COMPILE_TIMED="([^"]*)"', text, re.M).group(1).replace("\\\n", " ")
+    names = set(listed.split())
+    assert names and all((root / f"{n}.py").is_file() for n in names), names
+    timed = {p.stem for p in root.glob("*.py")
+             if re.search(r"compile_s\b|compile \(s\)", p.read_text())}
+    assert timed <= names, timed - names
