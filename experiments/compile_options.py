@@ -54,6 +54,8 @@ VARIANTS: dict[str, str] = {
     "llvm_o1": "--xla_backend_optimization_level=1",
     "cmdbuf_while": CMDBUF_WHILE,
     "no_triton_gemm": "--xla_gpu_enable_triton_gemm=false",
+    # the compile's LLVM / ptxas work over 16 threads (the GPU hosts have 16 cores)
+    "compile_parallel16": "--xla_gpu_force_compilation_parallelism=16",
     "autotune0+cmdbuf_while": "--xla_gpu_autotune_level=0 " + CMDBUF_WHILE,
     "concurrent": "none",
     "cmdbuf_while+concurrent": CMDBUF_WHILE,

@@ -39,8 +39,9 @@
 #     default,linalg_library --repeats 2
 # (2) the same for Triton's GEMM autotuning (the M = 10 update compiled in 3.9 s without
 # Triton against 11.3 s, results/gpu_h100/profiles_7ff20fc/):
-#   DEADLINE=300 bash experiments/gpu_session.sh exp compile_options:triton --variants \
-#     default,no_triton_gemm,autotune0
+#   DEADLINE=420 bash experiments/gpu_session.sh exp compile_options:triton --variants \
+#     default,no_triton_gemm,autotune0,compile_parallel16
+# (compile_parallel16: the compile's codegen over 16 threads, if jax 0.11.2's XLA has it)
 # Done on one H100 at 7ff20fc: Table II in one command (421 s, goal 3 PASS,
 # results/gpu_h100/table2_7ff20fc/), section 4 (peer_7ff20fc/), goal 2's before and
 # after on one card and the update without Triton (profiles_7ff20fc/). On one H200 at
