@@ -411,6 +411,15 @@ def test_peer_ratio_needs_a_trained_evaluation_on_both_sides():
         "training (stopped at its first)"}}})
     peer = _by_id(t)["28.4"]
     assert peer["pass"] is None and "brax has no evaluation after training" in peer["note"]
+    summary = {"ratio_brax_over_ours": 1.42, "ours_seconds_to_target": 48.81,
+               "brax_seconds_to_target": 69.32, "ours_compile_s": 33.07}
+    peer = _by_id(bench.evaluate_targets({"peer": {"summary": summary}}))["28.4"]
+    assert peer["pass"] is False and peer["note"] == (
+        "brax/ours 1.42x (-29% vs the goal); to the return ours 48.8 s (33.1 s of it "
+        "compiling), brax 69.3 s")
+    del summary["ours_compile_s"], summary["brax_seconds_to_target"]  # an older record
+    peer = _by_id(bench.evaluate_targets({"peer": {"summary": summary}}))["28.4"]
+    assert peer["note"] == "brax/ours 1.42x (-29% vs the goal)"
 
 
 def test_carried_sections_keep_the_sections_not_run_and_never_mix_modes():

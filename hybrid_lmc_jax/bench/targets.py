@@ -169,7 +169,14 @@ def peer_target(sections: dict) -> dict:
     if r is None:
         t["note"] = f"not measured: {peer.get('no_ratio_because') or 'no common return'}"
         return t
-    return _at_least(t, r, PEER_GOAL, f"{r:.2f}x", "brax/ours")
+    t = _at_least(t, r, PEER_GOAL, f"{r:.2f}x", "brax/ours")
+    ours, brax, comp = (peer.get(k) for k in ("ours_seconds_to_target",
+                                              "brax_seconds_to_target", "ours_compile_s"))
+    if ours is not None and brax is not None:  # where ours' time goes: the goal's lever
+        t["note"] += (f"; to the return ours {ours:.1f} s"
+                      + (f" ({comp:.1f} s of it compiling)" if comp is not None else "")
+                      + f", brax {brax:.1f} s")
+    return t
 
 
 def env_target(sections: dict) -> dict:
