@@ -33,10 +33,10 @@ TABLE2_GROUPS = ("sac", "ddpg", "bcf", "hybrid_lmc")
 TABLE2_FULL = {"seeds": 5, "steps": 1_000_000}
 ITERATION_METHOD, ITERATION_PIECE = "sac", "iteration"
 # goal 2's before: the issue's starting point (MuJoCo's Newton solver at 4 iterations, the
-# line search at 8 trips, XLA's defaults, MJX's linear algebra on the libraries), as
-# _profile_variant names it; rerun on a card (HLMC_LINALG=library), it is that card's
-# before whenever its profiles were taken
-ITERATION_BEFORE = "solver 4 / line search 8, XLA defaults"
+# line search at 8 trips, XLA's defaults, MJX's linear algebra on the libraries; the
+# profile's config, named by _profile_variant); rerun on a card (HLMC_LINALG=library), it
+# is that card's before whenever its profiles were taken
+ITERATION_BEFORE = {"solver_iterations": 4, "ls_iterations": 8}
 ENSEMBLE_GOAL, ITERATION_GOAL, TABLE2_GOAL_S, PEER_GOAL = 1.3, 0.5, 600.0, 2.0
 NEWCOMER_WALL_GOAL_S, NEWCOMER_CPUS, ETA_GOAL = 600.0, 2, 0.20
 ENV_GOAL, TTT_GOAL_S = 0.65, 60.0
@@ -398,7 +398,8 @@ def iteration_target(files: dict | None) -> dict:
     # configuration (ITERATION_BEFORE; else its earliest profile), its after the best of
     # the others (the lower of the larger ratio)
     g = max(pairs, key=lambda g: str(g[-1]["date"]))
-    a = next((e for e in g if e["variant"] == ITERATION_BEFORE), g[0])
+    before = _profile_variant(ITERATION_BEFORE, None)
+    a = next((e for e in g if e["variant"] == before), g[0])
     b, rk, rb = min((_ratios(a, e) for e in g if e is not a),
                     key=lambda r: _worse(r[1], r[2]))
     t.update(value=_worse(rk, rb), card=a["card"], figure=f"kernels {rk:.2f}x, busy "
