@@ -61,14 +61,18 @@ VARIANTS: dict[str, str] = {
     "linalg_library": "none",
     "linalg_unrolled": "none",
     "linalg_unrolled_entries": "none",
+    "solver_while": "none",
 }
 # variants that set another of the package's environment variables in their process:
 # how MJX's small Cholesky factorisations and triangular solves lower
-# (HLMC_LINALG, hybrid_lmc_jax/robot/small_linalg.py)
+# (HLMC_LINALG, hybrid_lmc_jax/robot/small_linalg.py) and MJX's solver loop
+# (HLMC_SOLVER_LOOP, hybrid_lmc_jax/robot/solver_loop.py)
 EXTRA_ENV: dict[str, dict[str, str]] = {
     "linalg_library": {xla_options.LINALG_ENV: "library"},
     "linalg_unrolled": {xla_options.LINALG_ENV: "unrolled"},
-    "linalg_unrolled_entries": {xla_options.LINALG_ENV: "unrolled_entries"}}
+    "linalg_unrolled_entries": {xla_options.LINALG_ENV: "unrolled_entries"},
+    # MJX's own data-dependent solver loop: the before of robot/solver_loop.py
+    "solver_while": {xla_options.SOLVER_LOOP_ENV: "while"}}
 # variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):
 # each program traced and compiled in its own thread
 CONCURRENT = {"concurrent", "cmdbuf_while+concurrent"}

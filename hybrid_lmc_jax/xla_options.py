@@ -8,8 +8,10 @@ through ``XLA_FLAGS``, so another library's programs in the same process (brax's
 ``"none"`` drops every default. ``experiments/compile_options.py`` measures the
 candidates (compile seconds and seconds per chunk) on the device it runs on.
 ``HLMC_LINALG`` (:func:`linalg_mode`) picks how MJX's small factorisations and solves
-lower (``hybrid_lmc_jax/robot/small_linalg.py``); it is parsed and recorded here with
-the other settings.
+lower (``hybrid_lmc_jax/robot/small_linalg.py``) and ``HLMC_SOLVER_LOOP``
+(:func:`solver_loop_mode`) how MJX's solver loop does
+(``hybrid_lmc_jax/robot/solver_loop.py``); they are parsed and recorded here with the
+other settings.
 """
 from __future__ import annotations
 
@@ -49,11 +51,13 @@ def compiler_options() -> dict[str, str | bool] | None:
 def checked() -> dict[str, str | bool] | None:
     """:func:`compiler_options`, validated by XLA on a one-op program: a ValueError names
     an unknown option or a bad value (or a bad ``HLMC_LINALG``,
-    :mod:`hybrid_lmc_jax.robot.small_linalg`) before any real program is traced."""
+    :mod:`hybrid_lmc_jax.robot.small_linalg`, or ``HLMC_SOLVER_LOOP``,
+    :mod:`hybrid_lmc_jax.robot.solver_loop`) before any real program is traced."""
     import jax
     import jax.numpy as jnp
 
-    linalg_mode()  # HLMC_LINALG, the other setting of how programs lower
+    linalg_mode()  # HLMC_LINALG and HLMC_SOLVER_LOOP, the other settings of how
+    solver_loop_mode()  # programs lower
     opts = compiler_options()
     if opts:
         try:
@@ -64,9 +68,10 @@ def checked() -> dict[str, str | bool] | None:
 
 
 def describe() -> str:
-    """One line for logs and results files (with ``HLMC_COMPILE_AHEAD=0`` when set, and
+    """One line for logs and results files (with ``HLMC_COMPILE_AHEAD=0`` when set,
     ``HLMC_LINALG=<mode>`` when the mode in effect on the default backend is not
-    ``library``: on a GPU ``HLMC_LINALG=unrolled`` unless set otherwise)."""
+    ``library``: on a GPU ``HLMC_LINALG=unrolled`` unless set otherwise, and
+    ``HLMC_CHUNK`` / ``HLMC_SOLVER_LOOP`` when not their defaults)."""
     opts = compiler_options()
     src = ENV if os.environ.get(ENV) is not None else "defaults"
     text = f"XLA defaults ({src})" if not opts else " ".join(
@@ -80,7 +85,9 @@ def describe() -> str:
         linalg = _linalg_text()
     text = text if linalg == "library" else f"{text}; {LINALG_ENV}={linalg}"
     chunk = os.environ.get(CHUNK_ENV, "scan").strip().lower()
-    return text if chunk == "scan" else f"{text}; {CHUNK_ENV}={chunk}"
+    text = text if chunk == "scan" else f"{text}; {CHUNK_ENV}={chunk}"
+    loop = os.environ.get(SOLVER_LOOP_ENV, "bounded").strip().lower()
+    return text if loop == "bounded" else f"{text}; {SOLVER_LOOP_ENV}={loop}"
 
 
 AHEAD_ENV = "HLMC_COMPILE_AHEAD"
@@ -149,4 +156,20 @@ def chunk_mode() -> str:
     m = os.environ.get(CHUNK_ENV, "scan").strip().lower()
     if m not in CHUNK_MODES:
         raise ValueError(f"{CHUNK_ENV} must be one of {', '.join(CHUNK_MODES)}, got {m!r}")
+    return m
+
+
+SOLVER_LOOP_ENV = "HLMC_SOLVER_LOOP"
+SOLVER_LOOP_MODES = ("bounded", "while")
+
+
+def solver_loop_mode() -> str:
+    """How MJX's constraint-solver loop lowers (``HLMC_SOLVER_LOOP``,
+    :mod:`hybrid_lmc_jax.robot.solver_loop`): ``bounded`` (the default) a scan of
+    ``opt.iterations`` trips, ``while`` MJX's own data-dependent while loop (the before,
+    for measuring). A ValueError names any other value."""
+    m = os.environ.get(SOLVER_LOOP_ENV, "bounded").strip().lower()
+    if m not in SOLVER_LOOP_MODES:
+        raise ValueError(f"{SOLVER_LOOP_ENV} must be one of {', '.join(SOLVER_LOOP_MODES)}, "
+                         f"got {m!r}")
     return m

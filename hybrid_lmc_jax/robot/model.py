@@ -38,10 +38,11 @@ import numpy as np
 from mujoco import mjx  # noqa: E402  (imported quietly by hybrid_lmc_jax/__init__)
 
 from hybrid_lmc_jax.robot import params as P
-from hybrid_lmc_jax.robot import satyrr, small_linalg, wip_plant
+from hybrid_lmc_jax.robot import satyrr, small_linalg, solver_loop, wip_plant
 from hybrid_lmc_jax.robot.options import SimOptions
 
 small_linalg.install()  # MJX's small factorisations and solves as array ops (its docstring)
+solver_loop.install()  # MJX's solver loop with its trip count known to XLA (its docstring)
 
 
 class Measurement(NamedTuple):

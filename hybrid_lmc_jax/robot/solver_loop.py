@@ -1,0 +1,118 @@
+"""MJX's constraint-solver loop with its trip count known to XLA.
+
+``mujoco.mjx._src.solver.solve`` runs its Newton (or CG) iterations as a
+``jax.lax.while_loop`` whose condition is data-dependent: stop after
+``opt.iterations`` iterations, or sooner once the cost's improvement or the gradient falls
+below ``opt.tolerance``. On a GPU, XLA runs a while loop of unknown trip count by copying
+its predicate to the host after every trip and launching the next trip from there, so
+each solver iteration costs a device-to-host copy and a host round trip. One H200
+profile of bench section 4's 512-env env step (five MJX steps) counted 22.8 such copies
+(``MemcpyD2H`` of the solver's while loop) per env step, and the device busy for 2,177
+of its 7,425 us (experiments/results/gpu_h200/env_step_hlo_30062ee/).
+
+:func:`install` makes that loop MJX's own bounded form, ``solver._while_loop_scan``
+(already its line search's): a ``lax.scan`` of ``opt.iterations`` trips whose body runs
+the iteration under ``lax.cond`` while the condition holds and is the identity once it
+fails. The two loops give the same iterates: the condition includes
+``solver_niter < opt.iterations`` and the body is the identity once it fails, so no
+iterate is skipped or added. Under ``vmap`` (every program of this package), the while
+loop already evaluates its body on every lane and keeps it where that lane's condition
+holds, which is what the scan's ``cond`` becomes, so the per-lane arithmetic is the same;
+the scan only keeps running (as the identity) when every lane has stopped early.
+tests/test_solver_loop.py checks the trajectories against MJX's while loop.
+
+The bound is the model's ``opt.iterations``, read by a wrapper of ``solver.solve`` into a
+thread-local (programs are traced in several threads at once: the trainer's
+compile-next and the phases), and the solver module's ``jax`` name becomes a view of
+jax whose ``lax.while_loop`` is the bounded one while that bound is set (MJX's solver is
+its only ``while_loop``). Installed when :mod:`hybrid_lmc_jax.robot.model` (the one module
+that holds MJX) is imported, so every MJX step of the package, the bench's two-wheel
+reference included, uses it. ``HLMC_SOLVER_LOOP=while``
+(:func:`hybrid_lmc_jax.xla_options.solver_loop_mode`) keeps MJX's while loop for a whole
+process: the before of experiments/compile_options.py's ``solver_while`` variant.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import types
+
+import jax
+
+from hybrid_lmc_jax import xla_options
+
+_bound = threading.local()  # .iterations: the trip bound of the solve being traced
+_installed = False
+
+
+def bounded_while_loop(cond_fun, body_fun, init_val):
+    """``jax.lax.while_loop`` as a scan of the traced solve's ``opt.iterations`` trips
+    (MJX's ``_while_loop_scan``); the plain while loop when no solve is being traced."""
+    from mujoco.mjx._src import solver
+
+    max_iter = getattr(_bound, "iterations", None)
+    if max_iter is None:
+        return jax.lax.while_loop(cond_fun, body_fun, init_val)
+    return solver._while_loop_scan(cond_fun, body_fun, init_val, max_iter)
+
+
+class _Lax(types.ModuleType):
+    """The solver module's ``jax.lax``: jax.lax itself but for ``while_loop``."""
+
+    while_loop = staticmethod(bounded_while_loop)
+
+    def __getattr__(self, name):
+        return getattr(jax.lax, name)
+
+
+class _Jax(types.ModuleType):
+    """The solver module's ``jax``: jax itself but for ``lax.while_loop``."""
+
+    lax = _Lax("jax.lax")
+
+    def __getattr__(self, name):
+        return getattr(jax, name)
+
+
+@contextlib.contextmanager
+def unbounded():
+    """MJX's own data-dependent while loop for the solves traced inside (this thread):
+    the reference of the tests. jax caches a function's trace whatever this says, so
+    trace a function object not traced before inside it."""
+    outer = getattr(_bound, "off", False)
+    _bound.off = True
+    try:
+        yield
+    finally:
+        _bound.off = outer
+
+
+def install() -> None:
+    """Bound MJX's solver loop by ``opt.iterations`` (idempotent; see the module doc)."""
+    global _installed
+    if _installed:
+        return
+    from mujoco.mjx._src import solver
+
+    unbounded_solve = solver.solve
+
+    def solve(m, d):
+        if getattr(_bound, "off", False) or xla_options.solver_loop_mode() == "while":
+            return unbounded_solve(m, d)
+        outer = getattr(_bound, "iterations", None)
+        _bound.iterations = int(m.opt.iterations)
+        try:
+            return unbounded_solve(m, d)
+        finally:
+            _bound.iterations = outer
+
+    solve.__doc__ = unbounded_solve.__doc__
+    solve.unbounded = unbounded_solve
+    solver.jax = _Jax("jax")
+    solver.solve = solve
+    _installed = True
+
+
+def installed() -> bool:
+    return _installed
