@@ -62,6 +62,7 @@ VARIANTS: dict[str, str] = {
     "linalg_unrolled": "none",
     "linalg_unrolled_entries": "none",
     "solver_while": "none",
+    "solver_unrolled": "none",
 }
 # variants that set another of the package's environment variables in their process:
 # how MJX's small Cholesky factorisations and triangular solves lower
@@ -72,7 +73,9 @@ EXTRA_ENV: dict[str, dict[str, str]] = {
     "linalg_unrolled": {xla_options.LINALG_ENV: "unrolled"},
     "linalg_unrolled_entries": {xla_options.LINALG_ENV: "unrolled_entries"},
     # MJX's own data-dependent solver loop: the before of robot/solver_loop.py
-    "solver_while": {xla_options.SOLVER_LOOP_ENV: "while"}}
+    "solver_while": {xla_options.SOLVER_LOOP_ENV: "while"},
+    # the solver's and the line search's loops written out as straight-line code
+    "solver_unrolled": {xla_options.SOLVER_LOOP_ENV: "unrolled"}}
 # variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):
 # each program traced and compiled in its own thread
 CONCURRENT = {"concurrent", "cmdbuf_while+concurrent"}

@@ -160,14 +160,15 @@ def chunk_mode() -> str:
 
 
 SOLVER_LOOP_ENV = "HLMC_SOLVER_LOOP"
-SOLVER_LOOP_MODES = ("bounded", "while")
+SOLVER_LOOP_MODES = ("bounded", "unrolled", "while")
 
 
 def solver_loop_mode() -> str:
     """How MJX's constraint-solver loop lowers (``HLMC_SOLVER_LOOP``,
     :mod:`hybrid_lmc_jax.robot.solver_loop`): ``bounded`` (the default) a scan of
-    ``opt.iterations`` trips, ``while`` MJX's own data-dependent while loop (the before,
-    for measuring). A ValueError names any other value."""
+    ``opt.iterations`` trips, ``unrolled`` that scan and the line search's written out
+    as straight-line code, ``while`` MJX's own data-dependent while loop (the before, for
+    measuring). A ValueError names any other value."""
     m = os.environ.get(SOLVER_LOOP_ENV, "bounded").strip().lower()
     if m not in SOLVER_LOOP_MODES:
         raise ValueError(f"{SOLVER_LOOP_ENV} must be one of {', '.join(SOLVER_LOOP_MODES)}, "

@@ -89,7 +89,7 @@ def test_the_bound_is_opt_iterations():
 
 def test_a_bad_setting_is_one_line(monkeypatch):
     monkeypatch.setenv(xla_options.SOLVER_LOOP_ENV, "sometimes")
-    with pytest.raises(ValueError, match="HLMC_SOLVER_LOOP must be one of bounded, while"):
+    with pytest.raises(ValueError, match="HLMC_SOLVER_LOOP must be one of bounded, unrolled, while"):
         xla_options.checked()
     monkeypatch.setenv(xla_options.SOLVER_LOOP_ENV, "while")
     assert xla_options.solver_loop_mode() == "while"

@@ -39,22 +39,52 @@ import threading
 import types
 
 import jax
+import jax.numpy as jnp
 
 from hybrid_lmc_jax import xla_options
 
-_bound = threading.local()  # .iterations: the trip bound of the solve being traced
+_bound = threading.local()  # .iterations, .mode: the trip bound and mode of the solve traced
 _installed = False
 
 
-def bounded_while_loop(cond_fun, body_fun, init_val):
-    """``jax.lax.while_loop`` as a scan of the traced solve's ``opt.iterations`` trips
-    (MJX's ``_while_loop_scan``); the plain while loop when no solve is being traced."""
-    from mujoco.mjx._src import solver
+def scan_loop(cond_fun, body_fun, init_val, max_iter: int, unroll: bool = False):
+    """A while loop of at most ``max_iter`` trips as a scan whose body runs
+    ``body_fun`` under ``lax.cond`` while ``cond_fun`` holds and is the identity once it
+    fails: MJX's ``solver._while_loop_scan``, with ``unroll`` written out as straight-line
+    code (scan's ``unroll``)."""
 
+    def trip(val):
+        val = body_fun(val)
+        return val, cond_fun(val)
+
+    def step(carry, _):
+        val, go = carry
+        return jax.lax.cond(go, trip, lambda v: (v, jnp.zeros((), bool)), val), None
+
+    init = (init_val, jnp.asarray(cond_fun(init_val), bool))
+    return jax.lax.scan(step, init, None, length=max_iter, unroll=unroll)[0][0]
+
+
+def bounded_while_loop(cond_fun, body_fun, init_val):
+    """``jax.lax.while_loop`` as a :func:`scan_loop` of the traced solve's
+    ``opt.iterations`` trips (unrolled under ``HLMC_SOLVER_LOOP=unrolled``); the plain
+    while loop when no solve is being traced."""
     max_iter = getattr(_bound, "iterations", None)
     if max_iter is None:
         return jax.lax.while_loop(cond_fun, body_fun, init_val)
-    return solver._while_loop_scan(cond_fun, body_fun, init_val, max_iter)
+    return scan_loop(cond_fun, body_fun, init_val, max_iter, _bound.mode == "unrolled")
+
+
+def _line_search_loop(mjx_loop):
+    """MJX's line-search loop (``solver._while_loop_scan``), unrolled under
+    ``HLMC_SOLVER_LOOP=unrolled``."""
+
+    def loop(cond_fun, body_fun, init_val, max_iter):
+        if getattr(_bound, "mode", None) == "unrolled":
+            return scan_loop(cond_fun, body_fun, init_val, max_iter, unroll=True)
+        return mjx_loop(cond_fun, body_fun, init_val, max_iter)
+
+    return loop
 
 
 class _Lax(types.ModuleType):
@@ -98,18 +128,20 @@ def install() -> None:
     unbounded_solve = solver.solve
 
     def solve(m, d):
-        if getattr(_bound, "off", False) or xla_options.solver_loop_mode() == "while":
+        mode = xla_options.solver_loop_mode()
+        if getattr(_bound, "off", False) or mode == "while":
             return unbounded_solve(m, d)
-        outer = getattr(_bound, "iterations", None)
-        _bound.iterations = int(m.opt.iterations)
+        outer = getattr(_bound, "iterations", None), getattr(_bound, "mode", None)
+        _bound.iterations, _bound.mode = int(m.opt.iterations), mode
         try:
             return unbounded_solve(m, d)
         finally:
-            _bound.iterations = outer
+            _bound.iterations, _bound.mode = outer
 
     solve.__doc__ = unbounded_solve.__doc__
     solve.unbounded = unbounded_solve
     solver.jax = _Jax("jax")
+    solver._while_loop_scan = _line_search_loop(solver._while_loop_scan)
     solver.solve = solve
     _installed = True
 
