@@ -61,7 +61,7 @@ VARIANTS: dict[str, str] = {
     "linalg_library": "none",
     "linalg_unrolled": "none",
     "linalg_unrolled_entries": "none",
-    "solver_while": "none",
+    "solver_bounded": "none",
     "solver_unrolled": "none",
 }
 # variants that set another of the package's environment variables in their process:
@@ -72,8 +72,8 @@ EXTRA_ENV: dict[str, dict[str, str]] = {
     "linalg_library": {xla_options.LINALG_ENV: "library"},
     "linalg_unrolled": {xla_options.LINALG_ENV: "unrolled"},
     "linalg_unrolled_entries": {xla_options.LINALG_ENV: "unrolled_entries"},
-    # MJX's own data-dependent solver loop: the before of robot/solver_loop.py
-    "solver_while": {xla_options.SOLVER_LOOP_ENV: "while"},
+    # MJX's solver loop as a scan of opt.iterations trips (robot/solver_loop.py)
+    "solver_bounded": {xla_options.SOLVER_LOOP_ENV: "bounded"},
     # the solver's and the line search's loops written out as straight-line code
     "solver_unrolled": {xla_options.SOLVER_LOOP_ENV: "unrolled"}}
 # variants whose init, evaluate and chunk compile concurrently (loop.compile_programs):

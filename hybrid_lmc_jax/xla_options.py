@@ -86,8 +86,8 @@ def describe() -> str:
     text = text if linalg == "library" else f"{text}; {LINALG_ENV}={linalg}"
     chunk = os.environ.get(CHUNK_ENV, "scan").strip().lower()
     text = text if chunk == "scan" else f"{text}; {CHUNK_ENV}={chunk}"
-    loop = os.environ.get(SOLVER_LOOP_ENV, "bounded").strip().lower()
-    return text if loop == "bounded" else f"{text}; {SOLVER_LOOP_ENV}={loop}"
+    loop = os.environ.get(SOLVER_LOOP_ENV, "while").strip().lower()
+    return text if loop == "while" else f"{text}; {SOLVER_LOOP_ENV}={loop}"
 
 
 AHEAD_ENV = "HLMC_COMPILE_AHEAD"
@@ -160,16 +160,16 @@ def chunk_mode() -> str:
 
 
 SOLVER_LOOP_ENV = "HLMC_SOLVER_LOOP"
-SOLVER_LOOP_MODES = ("bounded", "unrolled", "while")
+SOLVER_LOOP_MODES = ("while", "bounded", "unrolled")
 
 
 def solver_loop_mode() -> str:
     """How MJX's constraint-solver loop lowers (``HLMC_SOLVER_LOOP``,
-    :mod:`hybrid_lmc_jax.robot.solver_loop`): ``bounded`` (the default) a scan of
-    ``opt.iterations`` trips, ``unrolled`` that scan and the line search's written out
-    as straight-line code, ``while`` MJX's own data-dependent while loop (the before, for
-    measuring). A ValueError names any other value."""
-    m = os.environ.get(SOLVER_LOOP_ENV, "bounded").strip().lower()
+    :mod:`hybrid_lmc_jax.robot.solver_loop`): ``while`` (the default) MJX's own
+    data-dependent while loop, ``bounded`` a scan of ``opt.iterations`` trips,
+    ``unrolled`` that scan and the line search's written out as straight-line code
+    (both for measuring). A ValueError names any other value."""
+    m = os.environ.get(SOLVER_LOOP_ENV, "while").strip().lower()
     if m not in SOLVER_LOOP_MODES:
         raise ValueError(f"{SOLVER_LOOP_ENV} must be one of {', '.join(SOLVER_LOOP_MODES)}, "
                          f"got {m!r}")

@@ -1,7 +1,8 @@
-"""robot/solver_loop.py: MJX's solver loop as a scan of opt.iterations trips. The
-vmapped step's jaxpr has no while loop left (MJX's has one), a rollout of 8 robots under
-random torques equals MJX's while loop, the trip bound is the model's opt.iterations and
-is cleared after each solve, and a bad HLMC_SOLVER_LOOP is refused in one line."""
+"""robot/solver_loop.py: HLMC_SOLVER_LOOP=bounded makes MJX's solver loop a scan of
+opt.iterations trips: the vmapped step's jaxpr has no while loop left (MJX's, the
+default, has one), a rollout of 8 robots under random torques is bitwise MJX's, and
+``unrolled`` equal to float32 rounding; the trip bound is the model's opt.iterations and
+is cleared after each solve; a bad HLMC_SOLVER_LOOP is refused in one line."""
 
 import functools
 
@@ -48,26 +49,38 @@ def _primitives(jaxpr) -> set[str]:
     return names
 
 
-def test_the_step_has_no_while_loop_left(robot, start):
+def _traced(robot, mode, monkeypatch, fn=jax.make_jaxpr, *args):
+    """``fn`` of a function object traced for the first time (jax caches a function's
+    trace whatever the setting) under HLMC_SOLVER_LOOP=mode."""
+    monkeypatch.setenv(xla_options.SOLVER_LOOP_ENV, mode)
+    try:
+        return fn(functools.partial(_rollout, robot))(*args)
+    finally:
+        monkeypatch.delenv(xla_options.SOLVER_LOOP_ENV)
+
+
+def test_the_bounded_step_has_no_while_loop_left(robot, start, monkeypatch):
     assert solver_loop.installed()
     ctrl = jnp.zeros((1, N, robot.mjx_model.nu))
-    bounded = jax.make_jaxpr(functools.partial(_rollout, robot))(start, ctrl)
-    with solver_loop.unbounded():
-        mjx_own = jax.make_jaxpr(functools.partial(_rollout, robot))(start, ctrl)
+    bounded = _traced(robot, "bounded", monkeypatch, jax.make_jaxpr, start, ctrl)
+    mjx_own = jax.make_jaxpr(functools.partial(_rollout, robot))(start, ctrl)  # default
     assert "while" in _primitives(mjx_own.jaxpr)
     assert "while" not in _primitives(bounded.jaxpr)
     assert getattr(solver_loop._bound, "iterations", None) is None  # cleared after solve
 
 
-def test_a_rollout_equals_mjx_while_loop(robot, start):
+def test_rollouts_equal_mjx_while_loop(robot, start, monkeypatch):
     ctrl = 3.0 * jax.random.normal(jax.random.PRNGKey(1), (STEPS, N, robot.mjx_model.nu))
-    with solver_loop.unbounded():
-        want = jax.jit(functools.partial(_rollout, robot))(start, ctrl)
-    got = jax.jit(functools.partial(_rollout, robot))(start, ctrl)
-    for g, w in zip(got, want, strict=True):
+    want = jax.jit(functools.partial(_rollout, robot))(start, ctrl)
+    bounded = _traced(robot, "bounded", monkeypatch, jax.jit, start, ctrl)
+    for g, w in zip(bounded, want, strict=True):
         assert np.all(np.isfinite(np.asarray(g)))
-        np.testing.assert_allclose(np.asarray(g), np.asarray(w), rtol=1e-6, atol=1e-6)
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w))  # bitwise on the CPU
     assert float(jnp.max(jnp.abs(want[0][-1] - start.qpos))) > 1e-3  # the robots moved
+    unrolled = _traced(robot, "unrolled", monkeypatch, jax.jit, start,
+                       ctrl[:3])
+    for g, w in zip(unrolled[:2], want[:2], strict=True):  # qpos, qvel over 3 steps
+        np.testing.assert_allclose(np.asarray(g), np.asarray(w)[:3], rtol=1e-4, atol=1e-4)
 
 
 def test_the_bound_is_opt_iterations():
@@ -89,8 +102,11 @@ def test_the_bound_is_opt_iterations():
 
 def test_a_bad_setting_is_one_line(monkeypatch):
     monkeypatch.setenv(xla_options.SOLVER_LOOP_ENV, "sometimes")
-    with pytest.raises(ValueError, match="HLMC_SOLVER_LOOP must be one of bounded, unrolled, while"):
+    with pytest.raises(ValueError, match="HLMC_SOLVER_LOOP must be one of while, bounded, unrolled"):
         xla_options.checked()
-    monkeypatch.setenv(xla_options.SOLVER_LOOP_ENV, "while")
+    monkeypatch.setenv(xla_options.SOLVER_LOOP_ENV, "bounded")
+    assert xla_options.solver_loop_mode() == "bounded"
+    assert "HLMC_SOLVER_LOOP=bounded" in xla_options.describe()
+    monkeypatch.delenv(xla_options.SOLVER_LOOP_ENV)
     assert xla_options.solver_loop_mode() == "while"
-    assert "HLMC_SOLVER_LOOP=while" in xla_options.describe()
+    assert "HLMC_SOLVER_LOOP" not in xla_options.describe()

@@ -1,40 +1,46 @@
-"""MJX's constraint-solver loop with its trip count known to XLA.
+"""MJX's constraint-solver loop with its trip count known to XLA: an option, measured.
 
 ``mujoco.mjx._src.solver.solve`` runs its Newton (or CG) iterations as a
-``jax.lax.while_loop`` whose condition is data-dependent: stop after
-``opt.iterations`` iterations, or sooner once the cost's improvement or the gradient falls
-below ``opt.tolerance``. On a GPU, XLA runs a while loop of unknown trip count by copying
-its predicate to the host after every trip and launching the next trip from there, so
-each solver iteration costs a device-to-host copy and a host round trip. One H200
-profile of bench section 4's 512-env env step (five MJX steps) counted 22.8 such copies
-(``MemcpyD2H`` of the solver's while loop) per env step, and the device busy for 2,177
-of its 7,425 us (experiments/results/gpu_h200/env_step_hlo_30062ee/).
+``jax.lax.while_loop`` whose condition is data-dependent: stop after ``opt.iterations``
+iterations, or sooner once the cost's improvement or the gradient falls below
+``opt.tolerance``. On a GPU, XLA runs a while loop of unknown trip count by copying its
+predicate to the host after every trip: one H200 profile of bench section 4's 512-env
+env step (five MJX steps) counted 22.8 such copies (``MemcpyD2H``) and the device busy
+for 2,177 of its 7,425 us (experiments/results/gpu_h200/env_step_hlo_30062ee/).
 
-:func:`install` makes that loop MJX's own bounded form, ``solver._while_loop_scan``
-(already its line search's): a ``lax.scan`` of ``opt.iterations`` trips whose body runs
-the iteration under ``lax.cond`` while the condition holds and is the identity once it
-fails. The two loops give the same iterates: the condition includes
-``solver_niter < opt.iterations`` and the body is the identity once it fails, so no
-iterate is skipped or added. Under ``vmap`` (every program of this package), the while
-loop already evaluates its body on every lane and keeps it where that lane's condition
-holds, which is what the scan's ``cond`` becomes, so the per-lane arithmetic is the same;
-the scan only keeps running (as the identity) when every lane has stopped early.
-tests/test_solver_loop.py checks the trajectories against MJX's while loop.
+``HLMC_SOLVER_LOOP`` (:func:`hybrid_lmc_jax.xla_options.solver_loop_mode`, read when a
+program is traced) picks the loop:
+
+- ``while`` (the default): MJX's own.
+- ``bounded``: MJX's bounded form, :func:`scan_loop` (``solver._while_loop_scan``, its
+  line search's): a ``lax.scan`` of ``opt.iterations`` trips whose body runs the
+  iteration under ``lax.cond`` while the condition holds and is the identity once it
+  fails. The iterates are the same: the condition includes ``solver_niter <
+  opt.iterations`` and the body is the identity once it fails. Under ``vmap`` (every
+  program of this package) the while loop already evaluates its body on every lane and
+  keeps it where that lane's condition holds, which is what the scan's ``cond`` becomes,
+  so the trajectories are bitwise MJX's on the CPU (tests/test_solver_loop.py); the
+  scan only keeps running (as the identity) once every lane has stopped early.
+- ``unrolled``: that scan and the line search's written out as straight-line code
+  (``unroll``): the trajectories equal MJX's to float32 rounding, which contacts carry
+  on (the same test).
+
+Measured: on one H100 at 9ab2f8d the ``bounded`` env step took 4,647 us against 4,689 us
+for MJX's loop at 8b8a1f7 (the copies are gone, the device still idles half the time),
+and on the 2-core CPU a 512-env step took 1.5-2 x as long (every lane runs all
+``opt.iterations``), so neither is the default (docs/design.md, "MJX's solver loop").
 
 The bound is the model's ``opt.iterations``, read by a wrapper of ``solver.solve`` into a
 thread-local (programs are traced in several threads at once: the trainer's
-compile-next and the phases), and the solver module's ``jax`` name becomes a view of
-jax whose ``lax.while_loop`` is the bounded one while that bound is set (MJX's solver is
-its only ``while_loop``). Installed when :mod:`hybrid_lmc_jax.robot.model` (the one module
+compile-next and the phases); the solver module's ``jax`` name becomes a view of jax
+whose ``lax.while_loop`` is the bounded one while a solve is traced (MJX's solver is its
+only ``while_loop``). Installed when :mod:`hybrid_lmc_jax.robot.model` (the one module
 that holds MJX) is imported, so every MJX step of the package, the bench's two-wheel
-reference included, uses it. ``HLMC_SOLVER_LOOP=while``
-(:func:`hybrid_lmc_jax.xla_options.solver_loop_mode`) keeps MJX's while loop for a whole
-process: the before of experiments/compile_options.py's ``solver_while`` variant.
+reference included, follows the setting.
 """
 
 from __future__ import annotations
 
-import contextlib
 import threading
 import types
 
@@ -105,19 +111,6 @@ class _Jax(types.ModuleType):
         return getattr(jax, name)
 
 
-@contextlib.contextmanager
-def unbounded():
-    """MJX's own data-dependent while loop for the solves traced inside (this thread):
-    the reference of the tests. jax caches a function's trace whatever this says, so
-    trace a function object not traced before inside it."""
-    outer = getattr(_bound, "off", False)
-    _bound.off = True
-    try:
-        yield
-    finally:
-        _bound.off = outer
-
-
 def install() -> None:
     """Bound MJX's solver loop by ``opt.iterations`` (idempotent; see the module doc)."""
     global _installed
@@ -129,7 +122,7 @@ def install() -> None:
 
     def solve(m, d):
         mode = xla_options.solver_loop_mode()
-        if getattr(_bound, "off", False) or mode == "while":
+        if mode == "while":
             return unbounded_solve(m, d)
         outer = getattr(_bound, "iterations", None), getattr(_bound, "mode", None)
         _bound.iterations, _bound.mode = int(m.opt.iterations), mode
