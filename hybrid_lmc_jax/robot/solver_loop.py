@@ -25,10 +25,13 @@ program is traced) picks the loop:
   (``unroll``): the trajectories equal MJX's to float32 rounding, which contacts carry
   on (the same test).
 
-Measured: on one H100 at 9ab2f8d the ``bounded`` env step took 4,647 us against 4,689 us
-for MJX's loop at 8b8a1f7 (the copies are gone, the device still idles half the time),
-and on the 2-core CPU a 512-env step took 1.5-2 x as long (every lane runs all
-``opt.iterations``), so neither is the default (docs/design.md, "MJX's solver loop").
+Measured on one H200, one fresh process a mode (experiments/results/gpu_h200/
+solver_loop_d694421/): ``bounded`` ran bench section 4's chunk at 0.99 x MJX's loop's
+speed; ``unrolled`` at 1.12 x, with 27 % fewer kernels in the env step, but it compiled
+the chunk 8.8 s longer (38.9 against 30.1 s), which 10 M env steps in one program repay.
+On the 2-core CPU ``unrolled`` compiled 18 s longer
+(experiments/results/cpu_reduced/solver_loop_d694421/). So MJX's loop stays the default
+(docs/design.md, "MJX's solver loop").
 
 The bound is the model's ``opt.iterations``, read by a wrapper of ``solver.solve`` into a
 thread-local (programs are traced in several threads at once: the trainer's
