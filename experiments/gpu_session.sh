@@ -39,12 +39,15 @@
 # the chunk 6 s sooner and run it 0.79 x as fast; no Triton GEMMs 5.6 s, 0.86 x; 16
 # compile threads no effect (a second reading at 8b8a1f7, results/gpu_h100/pieces_8b8a1f7/).
 # Goal 2 at 8b8a1f7 piece by piece (the same folder): the env step is 1,487 of the
-# iteration's 2,884 kernels, 267 of them memcpy32_post (about 53 an MJX step), and idles
-# half its wall time. Next: which HLO launches those copies (the trace's hlo_op, when it
-# names one; the module's while loops and their trip counts), then whether MJX's loops can
-# avoid them:
-#   DEADLINE=300 bash experiments/gpu_session.sh exp iteration_profile:env --pieces \
-#     env_step --top 30 --dump-hlo
+# iteration's 2,884 kernels. Done at 30062ee on one H200 (results/gpu_h200/
+# env_step_hlo_30062ee/): the copies come from MJX's line-search command buffer and the
+# Newton loop copies its predicate to the host each trip; at d694421 on one H200
+# (results/gpu_h200/solver_loop_d694421/) HLMC_SOLVER_LOOP=unrolled ran the chunk 1.12 x
+# as fast and compiled it 8.8 s longer, bounded 0.99 x. Next: Table II with the loop
+# written out (goal 3's figure; its before is the table2 command below), and section 4:
+#   rm -rf /tmp/res /tmp/work /tmp/jax_cache; HLMC_SOLVER_LOOP=unrolled DEADLINE=560 \
+#     bash experiments/gpu_session.sh exp table2_benchmark:unrolled --eval-in-chunk
+#   HLMC_SOLVER_LOOP=unrolled DEADLINE=540 bash experiments/gpu_session.sh bench --sections 4
 # Done on one H100 at 7ff20fc: Table II in one command (421 s, goal 3 PASS,
 # results/gpu_h100/table2_7ff20fc/), section 4 (peer_7ff20fc/), goal 2's before and
 # after on one card and the update without Triton (profiles_7ff20fc/). On one H200 at
