@@ -122,8 +122,8 @@ def _interrupted(n: int, plan: Plan, env_rec: dict) -> dict:
 
 def _check_settings() -> None:
     """The trainer's settings from the environment (HLMC_XLA_OPTIONS, HLMC_COMPILE_AHEAD,
-    HLMC_LINALG, HLMC_CHUNK, HLMC_SOLVER_LOOP), checked before anything is measured or written: a bad one
-    is a BenchError naming it."""
+    HLMC_LINALG, HLMC_CHUNK, HLMC_SOLVER_LOOP), checked before anything is measured or
+    written: a bad one is a BenchError naming it."""
     from hybrid_lmc_jax import xla_options
 
     try:

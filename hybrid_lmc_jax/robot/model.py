@@ -42,7 +42,7 @@ from hybrid_lmc_jax.robot import satyrr, small_linalg, solver_loop, wip_plant
 from hybrid_lmc_jax.robot.options import SimOptions
 
 small_linalg.install()  # MJX's small factorisations and solves as array ops (its docstring)
-solver_loop.install()  # MJX's solver loop with its trip count known to XLA (its docstring)
+solver_loop.install()  # MJX's solver loop as HLMC_SOLVER_LOOP picks (its docstring)
 
 
 class Measurement(NamedTuple):

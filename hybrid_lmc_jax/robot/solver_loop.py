@@ -115,7 +115,8 @@ class _Jax(types.ModuleType):
 
 
 def install() -> None:
-    """Bound MJX's solver loop by ``opt.iterations`` (idempotent; see the module doc)."""
+    """Route MJX's solver loop through ``HLMC_SOLVER_LOOP`` (idempotent; see the module
+    doc)."""
     global _installed
     if _installed:
         return
@@ -135,7 +136,6 @@ def install() -> None:
             _bound.iterations, _bound.mode = outer
 
     solve.__doc__ = unbounded_solve.__doc__
-    solve.unbounded = unbounded_solve
     solver.jax = _Jax("jax")
     solver._while_loop_scan = _line_search_loop(solver._while_loop_scan)
     solver.solve = solve
