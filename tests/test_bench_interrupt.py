@@ -135,17 +135,3 @@ def test_gpu_session_compile_timed_names_real_experiments():
     timed = {p.stem for p in root.glob("*.py")
              if re.search(r"compile_s\b|compile \(s\)", p.read_text())}
     assert timed <= names, timed - names
-
-
-@pytest.mark.parametrize("name,value,message", [
-    ("HLMC_CHUNK", "split", "HLMC_CHUNK must be one of scan, phases, got 'split'"),
-    ("HLMC_COMPILE_AHEAD", "maybe", "HLMC_COMPILE_AHEAD: 'maybe' is not 0 or 1"),
-    ("HLMC_LINALG", "fast", "HLMC_LINALG must be one of auto, library, unrolled")])
-def test_bench_refuses_a_bad_setting_before_writing(monkeypatch, tmp_path, capsys, name,
-                                                     value, message):
-    monkeypatch.setenv(name, value)
-    out = tmp_path / "out"
-    assert main(["bench", "--quick", "--sections", "2", "--out-dir", str(out)]) == 2
-    assert not out.exists()
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and message in err[0]

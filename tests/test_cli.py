@@ -428,15 +428,29 @@ def test_train_writes_its_outputs_and_exports_the_best_evaluation(capsys, tmp_pa
     assert training["selected_env_steps"] == int(best["env_steps"])
 
 
-@pytest.mark.parametrize("var,value,says", [
+# the settings from the environment that hlmc train and hlmc bench check before anything
+# is traced or written (bench also HLMC_CHUNK, the chunk mode of its timed trainings)
+_BAD_SETTINGS = [
     ("HLMC_COMPILE_AHEAD", "yes", "HLMC_COMPILE_AHEAD: 'yes' is not 0 or 1"),
-    ("HLMC_XLA_OPTIONS", "--xla_not_an_option=1", "HLMC_XLA_OPTIONS: ")])
-def test_train_refuses_bad_compile_settings_before_writing(capsys, tmp_path, monkeypatch, var,
-                                                          value, says):
+    ("HLMC_XLA_OPTIONS", "--xla_not_an_option=1", "HLMC_XLA_OPTIONS: "),
+    ("HLMC_LINALG", "fast", "HLMC_LINALG must be one of auto, library, unrolled"),
+    ("HLMC_SOLVER_LOOP", "sometimes", "HLMC_SOLVER_LOOP must be one of while, bounded"),
+]
+_COMMANDS = {
+    "train": ["train", "--method", "sac", "--envs", "4", "--steps", "1000", "--no-progress",
+              "--out"],
+    "bench": ["bench", "--quick", "--sections", "2", "--out-dir"]}
+
+
+@pytest.mark.parametrize("command,var,value,says", [
+    *(("train",) + bad for bad in _BAD_SETTINGS),
+    *(("bench",) + bad for bad in _BAD_SETTINGS),
+    ("bench", "HLMC_CHUNK", "split", "HLMC_CHUNK must be one of scan, phases, got 'split'")])
+def test_a_bad_setting_is_refused_before_anything_is_written(capsys, tmp_path, monkeypatch,
+                                                             command, var, value, says):
     monkeypatch.setenv(var, value)
     out = tmp_path / "run"
-    code, text, err = _run(["train", "--method", "sac", "--envs", "4", "--steps", "1000",
-                            "--out", out, "--no-progress"], capsys)
+    code, text, err = _run(_COMMANDS[command] + [out], capsys)
     assert code == 2 and says in err and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
 

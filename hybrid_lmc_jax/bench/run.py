@@ -127,9 +127,8 @@ def _check_settings() -> None:
     from hybrid_lmc_jax import xla_options
 
     try:
-        xla_options.checked()
+        xla_options.checked()  # HLMC_XLA_OPTIONS, HLMC_LINALG and HLMC_SOLVER_LOOP
         xla_options.compile_ahead()
-        xla_options.linalg_mode()
         xla_options.chunk_mode()
     except ValueError as e:
         raise BenchError(str(e)) from None
