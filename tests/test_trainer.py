@@ -431,6 +431,42 @@ def test_member_metrics_keep_the_hottest_members_temperature():
     assert "alpha_max" not in over_members({"q_mean": jnp.ones(3)})  # DDPG has no alpha
 
 
+def test_update_phase_metrics_are_the_step_means_of_its_python_loop():
+    """update_phase's one-row-a-step metrics (training/update.py) against its G steps
+    run one at a time: the same parameters, and each metric the mean over the steps of
+    that step's member means (a metric under another's name would fail here)."""
+    from hybrid_lmc_jax.bench.updates import random_buffer, update_program
+    from hybrid_lmc_jax.training import update as U
+    from hybrid_lmc_jax.training.buffer import buffer_sample_many
+
+    G, M, B = 2, 3, 8
+    init, phase = update_program(M, B, (8, 8), G, 256)
+    agent = init(jax.random.PRNGKey(0))
+    buffer = random_buffer(256, 15, 1, jax.random.PRNGKey(1))
+    key = jax.random.PRNGKey(2)
+    new, metrics = phase(agent, buffer, key)
+    cfg = TrainConfig(method="hybrid_lmc", members=M, batch_size=B, grad_steps=G,
+                      buffer_size=256, num_envs=1, collect_steps=1,
+                      sac=SACConfig(hidden=(8, 8)))
+    k_batch, k_upd, _ = jax.random.split(key, 3)
+    batches = buffer_sample_many(buffer, k_batch, G, M, B)
+    keys = jax.random.split(k_upd, G * M).reshape(G, M, -1)
+    step = jax.jit(U._update_fn(cfg))
+    rows = []
+    for g in range(G):
+        agent, m = step(agent, jax.tree_util.tree_map(lambda x, g=g: x[g], batches), keys[g],
+                        jnp.ones((M,), bool))
+        rows.append(U.over_members(m))
+    assert sorted(metrics) == sorted(rows[0]) and "alpha_max" in metrics
+    for name, value in metrics.items():
+        want = np.mean([float(r[name]) for r in rows])
+        assert float(value) == pytest.approx(want, rel=1e-5, abs=1e-6), name
+    for a, b in zip(_leaves(new), _leaves(agent), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="'q' is not a scalar"):
+        U.metric_row({"q": jnp.ones(2)}, ["q"])
+
+
 def test_chunk_donates_its_state_and_writes_the_buffer_in_place():
     """loop.build_program's chunk aliases its TrainState input to its output and its
     compiled temp holds no second replay buffer (a ``lax.cond`` in buffer_insert made XLA

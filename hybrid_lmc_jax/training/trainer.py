@@ -3,10 +3,11 @@
 One *iteration* collects ``collect_steps`` ticks in ``num_envs`` parallel envs (acting with
 the method's behaviour policy, :mod:`hybrid_lmc_jax.agents.policy`), inserts them into the
 shared device replay buffer, and runs ``grad_steps`` gradient steps of every member (a
-``lax.scan``; each member draws its own minibatch with its own key, vmapped). A *chunk* is
-``iters_per_chunk`` iterations inside one ``lax.scan``, jitted once; between chunks the host
-shows progress, evaluates, logs and checkpoints (:mod:`hybrid_lmc_jax.training.loop`); the
-evaluation and the best model are :mod:`hybrid_lmc_jax.training.selection`'s.
+``lax.scan``, :mod:`hybrid_lmc_jax.training.update`; each member draws its own minibatch
+with its own key, vmapped). A *chunk* is ``iters_per_chunk`` iterations inside one
+``lax.scan``, jitted once; between chunks the host shows progress, evaluates, logs and
+checkpoints (:mod:`hybrid_lmc_jax.training.loop`); the evaluation and the best model are
+:mod:`hybrid_lmc_jax.training.selection`'s.
 
 Everything a run depends on is data in :class:`TrainState` - the agents, the buffer, the
 env states, the RNG, counters, and the run's physical-parameter range ``phys_lo/phys_hi``
@@ -43,16 +44,11 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from hybrid_lmc_jax.agents import (
-    ensemble_init,
-    masked_update,
-    select_one_mask,
-)
-from hybrid_lmc_jax.agents.ensemble import where_members
+from hybrid_lmc_jax.agents import ensemble_init
 from hybrid_lmc_jax.agents.learners import config_of, configs_of, learner_of
 from hybrid_lmc_jax.agents.obs_norm import normalize, stats_init, stats_update
 from hybrid_lmc_jax.agents.policy import PolicySpec, act, prior_mean
-from hybrid_lmc_jax.agents.sac import FusedPolicy, Transition
+from hybrid_lmc_jax.agents.sac import Transition
 from hybrid_lmc_jax.envs import SatyrrEnv
 from hybrid_lmc_jax.methods import Method, get_method
 from hybrid_lmc_jax.robot.params import bounds as param_bounds
@@ -61,7 +57,6 @@ from hybrid_lmc_jax.training.buffer import (
     BufferState,
     buffer_init,
     buffer_insert,
-    buffer_sample_many,
 )
 from hybrid_lmc_jax.training.eval_lanes import (
     LaneSchedule,
@@ -78,6 +73,11 @@ from hybrid_lmc_jax.training.selection import eval_rollout, eval_trials, make_ev
 from hybrid_lmc_jax.training.train_config import (  # noqa: F401  (TrainConfig re-exported)
     TrainConfig,
     resolved_prior_units,
+)
+from hybrid_lmc_jax.training.update import (  # noqa: F401  (update_phase, over_members re-exported)
+    over_members,
+    update_phase,
+    zero_update_metrics,
 )
 
 
@@ -311,67 +311,6 @@ def _after_step(spec: PolicySpec, pool, carry, a, var_pi, nxt, store_prior):
     return carry, tick
 
 
-# ----------------------------------------------------------------------------- update
-def _update_fn(cfg: TrainConfig):
-    learner = learner_of(get_method(cfg.method))
-    if cfg.actor_loss_at == "fused":
-        return functools.partial(_fused_step, cfg, learner)
-    return masked_update(functools.partial(learner.update, config_of(cfg, learner)))
-
-
-def _fused_step(cfg: TrainConfig, learner, agent, batches, keys, mask):
-    """masked_update's step for the ``fused`` reading: member m's losses act with eq. (3)'s
-    phi over all members' actors as they were before the step (its own live); the
-    learner's update takes it as ``fused`` (agents/learners.py)."""
-    def one(state, batch, key, m):
-        fused = FusedPolicy(agent.actor_params, m, cfg.sigma_h2)
-        return learner.update(config_of(cfg, learner), state, batch, key, fused)
-
-    members = jnp.arange(mask.shape[0])
-    new, metrics = jax.vmap(one)(agent, batches, keys, members)
-    return where_members(mask, new, agent), metrics
-
-
-def update_phase(cfg: TrainConfig, sz: Sizes, agent, buffer, key, obs_stats=None):
-    """G gradient steps of every (or one randomly selected) member: a lax.scan;
-    ``obs_stats``: the minibatches' observations normalised (agents/obs_norm.py)."""
-    k_batch, k_upd, k_sel = jax.random.split(key, 3)
-    batches = buffer_sample_many(buffer, k_batch, cfg.grad_steps, sz.members, cfg.batch_size)
-    batches = batches._replace(obs=normalize(obs_stats, batches.obs),
-                               next_obs=normalize(obs_stats, batches.next_obs))
-    if sz.batch_sharding is not None:
-        batches = jax.lax.with_sharding_constraint(batches, sz.batch_sharding)
-    keys = jax.random.split(k_upd, cfg.grad_steps * sz.members).reshape(
-        cfg.grad_steps, sz.members, -1)
-    if cfg.agent_selection == "random_one":
-        mask = select_one_mask(k_sel, sz.members)
-    else:
-        mask = jnp.ones((sz.members,), bool)
-    step = _update_fn(cfg)
-
-    def body(ag, xs):
-        ag, metrics = step(ag, xs[0], xs[1], mask)
-        return ag, over_members(metrics)
-
-    agent, metrics = jax.lax.scan(body, agent, (batches, keys))
-    return agent, jax.tree_util.tree_map(jnp.mean, metrics)
-
-
-def over_members(metrics: dict) -> dict:
-    """One step's per-member metrics (M,) -> their means, plus ``alpha_max``, the hottest
-    member's temperature (SAC): a mean alone hides one member whose alpha runs away."""
-    out = {k: jnp.mean(v) for k, v in metrics.items()}
-    if "alpha" in metrics:
-        out["alpha_max"] = jnp.max(metrics["alpha"])
-    return out
-
-
-def _zero_update_metrics(cfg, sz, agent, buffer, key, obs_stats=None):
-    _, metrics = jax.eval_shape(functools.partial(update_phase, cfg, sz), agent, buffer, key,
-                                obs_stats)
-    return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
-
-
 # ----------------------------------------------------------------------------- iteration
 def iteration(cfg: TrainConfig, sz: Sizes, spec: PolicySpec, env, ts: TrainState, _):
     """One iteration: :func:`collect_phase`, then :func:`learn_phase` with its key."""
@@ -411,7 +350,7 @@ def learn_phase(cfg: TrainConfig, sz: Sizes, ts: TrainState, k_upd):
     included); the update metrics are zeros, and ``learning`` 0, before that."""
     learn = get_method(cfg.method).trains & (ts.env_steps >= cfg.warmup_steps)
     upd = functools.partial(update_phase, cfg, sz)
-    zero = functools.partial(_zero_update_metrics, cfg, sz)
+    zero = functools.partial(zero_update_metrics, cfg, sz)
     agent, metrics = jax.lax.cond(
         learn, upd, lambda a, b, k, o: (a, zero(a, b, k, o)), ts.agent, ts.buffer, k_upd,
         ts.obs_stats)
