@@ -48,17 +48,26 @@
 # (results/gpu_h200/solver_unrolled_f9c5be1/): Table II with it 461 s, section 4 with it
 # 1.67 x (brax's start grew more than ours' 47 s compile), the lean iteration 0.88 x the
 # kernels and 0.91 x the busy time; Triton's exhaustive tile search (goal 1) still
-# compiling an update after ~200 s. Next: the same-card before of both, one call each
+# compiling an update after ~200 s. At 6fd12ca on one H200 against 4888774 (results/
+# gpu_h200/update_metrics_6fd12ca/; the before ran from a copy of the tree with
+# `patch -R` of the change, so both ran in one call): the one-row metrics took 79
+# kernels off the lean iteration, and section 4 read 1.22-1.67 x at either commit (its
+# spread: ours' compile 19-27 s a process, the target return), so a change to section 4
+# needs several runs a side to show. With MJX's loop there, ours compiled in 19-27 s and
+# brax's first trained evaluation came at 38-42 s, half of f9c5be1's with unrolled.
+# Next: Table II with MJX's loop and with unrolled on one card, one call each
 # (Table II needs ~480 s, so the two Table IIs take two calls on one warm card):
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; DEADLINE=560 bash experiments/gpu_session.sh \
 #     exp table2_benchmark:while --eval-in-chunk
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; HLMC_SOLVER_LOOP=unrolled DEADLINE=560 \
 #     bash experiments/gpu_session.sh exp table2_benchmark:unrolled --eval-in-chunk
-#   DEADLINE=280 bash experiments/gpu_session.sh bench --sections 4; RES=/tmp/res_u \
-#     HLMC_SOLVER_LOOP=unrolled DEADLINE=280 bash experiments/gpu_session.sh bench --sections 4
 #   (each invocation's DEADLINE counts from its own start: in one call of 600 s their sum
 #   stays under 560, or the call is cut before its last pack; RES=/tmp/res_u packs into
 #   $OUT/results_res_u.tgz beside $OUT/results.tgz)
+# A before / after of a code change in one call: carry `git diff BEFORE AFTER -- hybrid_lmc_jax`
+# as an untracked experiments/ab_before.patch, then
+#   cp -r . /tmp/before && (cd /tmp/before && patch -s -p1 -R < experiments/ab_before.patch \
+#     && HLMC_COMMIT=<before> RES=/tmp/res_b DEADLINE=265 bash experiments/gpu_session.sh ...)
 # Done on one H100 at 7ff20fc: Table II in one command (421 s, goal 3 PASS,
 # results/gpu_h100/table2_7ff20fc/), section 4 (peer_7ff20fc/), goal 2's before and
 # after on one card and the update without Triton (profiles_7ff20fc/). On one H200 at
