@@ -2,7 +2,12 @@
 the same number of envs and the same evaluation (brax's evaluator is swapped for ours while
 it runs: brax's policy MLP converted to our actor layout): the time each needs to the best
 evaluation return both reach. brax's trainers are imported where they run (they pull in
-orbax; no other section needs them)."""
+orbax; no other section needs them).
+
+One run's ratio is noisy: four runs on one H200 at two commits with the same programs read
+1.22-1.67 x, with both trainers at the same rates each time; ours' compile (19-27 s a
+process) and the target return (the smaller best, 1,596-1,688) moved
+(experiments/results/gpu_h200/update_metrics_6fd12ca/)."""
 
 from __future__ import annotations
 

@@ -41,7 +41,9 @@ def _fused_step(cfg: TrainConfig, learner, agent, batches, keys, mask):
 
 def update_phase(cfg: TrainConfig, sz, agent, buffer, key, obs_stats=None):
     """G gradient steps of every (or one randomly selected) member: a lax.scan;
-    ``obs_stats``: the minibatches' observations normalised (agents/obs_norm.py)."""
+    ``obs_stats``: the minibatches' observations normalised (agents/obs_norm.py).
+    Returns the agent and each metric's mean over the G steps of :func:`over_members`'
+    step values."""
     k_batch, k_upd, k_sel = jax.random.split(key, 3)
     batches = buffer_sample_many(buffer, k_batch, cfg.grad_steps, sz.members, cfg.batch_size)
     batches = batches._replace(obs=normalize(obs_stats, batches.obs),
@@ -89,6 +91,7 @@ def over_members(metrics: dict) -> dict:
 
 
 def zero_update_metrics(cfg, sz, agent, buffer, key, obs_stats=None):
+    """Zeros shaped like :func:`update_phase`'s metrics (an iteration before warm-up ends)."""
     _, metrics = jax.eval_shape(functools.partial(update_phase, cfg, sz), agent, buffer, key,
                                 obs_stats)
     return jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), metrics)
