@@ -61,9 +61,10 @@
 #     exp table2_benchmark:while --eval-in-chunk
 #   rm -rf /tmp/res /tmp/work /tmp/jax_cache; HLMC_SOLVER_LOOP=unrolled DEADLINE=560 \
 #     bash experiments/gpu_session.sh exp table2_benchmark:unrolled --eval-in-chunk
-#   (each invocation's DEADLINE counts from its own start: in one call of 600 s their sum
-#   stays under 560, or the call is cut before its last pack; RES=/tmp/res_u packs into
-#   $OUT/results_res_u.tgz beside $OUT/results.tgz)
+# Several invocations in one call: each DEADLINE counts from its own start, so in a call
+# of 600 s their sum stays under 560 (or the call is cut before its last pack), and each
+# after the first gets its own RES (RES=/tmp/res_b packs into $OUT/results_res_b.tgz
+# beside $OUT/results.tgz).
 # A before / after of a code change in one call: carry `git diff BEFORE AFTER -- hybrid_lmc_jax`
 # as an untracked experiments/ab_before.patch, then
 #   cp -r . /tmp/before && (cd /tmp/before && patch -s -p1 -R < experiments/ab_before.patch \
